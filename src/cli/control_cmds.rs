@@ -1,0 +1,192 @@
+//! `cartpole train-dqn` and `cartpole evaluate`.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Args, ValueEnum};
+
+use super::device::{DeviceKind, device};
+use crate::control::closed_loop::Observer;
+use crate::control::dqn::{DqnConfig, plot_returns, train_dqn};
+use crate::control::policy::{GreedyPolicy, save_agent, shipped_dir};
+use crate::estimator::bundle::{load_estimator, shipped_dir as estimator_dir};
+use crate::estimator::stream::StreamingEstimator;
+use crate::eval::report::{
+    Agents, EvaluationReport, estimator_report, evaluate_agent, paper_json, plot_trajectory, table,
+};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, serde::Serialize)]
+pub enum ObservationKind {
+    /// The simulator's true state.
+    True,
+    /// The estimator's output on rendered frames, nothing else.
+    Estimated,
+}
+
+impl ObservationKind {
+    fn name(self) -> &'static str {
+        match self {
+            ObservationKind::True => "full",
+            ObservationKind::Estimated => "estimated",
+        }
+    }
+}
+
+/// The streaming estimator on the CPU inference device.
+pub fn streaming_estimator(path: &std::path::Path) -> Result<StreamingEstimator> {
+    let dev = burn::prelude::Device::flex();
+    Ok(StreamingEstimator::new(load_estimator(path, &dev)?, dev))
+}
+
+#[derive(Args, Debug)]
+pub struct TrainDqnArgs {
+    /// What the agent sees.
+    #[arg(long, value_enum)]
+    pub observation: ObservationKind,
+    /// Estimator model directory (for `--observation estimated`); default: the shipped one.
+    #[arg(long)]
+    pub estimator: Option<PathBuf>,
+    #[command(flatten)]
+    pub dqn: DqnConfig,
+    /// Run directory (episode CSV, reward plot, the model in `model/`).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    #[arg(long, value_enum, default_value = "flex")]
+    pub device: DeviceKind,
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
+    let dev = device(args.device)?;
+    let run_dir = args
+        .run_dir
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("runs/dqn_{}_state", args.observation.name())));
+    std::fs::create_dir_all(&run_dir)
+        .with_context(|| format!("cannot create {}", run_dir.display()))?;
+    let observer = match args.observation {
+        ObservationKind::True => Observer::TrueState,
+        ObservationKind::Estimated => Observer::estimated(streaming_estimator(
+            &args.estimator.clone().unwrap_or_else(estimator_dir),
+        )?),
+    };
+    let out = train_dqn(
+        &args.dqn,
+        observer,
+        &dev,
+        Some(&run_dir.join("episodes.csv")),
+        !args.quiet,
+    )?;
+    let model_dir = run_dir.join("model");
+    save_agent(&out.model, &model_dir)?;
+    let title = format!(
+        "DQN on the {} state ({} steps)",
+        args.observation.name(),
+        args.dqn.total_steps
+    );
+    plot_returns(&run_dir.join("rewards.png"), &out.episodes, &title)?;
+    let last: Vec<_> = out.episodes.iter().rev().take(20).collect();
+    let mean_len = last.iter().map(|e| e.length as f64).sum::<f64>() / last.len().max(1) as f64;
+    let report = serde_json::json!({
+        "observation": args.observation,
+        "config": args.dqn,
+        "episodes": out.episodes.len(),
+        "seconds": out.seconds,
+        "steps_per_s": out.steps_per_s,
+        "mean_length_last_20_episodes": mean_len,
+    });
+    std::fs::write(
+        run_dir.join("training_report.json"),
+        serde_json::to_string_pretty(&report)? + "\n",
+    )?;
+    println!(
+        "trained {} steps in {:.1} s ({:.0} steps/s), {} episodes, mean length of the last 20: {mean_len:.1}; model in {}",
+        args.dqn.total_steps,
+        out.seconds,
+        out.steps_per_s,
+        out.episodes.len(),
+        model_dir.display()
+    );
+    Ok(model_dir)
+}
+
+#[derive(Args, Debug)]
+pub struct EvaluateArgs {
+    /// Seeded episodes per agent.
+    #[arg(long, default_value_t = 100)]
+    pub episodes: usize,
+    /// Picks the episodes; the same seed gives the same numbers.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Full-state agent; default: the shipped one.
+    #[arg(long)]
+    pub full_state_agent: Option<PathBuf>,
+    /// Estimated-state agent; default: the shipped one.
+    #[arg(long)]
+    pub estimated_state_agent: Option<PathBuf>,
+    /// Estimator; default: the shipped one.
+    #[arg(long)]
+    pub estimator: Option<PathBuf>,
+    /// Write the report as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Directory for trajectory PNGs.
+    #[arg(long, default_value = "runs/evaluate")]
+    pub plots: PathBuf,
+}
+
+pub fn evaluate(args: &EvaluateArgs) -> Result<EvaluationReport> {
+    let full = GreedyPolicy::load(
+        &args
+            .full_state_agent
+            .clone()
+            .unwrap_or_else(|| shipped_dir("full")),
+    )?;
+    let est_agent = GreedyPolicy::load(
+        &args
+            .estimated_state_agent
+            .clone()
+            .unwrap_or_else(|| shipped_dir("estimated")),
+    )?;
+    let estimator = streaming_estimator(&args.estimator.clone().unwrap_or_else(estimator_dir))?;
+    let (full_report, full_ts) =
+        evaluate_agent(&full, Observer::TrueState, args.seed, args.episodes);
+    let (est_report, est_ts) = evaluate_agent(
+        &est_agent,
+        Observer::estimated(estimator),
+        args.seed,
+        args.episodes,
+    );
+    let report = EvaluationReport {
+        seed: args.seed,
+        episodes: args.episodes,
+        estimator: estimator_report(&est_ts),
+        agents: Agents {
+            full_state: full_report,
+            estimated_state: est_report,
+        },
+        paper: paper_json(),
+    };
+    print!("{}", table(&report));
+    std::fs::create_dir_all(&args.plots)
+        .with_context(|| format!("cannot create {}", args.plots.display()))?;
+    if let (Some(f), Some(e)) = (full_ts.first(), est_ts.first()) {
+        plot_trajectory(
+            &args.plots.join("full_state_episode0.png"),
+            f,
+            "Full-state agent, episode 0",
+        )?;
+        plot_trajectory(
+            &args.plots.join("estimated_state_episode0.png"),
+            e,
+            "Estimated-state agent, episode 0 (true vs estimate)",
+        )?;
+        println!("trajectory plots in {}", args.plots.display());
+    }
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(report)
+}

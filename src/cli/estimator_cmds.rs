@@ -1,0 +1,176 @@
+//! `cartpole train-estimator`: train, then install the best checkpoint as a model directory.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Args;
+
+use super::device::{DeviceKind, device};
+use crate::estimator::bundle::{CONFIG_FILE, WEIGHTS_FILE};
+use crate::estimator::model::EstimatorConfig;
+use crate::estimator::train::{TrainConfig, train};
+
+#[derive(Args, Debug)]
+pub struct TrainEstimatorArgs {
+    #[command(flatten)]
+    pub train: TrainConfig,
+    /// Where the trained model directory goes (model.bpk + model_config.json + report).
+    #[arg(long, default_value = "runs/estimator/model")]
+    pub out: PathBuf,
+    #[arg(long, value_enum, default_value = "flex")]
+    pub device: DeviceKind,
+}
+
+pub fn train_estimator(args: &TrainEstimatorArgs) -> Result<()> {
+    let dev = device(args.device)?;
+    let outcome = train(&args.train, &dev)?;
+    std::fs::create_dir_all(&args.out)?;
+    // The best checkpoint, with the run directory's model_config.json beside it.
+    let model = crate::estimator::bundle::load_estimator(&outcome.model_path, &dev)?;
+    crate::estimator::bundle::save_estimator(&model, &EstimatorConfig::new(), &args.out)?;
+    let report = serde_json::json!({
+        "train_config": args.train,
+        "best": outcome.best,
+        "evaluations": outcome.history.len(),
+        "train_seconds": outcome.train_seconds,
+        "weights": WEIGHTS_FILE,
+        "config": CONFIG_FILE,
+    });
+    std::fs::write(
+        args.out.join("training_report.json"),
+        serde_json::to_string_pretty(&report)? + "\n",
+    )?;
+    if let Some(b) = &outcome.best {
+        println!(
+            "best at {} windows: val RMSE % x {:.2} x_dot {:.2} theta {:.2} theta_dot {:.2}; model in {}",
+            b.windows,
+            b.val_rmse_pct[0],
+            b.val_rmse_pct[1],
+            b.val_rmse_pct[2],
+            b.val_rmse_pct[3],
+            args.out.display()
+        );
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct EstimateArgs {
+    /// The action applied after each frame, comma separated (as many as frames).
+    #[arg(long, value_parser = crate::cli::sim_cmds::parse_actions)]
+    pub actions: std::vec::Vec<crate::sim::Action>,
+    /// Estimator model directory; default: the shipped one.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Crop X,Y,W,H (pixels) applied before the resize to 64x64.
+    #[arg(long)]
+    pub crop: Option<crate::vision::Crop>,
+    /// Frames in time order (PNG, any size).
+    #[arg(required = true)]
+    pub frames: Vec<PathBuf>,
+}
+
+/// One JSON line per full window: the estimate of the state after action k.
+pub fn estimate(args: &EstimateArgs) -> Result<()> {
+    use std::io::Write;
+    anyhow::ensure!(
+        args.actions.len() == args.frames.len(),
+        "{} actions for {} frames: give the action applied after each frame",
+        args.actions.len(),
+        args.frames.len()
+    );
+    let mut est = super::control_cmds::streaming_estimator(
+        &args
+            .model
+            .clone()
+            .unwrap_or_else(crate::estimator::bundle::shipped_dir),
+    )?;
+    let mut pre = crate::vision::Preprocessor::new(args.crop);
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    for (k, (path, &a)) in args.frames.iter().zip(&args.actions).enumerate() {
+        let img = crate::vision::RgbImage::load_png(path)?;
+        let frame = pre
+            .to_frame64(&img)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        if let Some(state) = est.push(&frame, a) {
+            writeln!(
+                out,
+                "{}",
+                serde_json::json!({"window_end": k, "state": state})
+            )?;
+        }
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct EvaluateEstimatorArgs {
+    /// Estimator model directory; default: the shipped one.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Random-action episodes per kind of start.
+    #[arg(long, default_value_t = 200)]
+    pub episodes: usize,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Write the report as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Directory for the true-vs-estimate PNGs.
+    #[arg(long, default_value = "runs/evaluate_estimator")]
+    pub plots: PathBuf,
+}
+
+pub fn evaluate_estimator(args: &EvaluateEstimatorArgs) -> Result<()> {
+    use crate::control::closed_loop::Observer;
+    use crate::eval::estimator_eval::{StartKind, random_action_episodes};
+    let est = super::control_cmds::streaming_estimator(
+        &args
+            .model
+            .clone()
+            .unwrap_or_else(crate::estimator::bundle::shipped_dir),
+    )?;
+    let mut observer = Observer::estimated(est);
+    let mut results = Vec::new();
+    std::fs::create_dir_all(&args.plots)?;
+    println!(
+        "{:<44} {:>8} {:>8} {:>8} {:>9}",
+        "RMSE % of range, random actions", "x", "x_dot", "theta", "theta_dot"
+    );
+    for start in [StartKind::Default, StartKind::Targeted] {
+        let (eval, ts, back) = random_action_episodes(observer, start, args.seed, args.episodes);
+        observer = back;
+        let r = eval.rmse_pct;
+        println!(
+            "{:<44} {:>8.2} {:>8.2} {:>8.2} {:>9.2}",
+            format!(
+                "{start:?} resets ({} episodes, {} steps)",
+                eval.episodes, eval.steps
+            ),
+            r.x,
+            r.x_dot,
+            r.theta,
+            r.theta_dot
+        );
+        if let Some(t) = ts.iter().max_by_key(|t| t.length()) {
+            let path = args
+                .plots
+                .join(format!("{start:?}_episode.png").to_lowercase());
+            crate::eval::report::plot_trajectory(
+                &path,
+                t,
+                &format!("Estimator on a random-action episode ({start:?} reset)"),
+            )?;
+        }
+        results.push(eval);
+    }
+    println!("plots in {}", args.plots.display());
+    if let Some(path) = &args.json {
+        std::fs::write(
+            path,
+            serde_json::to_string_pretty(&serde_json::json!({"random_action": results}))? + "\n",
+        )?;
+    }
+    Ok(())
+}

@@ -1,0 +1,100 @@
+//! The `cartpole` command line: argument structs and dispatch into the library.
+
+pub mod bench_sim;
+pub mod collect;
+pub mod config;
+pub mod control_cmds;
+pub mod device;
+pub mod estimator_cmds;
+pub mod sim_cmds;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "cartpole",
+    version,
+    about = "Perception-based CartPole control: simulate, collect, train, evaluate, and run the ROS 2 nodes",
+    args_override_self = true
+)]
+pub struct Cli {
+    /// TOML file with defaults for the subcommand's flags (a table per subcommand).
+    #[arg(long, global = true, value_name = "FILE")]
+    pub config: Option<std::path::PathBuf>,
+    /// Log filter (tracing's env-filter syntax), e.g. "info" or "cartpole=debug".
+    #[arg(long, global = true, default_value = "info")]
+    pub log: String,
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+pub enum Command {
+    /// Step the simulator from a state through a list of actions; one JSON line per step.
+    Rollout(sim_cmds::RolloutArgs),
+    /// Draw a state as gymnasium's rgb_array frame into a PNG.
+    Render(sim_cmds::RenderArgs),
+    /// Collect the state-space-balanced estimator dataset.
+    Collect(collect::CollectArgs),
+    /// Train the CNN-GRU state estimator on a collected dataset.
+    TrainEstimator(estimator_cmds::TrainEstimatorArgs),
+    /// Estimate states from a recorded sequence of frames; one JSON line per full window.
+    Estimate(estimator_cmds::EstimateArgs),
+    /// The estimator's RMSE on held-out random-action episodes; JSON and plots.
+    EvaluateEstimator(estimator_cmds::EvaluateEstimatorArgs),
+    /// Train a DQN agent on the true or the estimated state.
+    TrainDqn(control_cmds::TrainDqnArgs),
+    /// Evaluate both agents closed loop: the paper's two tables, JSON, plots.
+    Evaluate(control_cmds::EvaluateArgs),
+    /// Benchmarks that print a table.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+#[derive(Subcommand, Debug)]
+pub enum BenchCommand {
+    /// Frames per second of rendering and preprocessing.
+    Sim {
+        /// Frames per measurement.
+        #[arg(long, default_value_t = 20_000)]
+        frames: usize,
+    },
+}
+
+/// Subcommand names that may have a table in the config file.
+pub const SUBCOMMANDS: &[&str] = &[
+    "rollout",
+    "render",
+    "collect",
+    "train-estimator",
+    "estimate",
+    "evaluate-estimator",
+    "train-dqn",
+    "evaluate",
+    "bench",
+];
+
+pub fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Rollout(a) => sim_cmds::rollout(&a),
+        Command::Render(a) => sim_cmds::render(&a),
+        Command::Collect(a) => collect::run(&a),
+        Command::TrainEstimator(a) => estimator_cmds::train_estimator(&a),
+        Command::Estimate(a) => estimator_cmds::estimate(&a),
+        Command::EvaluateEstimator(a) => estimator_cmds::evaluate_estimator(&a),
+        Command::TrainDqn(a) => control_cmds::train(&a).map(|_| ()),
+        Command::Evaluate(a) => control_cmds::evaluate(&a).map(|_| ()),
+        Command::Bench(BenchCommand::Sim { frames }) => bench_sim::run(frames),
+    }
+}
+
+/// Logs to stderr so that stdout stays machine-readable.
+pub fn init_tracing(filter: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .or_else(|_| tracing_subscriber::EnvFilter::try_new(filter))
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}

@@ -1,0 +1,337 @@
+//! DQN as stable-baselines3 runs it with the paper's settings, one loop read top to bottom:
+//! act (epsilon-greedy) -> store -> sample -> TD target -> Huber loss -> Adam step (grad norm
+//! clipped) -> hard target sync.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use burn::grad_clipping::GradientClippingConfig;
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::closed_loop::{ClosedLoop, LoopStep, Observer, to_f32};
+use super::qnet::{HostMlp, QNet, QNetConfig};
+use super::replay::{ReplayBuffer, Transition};
+use crate::estimator::collect::progress_bar;
+use crate::sim::{Action, CartPoleEnv, ShapedReward};
+
+#[derive(Debug, Clone, Serialize, Deserialize, clap::Args)]
+pub struct DqnConfig {
+    /// Environment steps to train for (the paper: 100,000).
+    #[arg(long, default_value_t = 100_000)]
+    pub total_steps: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f64,
+    /// Discount factor.
+    #[arg(long, default_value_t = 0.99)]
+    pub gamma: f64,
+    /// Minibatch size.
+    #[arg(long, default_value_t = 64)]
+    pub batch: usize,
+    /// Replay capacity.
+    #[arg(long, default_value_t = 100_000)]
+    pub buffer: usize,
+    /// Steps of pure exploration before the first gradient step.
+    #[arg(long, default_value_t = 1_000)]
+    pub learning_starts: usize,
+    /// Gradient steps per environment step.
+    #[arg(long, default_value_t = 1)]
+    pub gradient_steps: usize,
+    /// Hard copy of the online network into the target network every this many steps.
+    #[arg(long, default_value_t = 500)]
+    pub target_update: usize,
+    #[arg(long, default_value_t = 1.0)]
+    pub epsilon_start: f64,
+    #[arg(long, default_value_t = 0.02)]
+    pub epsilon_end: f64,
+    /// Share of training over which epsilon decays linearly.
+    #[arg(long, default_value_t = 0.1)]
+    pub exploration_fraction: f64,
+    /// Gradient-norm clip.
+    #[arg(long, default_value_t = 10.0)]
+    pub max_grad_norm: f32,
+    /// Shaped-reward weight on |x| (lambda_1).
+    #[arg(long, default_value_t = 0.1)]
+    pub reward_position: f64,
+    /// Shaped-reward weight on |theta| (lambda_2).
+    #[arg(long, default_value_t = 1.0)]
+    pub reward_angle: f64,
+    /// Shaped-reward penalty on switching action (lambda_3).
+    #[arg(long, default_value_t = 0.35)]
+    pub reward_switch: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+impl DqnConfig {
+    pub fn reward(&self) -> ShapedReward {
+        ShapedReward {
+            position: self.reward_position,
+            angle: self.reward_angle,
+            switch: self.reward_switch,
+        }
+    }
+
+    fn epsilon(&self, step: usize) -> f64 {
+        let span = (self.exploration_fraction * self.total_steps as f64).max(1.0);
+        let t = (step as f64 / span).min(1.0);
+        self.epsilon_start + t * (self.epsilon_end - self.epsilon_start)
+    }
+}
+
+/// One finished training episode, as the CSV log writes it.
+#[derive(Debug, Clone, Serialize)]
+pub struct EpisodeLog {
+    pub episode: usize,
+    pub total_steps: usize,
+    pub shaped_return: f64,
+    pub length: usize,
+    pub epsilon: f64,
+    pub mean_loss: f64,
+    pub mean_q: f64,
+    pub steps_per_s: f64,
+}
+
+pub struct DqnOutcome {
+    pub model: QNet,
+    pub episodes: Vec<EpisodeLog>,
+    pub seconds: f64,
+    pub steps_per_s: f64,
+}
+
+/// Huber loss with delta 1 (SB3's smooth L1), mean over the batch.
+fn huber(diff: Tensor<2>) -> Tensor<1> {
+    let abs = diff.abs();
+    let quad = abs.clone().clamp_max(1.0);
+    (quad.clone().powi_scalar(2).mul_scalar(0.5) + (abs - quad)).mean()
+}
+
+/// Trains an agent on what `observer` shows it, in seeded CartPole-v1 episodes.
+pub fn train_dqn(
+    cfg: &DqnConfig,
+    observer: Observer,
+    device: &Device,
+    csv: Option<&Path>,
+    progress: bool,
+) -> Result<DqnOutcome> {
+    anyhow::ensure!(
+        cfg.batch > 0 && cfg.target_update > 0 && cfg.total_steps > 0,
+        "batch, target-update and total-steps must be positive"
+    );
+    let ad = device.clone().autodiff();
+    ad.seed(cfg.seed);
+    let qcfg = QNetConfig::new();
+    let mut online: QNet = qcfg.init(&ad);
+    let mut target = online.clone();
+    let mut host: HostMlp = online.to_host();
+    let mut optim = AdamConfig::new()
+        .with_epsilon(1e-8)
+        .with_grad_clipping(Some(GradientClippingConfig::Norm(cfg.max_grad_norm)))
+        .init();
+    let reward_fn = cfg.reward();
+    let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
+    let mut lp = ClosedLoop::new(CartPoleEnv::new(cfg.seed.wrapping_add(1)), observer);
+    let mut buffer = ReplayBuffer::new(cfg.buffer);
+    let mut csv = match csv {
+        Some(p) => {
+            let mut f = std::io::BufWriter::new(
+                std::fs::File::create(p)
+                    .with_context(|| format!("cannot create {}", p.display()))?,
+            );
+            writeln!(
+                f,
+                "episode,total_steps,shaped_return,length,epsilon,mean_loss,mean_q,steps_per_s"
+            )?;
+            Some(f)
+        }
+        None => None,
+    };
+    let bar = progress_bar(progress, cfg.total_steps as u64, "DQN steps");
+    let t0 = Instant::now();
+    let mut episodes = Vec::new();
+
+    let mut step = 0usize;
+    let (mut obs, mut prev_action) = start_episode(&mut lp);
+    let (mut ep_return, mut ep_len, mut ep_loss, mut ep_q, mut ep_updates) =
+        (0f64, 0usize, 0f64, 0f64, 0usize);
+    let mut t_episode = Instant::now();
+    let mut ep_start_step = 0usize;
+    while step < cfg.total_steps {
+        // Act.
+        let eps = cfg.epsilon(step);
+        let a = if rng.random::<f64>() < eps {
+            rng.random_range(0..2u8)
+        } else {
+            host.greedy(&to_f32(&obs))
+        };
+        let action = Action::from_index(a).expect("0 or 1");
+        let LoopStep {
+            observation,
+            terminated,
+            truncated,
+            ..
+        } = lp.step(action);
+        let next_obs = observation.expect("the ring is full after warm-up");
+        // The paper's shaped reward, on what the agent observes.
+        let r = reward_fn.reward(
+            &crate::sim::State::from_array(next_obs),
+            action,
+            prev_action,
+        );
+        // Store. A time-limit truncation is not terminal: the TD target still bootstraps.
+        buffer.push(Transition {
+            obs: to_f32(&obs),
+            action: a,
+            reward: r as f32,
+            next_obs: to_f32(&next_obs),
+            terminal: terminated,
+        });
+        step += 1;
+        ep_return += r;
+        ep_len += 1;
+        obs = next_obs;
+        prev_action = Some(action);
+
+        // Learn.
+        if step >= cfg.learning_starts && buffer.len() >= cfg.batch {
+            for _ in 0..cfg.gradient_steps {
+                let b = buffer.sample(cfg.batch, &mut rng);
+                let n = cfg.batch;
+                let obs_t = Tensor::<2>::from_data(TensorData::new(b.obs, [n, 4]), &ad);
+                let next_t = Tensor::<2>::from_data(TensorData::new(b.next_obs, [n, 4]), &ad);
+                let act_t = Tensor::<2, Int>::from_data(TensorData::new(b.actions, [n, 1]), &ad);
+                let rew_t = Tensor::<2>::from_data(TensorData::new(b.rewards, [n, 1]), &ad);
+                let term_t = Tensor::<2>::from_data(TensorData::new(b.terminal, [n, 1]), &ad);
+                // TD target from the frozen target network, no gradient through it.
+                let next_q = target.forward(next_t).max_dim(1).detach();
+                let y = rew_t
+                    + next_q
+                        .mul(term_t.neg().add_scalar(1.0))
+                        .mul_scalar(cfg.gamma);
+                let q = online.forward(obs_t).gather(1, act_t);
+                ep_q += q.clone().mean().into_scalar::<f32>() as f64;
+                let loss = huber(q - y.detach());
+                ep_loss += loss.clone().into_scalar::<f32>() as f64;
+                ep_updates += 1;
+                let grads = GradientsParams::from_grads(loss.backward(), &online);
+                online = optim.step(cfg.lr, online, grads);
+            }
+            host = online.to_host();
+        }
+        // Sync the target network.
+        if step % cfg.target_update == 0 {
+            target = online.clone();
+        }
+
+        if terminated || truncated || step == cfg.total_steps {
+            let log = EpisodeLog {
+                episode: episodes.len(),
+                total_steps: step,
+                shaped_return: ep_return,
+                length: ep_len + super::closed_loop::WARMUP_STEPS,
+                epsilon: eps,
+                mean_loss: ep_loss / ep_updates.max(1) as f64,
+                mean_q: ep_q / ep_updates.max(1) as f64,
+                steps_per_s: (step - ep_start_step) as f64 / t_episode.elapsed().as_secs_f64(),
+            };
+            if let Some(f) = csv.as_mut() {
+                writeln!(
+                    f,
+                    "{},{},{:.4},{},{:.4},{:.6},{:.4},{:.1}",
+                    log.episode,
+                    log.total_steps,
+                    log.shaped_return,
+                    log.length,
+                    log.epsilon,
+                    log.mean_loss,
+                    log.mean_q,
+                    log.steps_per_s
+                )?;
+            }
+            bar.set_position(step as u64);
+            bar.set_message(format!("ep {} len {}", log.episode, log.length));
+            episodes.push(log);
+            (obs, prev_action) = start_episode(&mut lp);
+            (ep_return, ep_len, ep_loss, ep_q, ep_updates) = (0.0, 0, 0.0, 0.0, 0);
+            t_episode = Instant::now();
+            ep_start_step = step;
+        }
+    }
+    bar.finish_and_clear();
+    if let Some(mut f) = csv {
+        f.flush()?;
+    }
+    let seconds = t0.elapsed().as_secs_f64();
+    Ok(DqnOutcome {
+        model: online.valid(),
+        episodes,
+        seconds,
+        steps_per_s: step as f64 / seconds,
+    })
+}
+
+/// Resets to gymnasium's default start and plays the warm-up until an episode survives it.
+fn start_episode(lp: &mut ClosedLoop) -> ([f64; 4], Option<Action>) {
+    loop {
+        let start = lp.env.reset();
+        let steps = lp.begin_episode(start);
+        if let Some((a, last)) = steps.last()
+            && !(last.terminated || last.truncated)
+            && let Some(obs) = last.observation
+        {
+            return (obs, Some(*a));
+        }
+    }
+}
+
+/// The run directory layout of `cartpole train-dqn`.
+pub fn default_run_dir(observation: &str) -> PathBuf {
+    PathBuf::from(format!("runs/dqn_{observation}"))
+}
+
+pub fn plot_returns(path: &Path, episodes: &[EpisodeLog], title: &str) -> Result<()> {
+    use crate::plot::{Panel, panels_png};
+    use plotters::style::{BLUE, RED};
+    let ret: Vec<(f64, f64)> = episodes
+        .iter()
+        .map(|e| (e.total_steps as f64, e.shaped_return))
+        .collect();
+    // Moving average over 20 episodes.
+    let smooth: Vec<(f64, f64)> = (0..ret.len())
+        .map(|i| {
+            let lo = i.saturating_sub(19);
+            let m = ret[lo..=i].iter().map(|p| p.1).sum::<f64>() / (i + 1 - lo) as f64;
+            (ret[i].0, m)
+        })
+        .collect();
+    let len: Vec<(f64, f64)> = episodes
+        .iter()
+        .map(|e| (e.total_steps as f64, e.length as f64))
+        .collect();
+    let p1 = Panel::new("shaped return per episode", "environment steps", "return")
+        .series("episode", ret, BLUE.mix_rgb(0.5))
+        .series("mean of 20", smooth, RED);
+    let p2 = Panel::new("episode length", "environment steps", "steps")
+        .series("", len, BLUE)
+        .hline(500.0, RED);
+    panels_png(path, title, &[p1, p2], 2, (600, 420))
+}
+
+trait Mix {
+    fn mix_rgb(self, f: f64) -> plotters::style::RGBColor;
+}
+
+impl Mix for plotters::style::RGBColor {
+    /// Blends toward white.
+    fn mix_rgb(self, f: f64) -> plotters::style::RGBColor {
+        let m = |c: u8| (c as f64 + (255.0 - c as f64) * f) as u8;
+        plotters::style::RGBColor(m(self.0), m(self.1), m(self.2))
+    }
+}

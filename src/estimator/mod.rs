@@ -1,0 +1,15 @@
+//! The paper's state estimator: dataset collection and storage, the CNN-GRU-FCNN model,
+//! training, and streaming inference.
+
+pub mod binning;
+pub mod collect;
+pub mod dataset;
+pub mod model;
+
+pub use binning::Binning;
+pub use collect::{CollectConfig, RenderPath, collect};
+pub use dataset::{Dataset, WINDOW};
+pub mod batch;
+pub mod bundle;
+pub mod stream;
+pub mod train;

@@ -1,0 +1,109 @@
+//! The paper's estimator: a CNN encodes each 3x64x64 frame to 128 features, a GRU runs over
+//! [features; action] for the 4 steps, and an FCNN maps the last hidden state to the state.
+//!
+//! | stage | layers |
+//! |---|---|
+//! | CNN (per frame) | Conv2d(3->16, k3, s2, p1) ReLU, Conv2d(16->32, k3, s2, p1) ReLU, flatten, Linear(8192->128) ReLU |
+//! | GRU | GRU(129->128) over 4 steps, last hidden state |
+//! | FCNN | Linear(128->64) ReLU, Linear(64->4) |
+//!
+//! burn's GRU with `reset_after = false` is the paper's cell (Chung et al. 2014): the reset gate
+//! multiplies h_{k-1} before the candidate's weight matrix. burn writes the update as
+//! h = (1 - z) ⊙ h~ + z ⊙ h where the paper writes h = (1 - z) ⊙ h + z ⊙ h~; the two are the same
+//! function family, since 1 - sigmoid(a) = sigmoid(-a) and the gate's weights absorb the sign.
+//! Like PyTorch (which the paper used), each gate also has biases.
+//!
+//! The network predicts the state divided by the state ranges ([`STATE_RANGES`]); [`denormalise`]
+//! turns its output back into SI units.
+
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::gru::{Gru, GruConfig};
+use burn::nn::{Linear, LinearConfig, PaddingConfig2d};
+use burn::prelude::*;
+use burn::tensor::activation::relu;
+
+/// The paper's normalisation: widths of [-2.4, 2.4], [-2, 2], [-0.209, 0.209], [-3, 3].
+pub const STATE_RANGES: [f64; 4] = [4.8, 4.0, 0.418, 6.0];
+
+#[derive(Config, Debug)]
+pub struct EstimatorConfig {
+    /// CNN feature size per frame.
+    #[config(default = 128)]
+    pub features: usize,
+    /// GRU hidden size.
+    #[config(default = 128)]
+    pub hidden: usize,
+    /// Hidden width of the FCNN head.
+    #[config(default = 64)]
+    pub head_hidden: usize,
+}
+
+#[derive(Module, Debug)]
+pub struct Estimator {
+    conv1: Conv2d,
+    conv2: Conv2d,
+    fc: Linear,
+    gru: Gru,
+    head1: Linear,
+    head2: Linear,
+}
+
+impl EstimatorConfig {
+    pub fn init(&self, device: &Device) -> Estimator {
+        let conv = |c_in, c_out| {
+            Conv2dConfig::new([c_in, c_out], [3, 3])
+                .with_stride([2, 2])
+                .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+                .init(device)
+        };
+        Estimator {
+            conv1: conv(3, 16),
+            conv2: conv(16, 32),
+            fc: LinearConfig::new(32 * 16 * 16, self.features).init(device),
+            gru: GruConfig::new(self.features + 1, self.hidden, true)
+                .with_reset_after(false)
+                .init(device),
+            head1: LinearConfig::new(self.hidden, self.head_hidden).init(device),
+            head2: LinearConfig::new(self.head_hidden, 4).init(device),
+        }
+    }
+}
+
+impl Estimator {
+    /// CNN features of a batch of frames: [N, 3, 64, 64] in [0, 1] -> [N, features].
+    pub fn encode(&self, frames: Tensor<4>) -> Tensor<2> {
+        let x = relu(self.conv1.forward(frames));
+        let x = relu(self.conv2.forward(x));
+        let x: Tensor<2> = x.flatten(1, 3);
+        relu(self.fc.forward(x))
+    }
+
+    /// The normalised state from per-step features and actions: [B, T, F] and [B, T] -> [B, 4].
+    pub fn from_features(&self, features: Tensor<3>, actions: Tensor<2>) -> Tensor<2> {
+        let input = Tensor::cat(vec![features, actions.unsqueeze_dim(2)], 2);
+        let [b, t, _] = input.dims();
+        let hidden = self.gru.forward(input, None);
+        let last: Tensor<2> = hidden.slice([0..b, t - 1..t]).squeeze_dim(1);
+        self.head2.forward(relu(self.head1.forward(last)))
+    }
+
+    /// Windows of frames and actions to the normalised state after the last action:
+    /// [B, T, 3, 64, 64] and [B, T] -> [B, 4].
+    pub fn forward(&self, frames: Tensor<5>, actions: Tensor<2>) -> Tensor<2> {
+        let [b, t, c, h, w] = frames.dims();
+        let features = self.encode(frames.reshape([b * t, c, h, w]));
+        let f = features.dims()[1];
+        self.from_features(features.reshape([b, t, f]), actions)
+    }
+}
+
+/// From the network's normalised output to SI units.
+pub fn denormalise(normalised: [f32; 4]) -> [f64; 4] {
+    std::array::from_fn(|i| normalised[i] as f64 * STATE_RANGES[i])
+}
+
+/// From SI units to the network's targets.
+pub fn normalise(state: &[f64; 4]) -> [f32; 4] {
+    std::array::from_fn(|i| (state[i] / STATE_RANGES[i]) as f32)
+}

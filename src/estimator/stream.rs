@@ -1,0 +1,70 @@
+//! Streaming inference: a ring of the last 4 (CNN features, applied action). Each new frame goes
+//! through the CNN once; its features are reused by the next three windows.
+
+use std::collections::VecDeque;
+
+use burn::prelude::*;
+
+use super::dataset::WINDOW;
+use super::model::{Estimator, denormalise};
+use crate::sim::Action;
+use crate::vision::{FRAME_BYTES, FRAME_SIDE, Frame64, to_chw_f32};
+
+pub struct StreamingEstimator {
+    model: Estimator,
+    device: Device,
+    ring: VecDeque<(Tensor<2>, f32)>,
+    scratch: Vec<f32>,
+}
+
+impl StreamingEstimator {
+    /// `model` must live on `device` (an inference device, without autodiff).
+    pub fn new(model: Estimator, device: Device) -> Self {
+        Self {
+            model,
+            device,
+            ring: VecDeque::with_capacity(WINDOW + 1),
+            scratch: Vec::with_capacity(FRAME_BYTES),
+        }
+    }
+
+    /// Forgets the ring (a new episode).
+    pub fn reset(&mut self) {
+        self.ring.clear();
+    }
+
+    /// Entries in the ring (at most 4).
+    pub fn len(&self) -> usize {
+        self.ring.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.ring.is_empty()
+    }
+
+    /// Adds frame k with the action applied right after it; once the ring holds 4 entries,
+    /// returns the estimate of the state that action leads to, s_{k+1}, in SI units.
+    pub fn push(&mut self, frame: &Frame64, action: Action) -> Option<[f64; 4]> {
+        self.scratch.clear();
+        to_chw_f32(frame, &mut self.scratch);
+        let input = Tensor::<4>::from_data(
+            TensorData::new(self.scratch.clone(), [1, 3, FRAME_SIDE, FRAME_SIDE]),
+            &self.device,
+        );
+        let features = self.model.encode(input);
+        if self.ring.len() == WINDOW {
+            self.ring.pop_front();
+        }
+        self.ring.push_back((features, action.index() as f32));
+        if self.ring.len() < WINDOW {
+            return None;
+        }
+        let feats: Vec<Tensor<2>> = self.ring.iter().map(|(f, _)| f.clone()).collect();
+        let feats = Tensor::stack::<3>(feats, 1);
+        let actions: Vec<f32> = self.ring.iter().map(|(_, a)| *a).collect();
+        let actions = Tensor::<2>::from_data(TensorData::new(actions, [1, WINDOW]), &self.device);
+        let out = self.model.from_features(feats, actions).into_data();
+        let v = out.as_slice::<f32>().expect("f32 output");
+        Some(denormalise([v[0], v[1], v[2], v[3]]))
+    }
+}

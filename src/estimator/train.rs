@@ -1,0 +1,379 @@
+//! Training of the estimator: MSE on range-normalised targets, Adam with a cosine-decayed
+//! learning rate, batch 32 of i.i.d. windows, an 80:20 random split, evaluation every
+//! `eval_every` windows with early stopping, and a checkpoint at every evaluation so that an
+//! interrupted run resumes where it stopped (`--resume`).
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::prelude::*;
+use rand::SeedableRng;
+use rand::seq::SliceRandom;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use super::batch::{HostBatch, rows4};
+use super::dataset::Dataset;
+use super::model::{Estimator, EstimatorConfig, STATE_RANGES, denormalise};
+use crate::estimator::collect::progress_bar;
+
+#[derive(Debug, Clone, Serialize, Deserialize, clap::Args)]
+pub struct TrainConfig {
+    /// Dataset directory (from `cartpole collect`).
+    #[arg(long, default_value = "data/estimator")]
+    pub dataset: PathBuf,
+    /// Run directory: checkpoints, logs, plots, the final model.
+    #[arg(long, default_value = "runs/estimator")]
+    pub run_dir: PathBuf,
+    /// Passes over the training split at most.
+    #[arg(long, default_value_t = 10)]
+    pub epochs: usize,
+    /// Stop after this many training windows (0 = epochs decide); the cosine schedule spans it.
+    #[arg(long, default_value_t = 0)]
+    pub max_windows: usize,
+    /// Stop after this many minutes of training (0 = no limit); the best checkpoint is kept.
+    #[arg(long, default_value_t = 0.0)]
+    pub max_minutes: f64,
+    #[arg(long, default_value_t = 32)]
+    pub batch: usize,
+    /// Peak learning rate (Adam).
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    /// Final learning rate as a fraction of the peak (cosine decay).
+    #[arg(long, default_value_t = 0.02)]
+    pub lr_final_fraction: f64,
+    /// Share of windows held out for validation.
+    #[arg(long, default_value_t = 0.2)]
+    pub val_fraction: f64,
+    /// Evaluate (and checkpoint) every this many training windows.
+    #[arg(long, default_value_t = 16_000)]
+    pub eval_every: usize,
+    /// Validation windows used per evaluation (a fixed subset of the split; 0 = all).
+    #[arg(long, default_value_t = 4_000)]
+    pub val_windows: usize,
+    /// Evaluations without improvement before stopping.
+    #[arg(long, default_value_t = 10)]
+    pub patience: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Continue from the run directory's last checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// No progress bar.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+/// What one evaluation measured.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EvalPoint {
+    pub windows: usize,
+    pub train_loss: f64,
+    pub val_loss: f64,
+    pub val_rmse_pct: [f64; 4],
+    pub lr: f64,
+    pub windows_per_s: f64,
+}
+
+/// Progress saved beside every checkpoint.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct RunState {
+    windows: usize,
+    best_val_loss: f64,
+    evals_since_best: usize,
+    history: Vec<EvalPoint>,
+    train_seconds: f64,
+}
+
+pub struct TrainOutcome {
+    pub best: Option<EvalPoint>,
+    pub history: Vec<EvalPoint>,
+    pub model_path: PathBuf,
+    pub train_seconds: f64,
+}
+
+const CHECKPOINT: &str = "checkpoint.bpk";
+const OPTIMIZER: &str = "optimizer.bpk";
+const BEST: &str = "best.bpk";
+const STATE: &str = "state.json";
+
+/// The random 80:20 split of window indices, fixed by the seed.
+pub fn split(n: usize, val_fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>) {
+    let mut idx: Vec<usize> = (0..n).collect();
+    idx.shuffle(&mut ChaCha8Rng::seed_from_u64(seed ^ 0x5EED_5911));
+    let n_val = ((n as f64) * val_fraction).round() as usize;
+    let val = idx.split_off(n - n_val.min(n));
+    (idx, val)
+}
+
+fn cosine_lr(cfg: &TrainConfig, windows: usize, total: usize) -> f64 {
+    let t = (windows as f64 / total.max(1) as f64).min(1.0);
+    let lo = cfg.lr * cfg.lr_final_fraction;
+    lo + 0.5 * (cfg.lr - lo) * (1.0 + (std::f64::consts::PI * t).cos())
+}
+
+/// Validation loss (normalised MSE) and RMSE % of range per state.
+pub fn evaluate(
+    model: &Estimator,
+    ds: &Dataset,
+    windows: &[usize],
+    device: &Device,
+) -> (f64, [f64; 4]) {
+    let mut sq = [0f64; 4];
+    for chunk in windows.chunks(128) {
+        let (frames, actions, _) = HostBatch::from_windows(ds, chunk).to_tensors(device);
+        let pred = rows4(model.forward(frames, actions));
+        for (p, &w) in pred.iter().zip(chunk) {
+            let p = denormalise(*p);
+            for d in 0..4 {
+                let e = (p[d] - ds.targets[w][d]) / STATE_RANGES[d];
+                sq[d] += e * e;
+            }
+        }
+    }
+    let n = windows.len().max(1) as f64;
+    let mse = sq.iter().sum::<f64>() / (4.0 * n);
+    (mse, sq.map(|s| 100.0 * (s / n).sqrt()))
+}
+
+pub fn train(cfg: &TrainConfig, device: &Device) -> Result<TrainOutcome> {
+    anyhow::ensure!(
+        cfg.batch > 0 && cfg.eval_every > 0,
+        "batch and eval-every must be positive"
+    );
+    let ds = Dataset::load(&cfg.dataset)?;
+    let (train_idx, val_all) = split(ds.len(), cfg.val_fraction, cfg.seed);
+    anyhow::ensure!(
+        !train_idx.is_empty() && !val_all.is_empty(),
+        "the dataset is too small to split"
+    );
+    let val_idx: Vec<usize> = if cfg.val_windows == 0 {
+        val_all.clone()
+    } else {
+        val_all.iter().copied().take(cfg.val_windows).collect()
+    };
+    let total = if cfg.max_windows > 0 {
+        cfg.max_windows
+    } else {
+        cfg.epochs * train_idx.len()
+    };
+    std::fs::create_dir_all(&cfg.run_dir)
+        .with_context(|| format!("cannot create {}", cfg.run_dir.display()))?;
+    let model_cfg = EstimatorConfig::new();
+    model_cfg.save(cfg.run_dir.join("model_config.json"))?;
+    std::fs::write(
+        cfg.run_dir.join("train_config.json"),
+        serde_json::to_string_pretty(cfg)?,
+    )?;
+
+    let train_device = device.clone().autodiff();
+    train_device.seed(cfg.seed);
+    let mut model = model_cfg.init(&train_device);
+    let mut optim = AdamConfig::new().init();
+    let mut state = RunState {
+        windows: 0,
+        best_val_loss: f64::INFINITY,
+        evals_since_best: 0,
+        history: Vec::new(),
+        train_seconds: 0.0,
+    };
+    if cfg.resume && cfg.run_dir.join(STATE).exists() {
+        state = serde_json::from_str(&std::fs::read_to_string(cfg.run_dir.join(STATE))?)?;
+        model = model
+            .try_load_file(cfg.run_dir.join(CHECKPOINT))
+            .map_err(|e| anyhow::anyhow!("cannot resume from {}: {e:?}", cfg.run_dir.display()))?;
+        optim = optim
+            .load(cfg.run_dir.join(OPTIMIZER))
+            .map_err(|e| anyhow::anyhow!("cannot load the optimizer state: {e:?}"))?;
+        tracing::info!(
+            windows = state.windows,
+            "resumed from {}",
+            cfg.run_dir.display()
+        );
+    }
+
+    // Batches are assembled on another thread; the order is a function of (seed, epoch) so a
+    // resumed run sees the same sequence.
+    let (tx, rx) = mpsc::sync_channel::<HostBatch>(4);
+    let start_windows = state.windows;
+    let batch = cfg.batch;
+    let seed = cfg.seed;
+    let ds = std::sync::Arc::new(ds);
+    let producer = {
+        let ds = ds.clone();
+        let train_idx = train_idx.clone();
+        std::thread::spawn(move || {
+            let per_epoch = train_idx.len() / batch * batch;
+            let mut pos = start_windows;
+            loop {
+                let epoch = pos / per_epoch;
+                let mut order = train_idx.clone();
+                order.shuffle(&mut ChaCha8Rng::seed_from_u64(
+                    seed.wrapping_add(epoch as u64 * 7919),
+                ));
+                let mut off = pos % per_epoch;
+                while off + batch <= per_epoch {
+                    if tx
+                        .send(HostBatch::from_windows(&ds, &order[off..off + batch]))
+                        .is_err()
+                    {
+                        return;
+                    }
+                    off += batch;
+                    pos += batch;
+                }
+            }
+        })
+    };
+
+    let bar = progress_bar(!cfg.quiet, total as u64, "training");
+    bar.set_position(state.windows as u64);
+    let t0 = Instant::now();
+    let mut t_interval = Instant::now();
+    let mut interval_loss = 0f64;
+    let mut interval_batches = 0usize;
+    let mut interval_windows = 0usize;
+    let mut stop_reason = "window budget reached";
+    while state.windows < total {
+        let host = rx.recv().context("batch producer stopped")?;
+        let (frames, actions, targets) = host.to_tensors(&train_device);
+        let pred = model.forward(frames, actions);
+        let loss = (pred - targets).powi_scalar(2).mean();
+        let loss_value: f32 = loss.clone().into_scalar::<f32>();
+        anyhow::ensure!(
+            loss_value.is_finite(),
+            "training diverged: loss is {loss_value} at {} windows",
+            state.windows
+        );
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        let lr = cosine_lr(cfg, state.windows, total);
+        model = optim.step(lr, model, grads);
+        state.windows += batch;
+        interval_loss += loss_value as f64;
+        interval_batches += 1;
+        interval_windows += batch;
+        bar.set_position(state.windows as u64);
+        bar.set_message(format!(
+            "loss {:.5}",
+            interval_loss / interval_batches as f64
+        ));
+
+        let out_of_time =
+            cfg.max_minutes > 0.0 && t0.elapsed().as_secs_f64() > cfg.max_minutes * 60.0;
+        if interval_windows >= cfg.eval_every || state.windows >= total || out_of_time {
+            let secs = t_interval.elapsed().as_secs_f64();
+            let (val_loss, rmse) = evaluate(&model.valid(), &ds, &val_idx, device);
+            let point = EvalPoint {
+                windows: state.windows,
+                train_loss: interval_loss / interval_batches as f64,
+                val_loss,
+                val_rmse_pct: rmse,
+                lr,
+                windows_per_s: interval_windows as f64 / secs,
+            };
+            bar.suspend(|| {
+                tracing::info!(
+                    "{:>8} windows  train {:.5}  val {:.5}  RMSE% x {:.2} x_dot {:.2} theta {:.2} theta_dot {:.2}  {:.0} windows/s",
+                    point.windows, point.train_loss, val_loss, rmse[0], rmse[1], rmse[2], rmse[3], point.windows_per_s
+                )
+            });
+            tracing::debug!(?point, "evaluation");
+            state.history.push(point);
+            if val_loss < state.best_val_loss {
+                state.best_val_loss = val_loss;
+                state.evals_since_best = 0;
+                model
+                    .valid()
+                    .save_file(cfg.run_dir.join(BEST))
+                    .map_err(|e| anyhow::anyhow!("saving best model: {e:?}"))?;
+            } else {
+                state.evals_since_best += 1;
+            }
+            state.train_seconds += t_interval.elapsed().as_secs_f64();
+            model
+                .clone()
+                .save_file(cfg.run_dir.join(CHECKPOINT))
+                .map_err(|e| anyhow::anyhow!("checkpoint: {e:?}"))?;
+            optim
+                .save(cfg.run_dir.join(OPTIMIZER))
+                .map_err(|e| anyhow::anyhow!("optimizer checkpoint: {e:?}"))?;
+            write_atomic(
+                &cfg.run_dir.join(STATE),
+                &serde_json::to_string_pretty(&state)?,
+            )?;
+            plot_history(&cfg.run_dir.join("loss.png"), &state.history)?;
+            interval_loss = 0.0;
+            interval_batches = 0;
+            interval_windows = 0;
+            t_interval = Instant::now();
+            if state.evals_since_best >= cfg.patience {
+                stop_reason = "early stopping";
+                break;
+            }
+            if out_of_time {
+                stop_reason = "time budget reached";
+                break;
+            }
+        }
+    }
+    bar.finish_and_clear();
+    drop(rx);
+    let _ = producer.join();
+    tracing::info!(windows = state.windows, "training stopped: {stop_reason}");
+    let best = state
+        .history
+        .iter()
+        .min_by(|a, b| a.val_loss.total_cmp(&b.val_loss))
+        .cloned();
+    Ok(TrainOutcome {
+        best,
+        history: state.history,
+        model_path: cfg.run_dir.join(BEST),
+        train_seconds: state.train_seconds,
+    })
+}
+
+fn write_atomic(path: &Path, text: &str) -> Result<()> {
+    let tmp = path.with_extension("tmp");
+    std::fs::write(&tmp, text)?;
+    std::fs::rename(&tmp, path)?;
+    Ok(())
+}
+
+pub fn plot_history(path: &Path, history: &[EvalPoint]) -> Result<()> {
+    use crate::plot::{Panel, panels_png};
+    use plotters::style::{BLUE, RED, RGBColor};
+    let x = |p: &EvalPoint| p.windows as f64;
+    let loss = Panel::new("MSE on normalised targets", "training windows", "loss")
+        .series(
+            "train",
+            history.iter().map(|p| (x(p), p.train_loss)).collect(),
+            BLUE,
+        )
+        .series(
+            "validation",
+            history.iter().map(|p| (x(p), p.val_loss)).collect(),
+            RED,
+        )
+        .log_y();
+    let colors = [
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(44, 160, 44),
+        RGBColor(214, 39, 40),
+    ];
+    let names = ["x", "x_dot", "theta", "theta_dot"];
+    let mut rmse = Panel::new("validation RMSE % of range", "training windows", "RMSE %").log_y();
+    for d in 0..4 {
+        rmse = rmse.series(
+            names[d],
+            history.iter().map(|p| (x(p), p.val_rmse_pct[d])).collect(),
+            colors[d],
+        );
+    }
+    panels_png(path, "Estimator training", &[loss, rmse], 2, (600, 420))
+}

@@ -1,0 +1,6 @@
+//! Evaluation: the paper's metrics, closed-loop rollouts, reports (JSON + table) and plots.
+
+pub mod estimator_eval;
+pub mod metrics;
+pub mod report;
+pub mod rollout;

@@ -1,0 +1,95 @@
+//! Closed-loop evaluation episodes: a greedy agent acting on what its observer shows, from
+//! seeded gymnasium starts, for up to 500 steps.
+
+use rand::RngCore;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use super::metrics::{MaeAccumulator, RmseAccumulator};
+use crate::control::closed_loop::{ClosedLoop, Observer};
+use crate::control::policy::GreedyPolicy;
+use crate::sim::{Action, CartPoleEnv, MAX_EPISODE_STEPS, State};
+
+/// Everything one episode did.
+#[derive(Debug, Clone, Serialize)]
+pub struct Trajectory {
+    pub seed: u64,
+    /// True states s_0 .. s_T.
+    pub states: Vec<[f64; 4]>,
+    /// What the agent observed of s_k (None where it saw nothing yet: warm-up).
+    pub observations: Vec<Option<[f64; 4]>>,
+    pub actions: Vec<u8>,
+    pub terminated: bool,
+}
+
+impl Trajectory {
+    pub fn length(&self) -> usize {
+        self.actions.len()
+    }
+
+    pub fn switches(&self) -> usize {
+        self.actions.windows(2).filter(|w| w[0] != w[1]).count()
+    }
+
+    /// The paper's tracking error: the true states after each action against [0, 0, 0, 0].
+    pub fn mae(&self) -> MaeAccumulator {
+        let mut m = MaeAccumulator::default();
+        self.states[1..].iter().for_each(|s| m.add(s));
+        m
+    }
+
+    /// The observer's error where it observed something.
+    pub fn estimate_error(&self) -> RmseAccumulator {
+        let mut r = RmseAccumulator::default();
+        for (s, o) in self.states.iter().zip(&self.observations) {
+            if let Some(o) = o {
+                r.add(s, o);
+            }
+        }
+        r
+    }
+}
+
+/// The seed of evaluation episode `i` under run seed `seed`: the same for every agent, so all
+/// agents face the same starts and warm-up actions.
+pub fn episode_seed(seed: u64, i: usize) -> u64 {
+    let mut r = ChaCha8Rng::seed_from_u64(seed);
+    r.set_stream(i as u64);
+    r.next_u64()
+}
+
+/// Plays one episode: gymnasium's seeded reset, 4 random warm-up actions, then the greedy policy
+/// on the observer's output until termination or 500 steps.
+pub fn run_episode(policy: &GreedyPolicy, observer: Observer, seed: u64) -> (Trajectory, Observer) {
+    let mut lp = ClosedLoop::new(CartPoleEnv::new(seed), observer);
+    let start: State = lp.env.reset();
+    let mut t = Trajectory {
+        seed,
+        states: vec![start.to_array()],
+        observations: vec![None],
+        actions: Vec::new(),
+        terminated: false,
+    };
+    let mut done = false;
+    let mut obs = None;
+    for (a, s) in lp.begin_episode(start) {
+        t.states.push(s.state.to_array());
+        t.observations.push(s.observation);
+        t.actions.push(a.index());
+        obs = s.observation;
+        t.terminated = s.terminated;
+        done = s.terminated || s.truncated;
+    }
+    while !done && t.length() < MAX_EPISODE_STEPS as usize {
+        let action: Action = policy.act(&obs.expect("observation after warm-up"));
+        let s = lp.step(action);
+        t.states.push(s.state.to_array());
+        t.observations.push(s.observation);
+        t.actions.push(action.index());
+        obs = s.observation;
+        t.terminated = s.terminated;
+        done = s.terminated || s.truncated;
+    }
+    (t, lp.observer)
+}

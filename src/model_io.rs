@@ -1,0 +1,70 @@
+//! Saving and loading a burn module as a model directory: `model.bpk` (burnpack weights) beside
+//! `model_config.json` (the config that rebuilds the module). Loading never panics: a missing,
+//! truncated, corrupt or mismatched file is an error that names the file and what to do.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use burn::config::Config;
+use burn::module::Module;
+
+pub const WEIGHTS_FILE: &str = "model.bpk";
+pub const CONFIG_FILE: &str = "model_config.json";
+
+/// The directory of a shipped model: `$CARTPOLE_MODELS/NAME` if set, else `models/NAME` under
+/// the crate root.
+pub fn shipped_dir(name: &str) -> PathBuf {
+    match std::env::var_os("CARTPOLE_MODELS") {
+        Some(dir) => PathBuf::from(dir).join(name),
+        None => Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("models")
+            .join(name),
+    }
+}
+
+/// Reads a model directory (or a `.bpk` file with its config beside it): the config, then
+/// `build(config)` to make the module, then the weights into it.
+pub fn load_module<C: Config, M: Module>(
+    path: &Path,
+    what: &str,
+    build: impl FnOnce(&C) -> M,
+) -> Result<(C, M)> {
+    let (dir, weights) = if path.extension().is_some_and(|e| e == "bpk") {
+        (
+            path.parent().unwrap_or(Path::new(".")).to_path_buf(),
+            path.to_path_buf(),
+        )
+    } else {
+        (path.to_path_buf(), path.join(WEIGHTS_FILE))
+    };
+    if !weights.exists() {
+        bail!("{what} weights {} not found", weights.display());
+    }
+    let config_path = dir.join(CONFIG_FILE);
+    let config = C::load(&config_path)
+        .map_err(|e| anyhow::anyhow!("{e}"))
+        .with_context(|| format!("cannot read the {what} config {}", config_path.display()))?;
+    let module = build(&config)
+        .try_load_file(&weights)
+        .map_err(|e| anyhow::anyhow!("{e:?}"))
+        .with_context(|| {
+            format!(
+                "{} is not a valid {what} for {} (corrupt, truncated, or another architecture or version)",
+                weights.display(),
+                config_path.display()
+            )
+        })?;
+    Ok((config, module))
+}
+
+/// Writes a module and its config as a model directory.
+pub fn save_module<C: Config, M: Module>(module: &M, config: &C, dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    config
+        .save(dir.join(CONFIG_FILE))
+        .with_context(|| format!("cannot write the config into {}", dir.display()))?;
+    module
+        .clone()
+        .save_file(dir.join(WEIGHTS_FILE))
+        .map_err(|e| anyhow::anyhow!("cannot write the weights into {}: {e:?}", dir.display()))
+}

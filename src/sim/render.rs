@@ -1,0 +1,283 @@
+//! gymnasium's CartPole `rgb_array` frame as a pure function of the state, at any size.
+//!
+//! gymnasium draws on a 600x400 pygame surface with y up, then flips it: a white canvas, a black
+//! 50x30 cart whose top is 100 px above the bottom, a 10x125 px pole in (202, 152, 101) rotated by
+//! -theta about an axle 7.5 px below the cart's top, an axle disc of radius 5 in (129, 132, 203),
+//! and a black track line at y = 100. pygame's `gfxdraw` truncates every vertex to whole pixels,
+//! fills rounded scanline spans and draws an anti-aliased one-pixel outline; the result is close
+//! to the integer polygon grown by [`POLYGON_GROW`], which is what we rasterise (with tiny-skia's
+//! anti-aliasing). Other sizes scale that 600x400 geometry, so rendering at 64x64
+//! directly approximates rendering at 600x400 and area-resizing.
+
+use tiny_skia::{Color, FillRule, Paint, PathBuilder, Pixmap, Rect, Transform};
+
+use super::dynamics::{HALF_POLE_LENGTH, State, X_THRESHOLD};
+pub use crate::vision::RgbImage;
+
+/// gymnasium's canvas.
+pub const SCREEN_WIDTH: f64 = 600.0;
+pub const SCREEN_HEIGHT: f64 = 400.0;
+/// Pixels per metre: the 4.8 m wide world spans the canvas.
+pub const SCALE: f64 = SCREEN_WIDTH / (X_THRESHOLD * 2.0);
+const POLE_WIDTH: f64 = 10.0;
+const POLE_LEN: f64 = SCALE * (2.0 * HALF_POLE_LENGTH);
+const CART_WIDTH: f64 = 50.0;
+const CART_HEIGHT: f64 = 30.0;
+const AXLE_OFFSET: f64 = CART_HEIGHT / 4.0;
+/// Height of the cart's top above the canvas bottom.
+const CART_Y: f64 = 100.0;
+const AXLE_RADIUS: f64 = POLE_WIDTH / 2.0;
+/// How far gfxdraw's shape reaches beyond the integer polygon through the pixel centres. Its
+/// scanline fill takes every pixel whose centre is within about half a pixel of an edge, and its
+/// anti-aliased outline adds partial pixels beyond that; pixels cut near half by an edge mostly
+/// end up as background. 0.4 gave the best pole and cart IoU against gymnasium's frames
+/// (`tests/gym_fidelity.rs`; 0.5 put those near-half pixels on the wrong side).
+const POLYGON_GROW: f64 = 0.4;
+
+const CART_RGB: [u8; 3] = [0, 0, 0];
+const POLE_RGB: [u8; 3] = [202, 152, 101];
+const AXLE_RGB: [u8; 3] = [129, 132, 203];
+const TRACK_RGB: [u8; 3] = [0, 0, 0];
+
+/// A reusable renderer for one output size (keeps its canvas between frames).
+pub struct Renderer {
+    pixmap: Pixmap,
+    sx: f32,
+    sy: f32,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RenderError {
+    #[error("render size {width}x{height} is invalid: each side must be 1..=8192 pixels")]
+    BadSize { width: usize, height: usize },
+}
+
+impl Renderer {
+    pub fn new(width: usize, height: usize) -> Result<Self, RenderError> {
+        let bad = || RenderError::BadSize { width, height };
+        if !(1..=8192).contains(&width) || !(1..=8192).contains(&height) {
+            return Err(bad());
+        }
+        let pixmap = Pixmap::new(width as u32, height as u32).ok_or_else(bad)?;
+        Ok(Self {
+            pixmap,
+            sx: (width as f64 / SCREEN_WIDTH) as f32,
+            sy: (height as f64 / SCREEN_HEIGHT) as f32,
+        })
+    }
+
+    pub fn width(&self) -> usize {
+        self.pixmap.width() as usize
+    }
+
+    pub fn height(&self) -> usize {
+        self.pixmap.height() as usize
+    }
+
+    pub fn render(&mut self, state: &State) -> RgbImage {
+        let mut data = vec![0; self.width() * self.height() * 3];
+        self.render_into(state, &mut data);
+        RgbImage::new(self.width(), self.height(), data)
+    }
+
+    /// Renders into an RGB8 (HWC) buffer of exactly width x height x 3 bytes.
+    pub fn render_into(&mut self, state: &State, out: &mut [u8]) {
+        assert_eq!(
+            out.len(),
+            self.width() * self.height() * 3,
+            "output buffer size"
+        );
+        self.draw(state);
+        // Every colour is opaque, so the premultiplied RGBA is plain RGB.
+        for (dst, src) in out
+            .chunks_exact_mut(3)
+            .zip(self.pixmap.data().chunks_exact(4))
+        {
+            dst.copy_from_slice(&src[..3]);
+        }
+    }
+
+    fn draw(&mut self, state: &State) {
+        self.pixmap.fill(Color::WHITE);
+        let cart_x = state.x * SCALE + SCREEN_WIDTH / 2.0;
+
+        let (l, r, t, b) = (
+            -CART_WIDTH / 2.0,
+            CART_WIDTH / 2.0,
+            CART_HEIGHT / 2.0,
+            -CART_HEIGHT / 2.0,
+        );
+        let cart = [(l, b), (l, t), (r, t), (r, b)].map(|(px, py)| (px + cart_x, py + CART_Y));
+        self.fill_gfxdraw_polygon(&cart, CART_RGB);
+
+        let (l, r, t, b) = (
+            -POLE_WIDTH / 2.0,
+            POLE_WIDTH / 2.0,
+            POLE_LEN - POLE_WIDTH / 2.0,
+            -POLE_WIDTH / 2.0,
+        );
+        // pygame's Vector2.rotate_rad(-theta): counter-clockwise by -theta in y-up coordinates.
+        let (sin, cos) = (-state.theta).sin_cos();
+        let pole = [(l, b), (l, t), (r, t), (r, b)].map(|(px, py)| {
+            (
+                px * cos - py * sin + cart_x,
+                px * sin + py * cos + CART_Y + AXLE_OFFSET,
+            )
+        });
+        self.fill_gfxdraw_polygon(&pole, POLE_RGB);
+
+        // gfxdraw's filled_circle + aacircle at integer centre: a disc of radius r + 1/2 around
+        // the centre pixel's middle.
+        let (cx, cy) = to_canvas(trunc(cart_x), trunc(CART_Y + AXLE_OFFSET));
+        let rad = AXLE_RADIUS + 0.5;
+        if let Some(oval) = Rect::from_ltrb(
+            ((cx - rad) as f32) * self.sx,
+            ((cy - rad) as f32) * self.sy,
+            ((cx + rad) as f32) * self.sx,
+            ((cy + rad) as f32) * self.sy,
+        ) {
+            let mut pb = PathBuilder::new();
+            pb.push_oval(oval);
+            if let Some(path) = pb.finish() {
+                self.fill(&path, AXLE_RGB);
+            }
+        }
+
+        // gfxdraw.hline(0, 600, 100): one pixel row, which the flip puts at row 299.
+        let row = SCREEN_HEIGHT - CART_Y - 1.0;
+        if let Some(rect) = Rect::from_ltrb(
+            0.0,
+            row as f32 * self.sy,
+            SCREEN_WIDTH as f32 * self.sx,
+            (row + 1.0) as f32 * self.sy,
+        ) {
+            self.fill(&PathBuilder::from_rect(rect), TRACK_RGB);
+        }
+    }
+
+    /// gfxdraw's filled + anti-aliased polygon: vertices truncated to pixels, taken at pixel
+    /// centres, and the convex polygon grown by half a pixel.
+    fn fill_gfxdraw_polygon(&mut self, pts: &[(f64, f64); 4], rgb: [u8; 3]) {
+        let centres = pts.map(|(x, y)| to_canvas(trunc(x), trunc(y)));
+        let grown = grow_convex(&centres, POLYGON_GROW);
+        let mut pb = PathBuilder::new();
+        for (i, &(x, y)) in grown.iter().enumerate() {
+            let (x, y) = (x as f32 * self.sx, y as f32 * self.sy);
+            if i == 0 {
+                pb.move_to(x, y)
+            } else {
+                pb.line_to(x, y)
+            }
+        }
+        pb.close();
+        if let Some(path) = pb.finish() {
+            self.fill(&path, rgb);
+        }
+    }
+
+    fn fill(&mut self, path: &tiny_skia::Path, rgb: [u8; 3]) {
+        let mut paint = Paint::default();
+        paint.set_color_rgba8(rgb[0], rgb[1], rgb[2], 255);
+        paint.anti_alias = true;
+        self.pixmap
+            .fill_path(path, &paint, FillRule::Winding, Transform::identity(), None);
+    }
+}
+
+fn trunc(v: f64) -> f64 {
+    // pygame converts coordinates with int(): towards zero.
+    v.trunc()
+}
+
+/// From gymnasium's y-up pixel index to the flipped canvas, at the pixel's centre.
+fn to_canvas(px: f64, py: f64) -> (f64, f64) {
+    (px + 0.5, SCREEN_HEIGHT - (py + 0.5))
+}
+
+/// Offsets every edge of a convex polygon outward by `d` and re-intersects neighbouring edges
+/// (a mitred dilation). Degenerate (repeated) vertices are skipped.
+fn grow_convex(pts: &[(f64, f64); 4], d: f64) -> Vec<(f64, f64)> {
+    let mut v: Vec<(f64, f64)> = Vec::with_capacity(4);
+    for &p in pts {
+        if v.last() != Some(&p) && (v.len() < 3 || v[0] != p) {
+            v.push(p);
+        }
+    }
+    if v.len() < 3 {
+        // A point or segment: grow it into a box so that it still shows.
+        let (x0, x1) = v
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.0), b.max(p.0)));
+        let (y0, y1) = v
+            .iter()
+            .fold((f64::MAX, f64::MIN), |(a, b), p| (a.min(p.1), b.max(p.1)));
+        return vec![
+            (x0 - d, y0 - d),
+            (x1 + d, y0 - d),
+            (x1 + d, y1 + d),
+            (x0 - d, y1 + d),
+        ];
+    }
+    let n = v.len();
+    let area2: f64 = (0..n)
+        .map(|i| {
+            let (a, b) = (v[i], v[(i + 1) % n]);
+            a.0 * b.1 - b.0 * a.1
+        })
+        .sum();
+    let orient = if area2 >= 0.0 { 1.0 } else { -1.0 };
+    // Outward offset line for each edge i (from v[i] to v[i+1]): point + normal * d.
+    let lines: Vec<((f64, f64), (f64, f64))> = (0..n)
+        .map(|i| {
+            let (a, b) = (v[i], v[(i + 1) % n]);
+            let (dx, dy) = (b.0 - a.0, b.1 - a.1);
+            let len = (dx * dx + dy * dy).sqrt();
+            let normal = (orient * dy / len, -orient * dx / len);
+            ((a.0 + normal.0 * d, a.1 + normal.1 * d), (dx, dy))
+        })
+        .collect();
+    (0..n)
+        .map(|i| {
+            let (p1, d1) = lines[(i + n - 1) % n];
+            let (p2, d2) = lines[i];
+            let den = d1.0 * d2.1 - d1.1 * d2.0;
+            if den.abs() < 1e-12 {
+                return p2;
+            }
+            let t = ((p2.0 - p1.0) * d2.1 - (p2.1 - p1.1) * d2.0) / den;
+            (p1.0 + d1.0 * t, p1.1 + d1.1 * t)
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn growing_a_square_by_half_adds_one_to_each_side() {
+        let sq = [(0.0, 0.0), (0.0, 2.0), (2.0, 2.0), (2.0, 0.0)];
+        let g = grow_convex(&sq, 0.5);
+        let xs: Vec<f64> = g.iter().map(|p| p.0).collect();
+        let ys: Vec<f64> = g.iter().map(|p| p.1).collect();
+        assert_eq!(xs.iter().cloned().fold(f64::MAX, f64::min), -0.5);
+        assert_eq!(xs.iter().cloned().fold(f64::MIN, f64::max), 2.5);
+        assert_eq!(ys.iter().cloned().fold(f64::MAX, f64::min), -0.5);
+        assert_eq!(ys.iter().cloned().fold(f64::MIN, f64::max), 2.5);
+    }
+
+    #[test]
+    fn cart_is_black_and_background_white() {
+        let mut r = Renderer::new(600, 400).unwrap();
+        let img = r.render(&State::default());
+        assert_eq!(img.pixel(0, 0), [255, 255, 255]);
+        assert_eq!(img.pixel(300, 310), [0, 0, 0]);
+        assert_eq!(img.pixel(300, 200), POLE_RGB);
+    }
+
+    #[test]
+    fn rejects_bad_sizes() {
+        assert!(Renderer::new(0, 10).is_err());
+        assert!(Renderer::new(10, 100_000).is_err());
+    }
+}
