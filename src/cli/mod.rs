@@ -1,11 +1,13 @@
 //! The `cartpole` command line: argument structs and dispatch into the library.
 
+pub mod bench_inference;
 pub mod bench_sim;
 pub mod collect;
 pub mod config;
 pub mod control_cmds;
 pub mod device;
 pub mod estimator_cmds;
+pub mod reproduce;
 pub mod sim_cmds;
 
 use clap::{Parser, Subcommand};
@@ -46,6 +48,8 @@ pub enum Command {
     TrainDqn(control_cmds::TrainDqnArgs),
     /// Evaluate both agents closed loop: the paper's two tables, JSON, plots.
     Evaluate(control_cmds::EvaluateArgs),
+    /// The paper end to end: collect, train the estimator and both agents, evaluate.
+    Reproduce(reproduce::ReproduceArgs),
     /// Benchmarks that print a table.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -57,6 +61,14 @@ pub enum BenchCommand {
     Sim {
         /// Frames per measurement.
         #[arg(long, default_value_t = 20_000)]
+        frames: usize,
+    },
+    /// Streaming estimator and policy latency per frame (median, p99).
+    Estimator {
+        /// Estimator model directory; default: the shipped one.
+        #[arg(long)]
+        model: Option<std::path::PathBuf>,
+        #[arg(long, default_value_t = 2_000)]
         frames: usize,
     },
 }
@@ -84,7 +96,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::EvaluateEstimator(a) => estimator_cmds::evaluate_estimator(&a),
         Command::TrainDqn(a) => control_cmds::train(&a).map(|_| ()),
         Command::Evaluate(a) => control_cmds::evaluate(&a).map(|_| ()),
+        Command::Reproduce(a) => reproduce::run(&a),
         Command::Bench(BenchCommand::Sim { frames }) => bench_sim::run(frames),
+        Command::Bench(BenchCommand::Estimator { model, frames }) => bench_inference::run(
+            &model.unwrap_or_else(crate::estimator::bundle::shipped_dir),
+            frames,
+        ),
     }
 }
 

@@ -68,3 +68,59 @@ impl StreamingEstimator {
         Some(denormalise([v[0], v[1], v[2], v[3]]))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimator::collect::{FrameMaker, RenderPath};
+    use crate::estimator::model::EstimatorConfig;
+    use crate::sim::{State, dynamics};
+
+    #[test]
+    fn streaming_gives_the_batch_forward_on_every_window() {
+        let device = Device::flex();
+        device.seed(3);
+        let model = EstimatorConfig::new().init(&device);
+        let mut maker = FrameMaker::new(RenderPath::Direct64);
+        let actions = [1u8, 0, 0, 1, 1, 0, 1];
+        let mut s = State::new(0.3, -0.4, 0.05, 0.2);
+        let mut frames = Vec::new();
+        for &a in &actions {
+            let mut f = [0u8; FRAME_BYTES];
+            maker.make_into(&s, &mut f);
+            frames.push(f);
+            s = dynamics::step(s, Action::from_index(a).unwrap());
+        }
+        let mut stream = StreamingEstimator::new(model.clone(), device.clone());
+        let streamed: Vec<Option<[f64; 4]>> = frames
+            .iter()
+            .zip(actions)
+            .map(|(f, a)| stream.push(f, Action::from_index(a).unwrap()))
+            .collect();
+        assert!(streamed[..3].iter().all(Option::is_none));
+        for k in 3..actions.len() {
+            let mut x = Vec::new();
+            frames[k - 3..=k].iter().for_each(|f| to_chw_f32(f, &mut x));
+            let acts: Vec<f32> = actions[k - 3..=k].iter().map(|&a| a as f32).collect();
+            let out = model.forward(
+                Tensor::from_data(
+                    TensorData::new(x, [1, WINDOW, 3, FRAME_SIDE, FRAME_SIDE]),
+                    &device,
+                ),
+                Tensor::from_data(TensorData::new(acts, [1, WINDOW]), &device),
+            );
+            let v = out.into_data().try_to_vec::<f32>().unwrap();
+            let batch = denormalise([v[0], v[1], v[2], v[3]]);
+            let got = streamed[k].unwrap();
+            for d in 0..4 {
+                assert!(
+                    (got[d] - batch[d]).abs() <= 1e-5 * (1.0 + batch[d].abs()),
+                    "window {k} dim {d}: {got:?} vs {batch:?}"
+                );
+            }
+        }
+        stream.reset();
+        assert!(stream.is_empty());
+        assert!(stream.push(&frames[0], Action::PushLeft).is_none());
+    }
+}

@@ -1,0 +1,109 @@
+//! `cartpole reproduce [--quick]`: the paper end to end with one command: collect, train the
+//! estimator, train both agents, evaluate, print both tables.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Args;
+
+use super::collect::CollectArgs;
+use super::control_cmds::{EvaluateArgs, ObservationKind, TrainDqnArgs};
+use super::device::DeviceKind;
+use super::estimator_cmds::TrainEstimatorArgs;
+use crate::control::dqn::DqnConfig;
+use crate::estimator::train::TrainConfig;
+use crate::sim::ResetRanges;
+
+#[derive(Args, Debug)]
+pub struct ReproduceArgs {
+    /// A small version that finishes in a few minutes (for CI and a first look).
+    #[arg(long)]
+    pub quick: bool,
+    /// Where everything goes.
+    #[arg(long, default_value = "runs/reproduce")]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, value_enum, default_value = "flex")]
+    pub device: DeviceKind,
+}
+
+pub fn run(args: &ReproduceArgs) -> Result<()> {
+    let q = args.quick;
+    let data = args.out.join("dataset");
+    let samples = if q { 3_000 } else { 200_000 };
+    super::collect::run(&CollectArgs {
+        samples,
+        seed: args.seed,
+        bins: 5,
+        bin_cap: if q { 200 } else { 4000 },
+        x_range: (-2.4, 2.4),
+        x_dot_range: (-3.0, 3.0),
+        theta_range: (-0.209, 0.209),
+        theta_dot_range: (-3.0, 3.0),
+        targeted_fraction: 0.4,
+        targeted_ranges: ResetRanges::TARGETED,
+        render: crate::estimator::RenderPath::Direct64,
+        out: data.clone(),
+        quiet: q,
+    })?;
+    let estimator_dir = args.out.join("estimator");
+    super::estimator_cmds::train_estimator(&TrainEstimatorArgs {
+        train: TrainConfig {
+            dataset: data,
+            run_dir: args.out.join("estimator_run"),
+            epochs: 10,
+            max_windows: if q { 4_800 } else { 500_000 },
+            max_minutes: 0.0,
+            batch: 32,
+            lr: 1e-3,
+            lr_final_fraction: 0.02,
+            val_fraction: 0.2,
+            eval_every: if q { 1_600 } else { 20_000 },
+            val_windows: if q { 300 } else { 4_000 },
+            patience: 10,
+            seed: args.seed,
+            resume: false,
+            quiet: q,
+        },
+        out: estimator_dir.clone(),
+        device: args.device,
+    })?;
+    let dqn = DqnConfig {
+        total_steps: if q { 3_000 } else { 100_000 },
+        seed: args.seed,
+        ..default_dqn()
+    };
+    let mut agents = Vec::new();
+    for observation in [ObservationKind::True, ObservationKind::Estimated] {
+        agents.push(super::control_cmds::train(&TrainDqnArgs {
+            observation,
+            estimator: Some(estimator_dir.clone()),
+            dqn: dqn.clone(),
+            run_dir: Some(args.out.join(format!("dqn_{observation:?}").to_lowercase())),
+            device: args.device,
+            quiet: q,
+        })?);
+    }
+    super::control_cmds::evaluate(&EvaluateArgs {
+        episodes: if q { 5 } else { 100 },
+        seed: args.seed,
+        full_state_agent: Some(agents[0].clone()),
+        estimated_state_agent: Some(agents[1].clone()),
+        estimator: Some(estimator_dir),
+        json: Some(args.out.join("evaluation.json")),
+        plots: args.out.join("plots"),
+    })?;
+    Ok(())
+}
+
+/// `DqnConfig`'s command-line defaults.
+pub fn default_dqn() -> DqnConfig {
+    use clap::Parser;
+    #[derive(Parser)]
+    struct Wrapper {
+        #[command(flatten)]
+        dqn: DqnConfig,
+    }
+    Wrapper::parse_from(["dqn"]).dqn
+}

@@ -1,0 +1,172 @@
+//! The command-line contracts scripting users rely on, run through the real binary.
+
+use std::process::Command;
+
+fn cartpole(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_cartpole"))
+        .args(args)
+        .output()
+        .expect("binary runs")
+}
+
+#[test]
+fn rollout_prints_one_parseable_json_line_per_step_and_stops_at_termination() {
+    let actions = vec!["1"; 60].join(",");
+    let out = cartpole(&["rollout", "--state", "0,0,0.1,0", "--actions", &actions]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<serde_json::Value> = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(
+        lines.len() < 60,
+        "pushing right from a right-leaning pole terminates early"
+    );
+    let last = lines.last().unwrap();
+    assert_eq!(last["terminated"], true);
+    assert!(
+        lines[..lines.len() - 1]
+            .iter()
+            .all(|l| l["terminated"] == false && l["reward"] == 1.0)
+    );
+    assert_eq!(lines[0]["step"], 1);
+    // Floats round-trip: the printed state steps on to the next printed state exactly.
+    let s0: Vec<f64> = lines[0]["state"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let s1: Vec<f64> = lines[1]["state"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    let next = cartpole::sim::dynamics::step(
+        cartpole::sim::State::from_array([s0[0], s0[1], s0[2], s0[3]]),
+        cartpole::sim::Action::PushRight,
+    );
+    assert_eq!(next.to_array().to_vec(), s1);
+
+    let out = cartpole(&[
+        "rollout",
+        "--state",
+        "0,0,0.1,0",
+        "--actions",
+        &actions,
+        "--ignore-termination",
+    ]);
+    let n = String::from_utf8(out.stdout).unwrap().lines().count();
+    assert_eq!(n, 60);
+}
+
+#[test]
+fn render_writes_a_png_of_the_asked_size() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("f.png");
+    let out = cartpole(&[
+        "render",
+        "--state",
+        "-1,0,-0.1,0",
+        "--width",
+        "128",
+        "--height",
+        "96",
+        "--out",
+        path.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let img = cartpole::vision::RgbImage::load_png(&path).unwrap();
+    assert_eq!((img.width, img.height), (128, 96));
+}
+
+#[test]
+fn bad_arguments_fail_with_a_message_not_a_panic() {
+    for args in [
+        vec!["rollout", "--state", "1,2,3", "--actions", "0"],
+        vec!["rollout", "--state", "0,0,0,0", "--actions", "0,7"],
+        vec![
+            "render",
+            "--state",
+            "0,0,0,0",
+            "--width",
+            "0",
+            "--out",
+            "/tmp/x.png",
+        ],
+        vec![
+            "estimate",
+            "--model",
+            "/nonexistent/model",
+            "--actions",
+            "0",
+            "/nonexistent.png",
+        ],
+        vec!["train-estimator", "--dataset", "/nonexistent/ds"],
+    ] {
+        let out = cartpole(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} should fail");
+        assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+        assert!(err.contains("error"), "{args:?}: {err}");
+    }
+}
+
+#[test]
+fn collect_is_deterministic_and_respects_the_bin_cap() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |name: &str, seed: &str| {
+        let p = dir.path().join(name);
+        let out = cartpole(&[
+            "collect",
+            "--samples",
+            "1500",
+            "--bin-cap",
+            "30",
+            "--seed",
+            seed,
+            "--quiet",
+            "--out",
+            p.to_str().unwrap(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        p
+    };
+    let (a, b, c) = (run("a", "4"), run("b", "4"), run("c", "5"));
+    for f in [
+        "frames.npz",
+        "windows.npy",
+        "actions.npy",
+        "targets.npy",
+        "frame_states.npy",
+        "manifest.json",
+    ] {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f} differs for the same seed"
+        );
+    }
+    assert_ne!(
+        std::fs::read(a.join("targets.npy")).unwrap(),
+        std::fs::read(c.join("targets.npy")).unwrap()
+    );
+    let ds = cartpole::estimator::Dataset::load(&a).unwrap();
+    assert_eq!(ds.len(), 1500);
+    assert!(ds.manifest.bin_counts.iter().all(|&n| n <= 30));
+    assert!(a.join("state_histogram.png").exists());
+}
