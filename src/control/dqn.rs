@@ -226,7 +226,7 @@ pub fn train_dqn(
             host = online.to_host();
         }
         // Sync the target network.
-        if step % cfg.target_update == 0 {
+        if step.is_multiple_of(cfg.target_update) {
             target = online.clone();
         }
 
