@@ -49,21 +49,12 @@ pub fn random_action_episodes(
             estimator.reset();
         }
         let mut rng = ChaCha8Rng::seed_from_u64(s);
-        let mut t = Trajectory {
-            seed: s,
-            states: vec![start_state.to_array()],
-            observations: vec![None],
-            actions: Vec::new(),
-            terminated: false,
-        };
+        let mut t = Trajectory::new(s, start_state);
         loop {
             let a = Action::from_index(rng.random_range(0..2)).expect("0 or 1");
             let step = lp.step(a);
-            t.states.push(step.state.to_array());
-            t.observations.push(step.observation);
-            t.actions.push(a.index());
+            t.record(a, &step);
             if step.terminated || step.truncated {
-                t.terminated = step.terminated;
                 break;
             }
         }

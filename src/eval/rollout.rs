@@ -24,6 +24,25 @@ pub struct Trajectory {
 }
 
 impl Trajectory {
+    /// An episode that starts in `start`.
+    pub fn new(seed: u64, start: State) -> Self {
+        Self {
+            seed,
+            states: vec![start.to_array()],
+            observations: vec![None],
+            actions: Vec::new(),
+            terminated: false,
+        }
+    }
+
+    /// Appends one step of the loop.
+    pub fn record(&mut self, action: Action, step: &crate::control::closed_loop::LoopStep) {
+        self.states.push(step.state.to_array());
+        self.observations.push(step.observation);
+        self.actions.push(action.index());
+        self.terminated = step.terminated;
+    }
+
     pub fn length(&self) -> usize {
         self.actions.len()
     }
@@ -64,32 +83,19 @@ pub fn episode_seed(seed: u64, i: usize) -> u64 {
 pub fn run_episode(policy: &GreedyPolicy, observer: Observer, seed: u64) -> (Trajectory, Observer) {
     let mut lp = ClosedLoop::new(CartPoleEnv::new(seed), observer);
     let start: State = lp.env.reset();
-    let mut t = Trajectory {
-        seed,
-        states: vec![start.to_array()],
-        observations: vec![None],
-        actions: Vec::new(),
-        terminated: false,
-    };
-    let mut done = false;
-    let mut obs = None;
+    let mut t = Trajectory::new(seed, start);
+    let mut last = None;
     for (a, s) in lp.begin_episode(start) {
-        t.states.push(s.state.to_array());
-        t.observations.push(s.observation);
-        t.actions.push(a.index());
-        obs = s.observation;
-        t.terminated = s.terminated;
-        done = s.terminated || s.truncated;
+        t.record(a, &s);
+        last = Some(s);
     }
-    while !done && t.length() < MAX_EPISODE_STEPS as usize {
-        let action: Action = policy.act(&obs.expect("observation after warm-up"));
-        let s = lp.step(action);
-        t.states.push(s.state.to_array());
-        t.observations.push(s.observation);
-        t.actions.push(action.index());
-        obs = s.observation;
-        t.terminated = s.terminated;
-        done = s.terminated || s.truncated;
+    while let Some(s) =
+        last.filter(|s| !(s.terminated || s.truncated) && t.length() < MAX_EPISODE_STEPS as usize)
+    {
+        let action: Action = policy.act(&s.observation.expect("observation after warm-up"));
+        let next = lp.step(action);
+        t.record(action, &next);
+        last = Some(next);
     }
     (t, lp.observer)
 }
