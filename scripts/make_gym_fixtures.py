@@ -8,7 +8,9 @@ Run in a scratch venv (not committed):
 Writes:
   trajectories.json  initial states, action sequences and every state after each step, as the
                      raw IEEE-754 bits (u64) so the comparison is exact;
-  render/*.png       gymnasium's rgb_array frames for a set of states, with render/states.json.
+  render/*.png       gymnasium's rgb_array frames for a set of states, with render/states.json;
+  episode/*.png      a 16-step gymnasium episode (seeded reset, alternating pushes) as 600x400 frames,
+                     with episode/episode.json (the actions and the true state of every frame).
 """
 import json
 import os
@@ -92,6 +94,28 @@ def main():
         names.append({"file": name, "state": s})
     with open(os.path.join(rdir, "states.json"), "w") as f:
         json.dump({"gymnasium": gym.__version__, "frames": names}, f, indent=1)
+    episode(os.path.join(out, "episode"))
+
+
+def episode(out_dir: str):
+    env = gym.make("CartPole-v1", render_mode="rgb_array")
+    env.reset(seed=123)
+    # Alternating pushes keep the pole up, so every frame is a state the estimator trained on.
+    pattern = [1, 0, 0, 1, 1, 0, 1, 0, 0, 1, 0, 1, 1, 0, 0, 1]
+    os.makedirs(out_dir, exist_ok=True)
+    frames, actions, states = [], [], []
+    for k in range(16):
+        states.append([float(v) for v in env.unwrapped.state])
+        name = f"frame_{k:02}.png"
+        save_png(os.path.join(out_dir, name), env.render())
+        frames.append(name)
+        a = pattern[k]
+        actions.append(a)
+        _, _, terminated, _, _ = env.step(a)
+        assert not terminated
+    states.append([float(v) for v in env.unwrapped.state])
+    with open(os.path.join(out_dir, "episode.json"), "w") as f:
+        json.dump({"gymnasium": gym.__version__, "frames": frames, "actions": actions, "states": states}, f, indent=1)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,76 @@
+//! The models in `models/` load and control: what the README's main job runs.
+
+use cartpole::control::closed_loop::Observer;
+use cartpole::control::policy::{GreedyPolicy, shipped_dir};
+use cartpole::eval::report::{estimator_report, evaluate_agent};
+
+#[test]
+fn shipped_agents_balance_and_the_estimator_tracks() {
+    let full = GreedyPolicy::load(&shipped_dir("full")).expect("shipped full-state agent");
+    let estimated =
+        GreedyPolicy::load(&shipped_dir("estimated")).expect("shipped estimated-state agent");
+    let est = cartpole::cli::control_cmds::streaming_estimator(
+        &cartpole::estimator::bundle::shipped_dir(),
+    )
+    .expect("shipped estimator");
+    let (full_report, _) = evaluate_agent(&full, Observer::TrueState, 11, 3);
+    assert_eq!(full_report.success_rate, 1.0, "{full_report:?}");
+    let (est_report, ts) = evaluate_agent(&estimated, Observer::estimated(est), 11, 3);
+    // A random policy lasts ~20 steps; the shipped agent far longer (see its model card).
+    assert!(est_report.mean_length > 100.0, "{est_report:?}");
+    let rmse = estimator_report(&ts).rmse_pct.to_array();
+    assert!(
+        rmse.iter().all(|&v| v < 10.0),
+        "closed-loop RMSE % {rmse:?}"
+    );
+}
+
+#[derive(serde::Deserialize)]
+struct GymEpisode {
+    frames: Vec<String>,
+    actions: Vec<u8>,
+    states: Vec<[f64; 4]>,
+}
+
+/// `cartpole estimate` on frames gymnasium's own renderer drew (600x400 PNGs).
+#[test]
+fn estimate_tracks_a_gymnasium_rendered_episode() {
+    let dir = std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/episode"
+    ));
+    let ep: GymEpisode =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("episode.json")).unwrap()).unwrap();
+    let actions: Vec<String> = ep.actions.iter().map(|a| a.to_string()).collect();
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_cartpole"));
+    cmd.arg("estimate").arg("--actions").arg(actions.join(","));
+    ep.frames.iter().for_each(|f| {
+        cmd.arg(dir.join(f));
+    });
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let mut rmse = cartpole::eval::metrics::RmseAccumulator::default();
+    let lines: Vec<serde_json::Value> = String::from_utf8(out.stdout)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), ep.frames.len() - 3, "one line per full window");
+    for l in &lines {
+        let k = l["window_end"].as_u64().unwrap() as usize;
+        let s: Vec<f64> = l["state"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        rmse.add(&ep.states[k + 1], &[s[0], s[1], s[2], s[3]]);
+    }
+    let pct = rmse.rmse_pct();
+    eprintln!("RMSE % on gymnasium's frames: {pct:?}");
+    assert!(pct.iter().all(|&v| v < 6.0), "RMSE % {pct:?}");
+}
