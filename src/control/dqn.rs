@@ -3,7 +3,7 @@
 //! clipped) -> hard target sync.
 
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
@@ -289,11 +289,6 @@ fn start_episode(lp: &mut ClosedLoop) -> ([f64; 4], Option<Action>) {
             return (obs, Some(*a));
         }
     }
-}
-
-/// The run directory layout of `cartpole train-dqn`.
-pub fn default_run_dir(observation: &str) -> PathBuf {
-    PathBuf::from(format!("runs/dqn_{observation}"))
 }
 
 pub fn plot_returns(path: &Path, episodes: &[EpisodeLog], title: &str) -> Result<()> {
