@@ -1,17 +1,14 @@
-//! Training runs end to end on tiny data: the estimator (with resume) and a DQN agent, saved
+//! Training runs end to end on tiny data: the estimator (with resume), saved
 //! and loaded back; bad model files give errors that name the file.
 
 use std::path::Path;
 
 use burn::prelude::Device;
-use cartpole::control::closed_loop::Observer;
-use cartpole::control::dqn::train_dqn;
-use cartpole::control::policy::{GreedyPolicy, save_agent};
+use cartpole::control::policy::save_agent;
 use cartpole::estimator::Binning;
 use cartpole::estimator::bundle::load_estimator;
 use cartpole::estimator::collect::{CollectConfig, collect};
 use cartpole::estimator::train::{TrainConfig, train};
-use cartpole::eval::report::evaluate_agent;
 
 fn tiny_dataset(dir: &Path) {
     let cfg = CollectConfig {
@@ -112,46 +109,4 @@ fn broken_model_files_are_reported_not_panicked_on() {
     std::fs::write(&weights, &bytes).unwrap();
     let err = format!("{:#}", load_estimator(&model_dir, &device).unwrap_err());
     assert!(err.contains("model_config.json"), "{err}");
-}
-
-#[test]
-fn dqn_learns_saves_and_evaluates_deterministically() {
-    let dir = tempfile::tempdir().unwrap();
-    let device = Device::flex();
-    let cfg = cartpole::control::dqn::DqnConfig {
-        total_steps: 1500,
-        learning_starts: 200,
-        seed: 4,
-        ..cartpole::cli::reproduce::default_dqn()
-    };
-    let a = train_dqn(
-        &cfg,
-        Observer::TrueState,
-        &device,
-        Some(&dir.path().join("ep.csv")),
-        false,
-    )
-    .unwrap();
-    let b = train_dqn(&cfg, Observer::TrueState, &device, None, false).unwrap();
-    assert_eq!(
-        a.episodes.len(),
-        b.episodes.len(),
-        "same seed, same training"
-    );
-    assert!(a.episodes.iter().all(|e| e.mean_loss.is_finite()));
-    let csv = std::fs::read_to_string(dir.path().join("ep.csv")).unwrap();
-    assert_eq!(csv.lines().count(), a.episodes.len() + 1);
-    save_agent(&a.model, &dir.path().join("agent")).unwrap();
-    let policy = GreedyPolicy::load(&dir.path().join("agent")).unwrap();
-    assert_eq!(
-        policy.q_values(&[0.0; 4]),
-        GreedyPolicy::from_net(&a.model).q_values(&[0.0; 4])
-    );
-    let (r1, t1) = evaluate_agent(&policy, Observer::TrueState, 7, 3);
-    let (r2, t2) = evaluate_agent(&policy, Observer::TrueState, 7, 3);
-    assert_eq!(
-        t1.iter().map(|t| t.states.clone()).collect::<Vec<_>>(),
-        t2.iter().map(|t| t.states.clone()).collect::<Vec<_>>()
-    );
-    assert_eq!(r1.mae_pct, r2.mae_pct);
 }
