@@ -47,10 +47,6 @@ impl Encoding {
             Encoding::Rgb16 | Encoding::Bgr16 => 6,
         }
     }
-
-    fn is_16bit(self) -> bool {
-        matches!(self, Encoding::Mono16 | Encoding::Rgb16 | Encoding::Bgr16)
-    }
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -180,7 +176,6 @@ pub fn decode(img: &ImageView<'_>) -> Result<RgbImage, ImageError> {
                 .for_each(|p| out.extend([p[4 + hi], p[2 + hi], p[hi]])),
         }
     }
-    debug_assert!(enc.is_16bit() || bpp <= 4);
     Ok(RgbImage::new(w as usize, h as usize, out))
 }
 
