@@ -9,5 +9,6 @@ pub mod estimator;
 pub mod eval;
 pub mod model_io;
 pub mod plot;
+pub mod ros;
 pub mod sim;
 pub mod vision;

@@ -8,6 +8,7 @@ pub mod control_cmds;
 pub mod device;
 pub mod estimator_cmds;
 pub mod reproduce;
+pub mod ros_cmds;
 pub mod sim_cmds;
 
 use clap::{Parser, Subcommand};
@@ -50,6 +51,12 @@ pub enum Command {
     Evaluate(control_cmds::EvaluateArgs),
     /// The paper end to end: collect, train the estimator and both agents, evaluate.
     Reproduce(reproduce::ReproduceArgs),
+    /// The closed loop over ROS 2: camera-sim, estimator and controller nodes over DDS with the
+    /// shipped models, a live status line and a summary.
+    Launch(crate::ros::launch::LaunchArgs),
+    /// Run one ROS 2 node on its own (to mix with rclpy tools or a real camera).
+    #[command(subcommand)]
+    Node(ros_cmds::NodeCommand),
     /// Benchmarks that print a table.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -83,6 +90,9 @@ pub const SUBCOMMANDS: &[&str] = &[
     "evaluate-estimator",
     "train-dqn",
     "evaluate",
+    "reproduce",
+    "launch",
+    "node",
     "bench",
 ];
 
@@ -97,6 +107,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::TrainDqn(a) => control_cmds::train(&a).map(|_| ()),
         Command::Evaluate(a) => control_cmds::evaluate(&a).map(|_| ()),
         Command::Reproduce(a) => reproduce::run(&a),
+        Command::Launch(a) => ros_cmds::run_launch(&a),
+        Command::Node(n) => ros_cmds::run_node(&n),
         Command::Bench(BenchCommand::Sim { frames }) => bench_sim::run(frames),
         Command::Bench(BenchCommand::Estimator { model, frames }) => bench_inference::run(
             &model.unwrap_or_else(crate::estimator::bundle::shipped_dir),
@@ -105,10 +117,20 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     }
 }
 
+/// RustDDS warns on every datagram above 1500 bytes and ros2-client logs routine discovery at
+/// info: unless the filter names them, only their errors show.
+fn quiet_dds(filter: &str) -> String {
+    if filter.contains("rustdds") || filter.contains("ros2_client") {
+        filter.to_string()
+    } else {
+        format!("{filter},rustdds=error,ros2_client=error")
+    }
+}
+
 /// Logs to stderr so that stdout stays machine-readable.
 pub fn init_tracing(filter: &str) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .or_else(|_| tracing_subscriber::EnvFilter::try_new(filter))
+        .or_else(|_| tracing_subscriber::EnvFilter::try_new(quiet_dds(filter)))
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)

@@ -45,13 +45,24 @@ impl StreamingEstimator {
     /// Adds frame k with the action applied right after it; once the ring holds 4 entries,
     /// returns the estimate of the state that action leads to, s_{k+1}, in SI units.
     pub fn push(&mut self, frame: &Frame64, action: Action) -> Option<[f64; 4]> {
+        let features = self.encode(frame);
+        self.push_encoded(features, action)
+    }
+
+    /// The CNN features of one frame. Split from `push_encoded` so a node can run the CNN as soon
+    /// as a frame arrives, before the action applied after it is known.
+    pub fn encode(&mut self, frame: &Frame64) -> Tensor<2> {
         self.scratch.clear();
         to_chw_f32(frame, &mut self.scratch);
         let input = Tensor::<4>::from_data(
             TensorData::new(self.scratch.clone(), [1, 3, FRAME_SIDE, FRAME_SIDE]),
             &self.device,
         );
-        let features = self.model.encode(input);
+        self.model.encode(input)
+    }
+
+    /// `push` with the frame's features from `encode`.
+    pub fn push_encoded(&mut self, features: Tensor<2>, action: Action) -> Option<[f64; 4]> {
         if self.ring.len() == WINDOW {
             self.ring.pop_front();
         }

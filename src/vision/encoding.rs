@@ -74,6 +74,20 @@ pub enum ImageError {
     },
 }
 
+impl ImageError {
+    /// A short, stable name of the problem (the key nodes count rejections under).
+    pub fn reason(&self) -> &'static str {
+        match self {
+            ImageError::UnsupportedEncoding(_) => "unsupported encoding",
+            ImageError::ZeroSize { .. } => "zero image size",
+            ImageError::TooLarge { .. } => "image too large",
+            ImageError::StepTooSmall { .. } => "row step too small",
+            ImageError::DataLength { .. } => "data length mismatch",
+            ImageError::CropOutside { .. } => "crop outside the image",
+        }
+    }
+}
+
 /// A borrowed view of a `sensor_msgs/Image`.
 #[derive(Debug, Clone, Copy)]
 pub struct ImageView<'a> {

@@ -1,0 +1,463 @@
+//! The camera-sim node: steps CartPole-v1, publishes each frame as `sensor_msgs/Image` (rgb8),
+//! the true state and the action it applied, and applies the controller's command for each step.
+//!
+//! Per tick k: render s_k -> publish image k and true state k -> pick a_k (random during the
+//! 4 warm-up steps, else the command for step k; a late or missing one holds the fallback and is
+//! counted) -> publish applied action k (stamped with frame k) -> step the physics. A new
+//! episode starts on termination or truncation, seeded like `cartpole evaluate`'s episode i, so
+//! `--lockstep` (wait for each step's command) reproduces the in-process loop exactly.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::time::{Duration, Instant};
+
+use anyhow::{Result, anyhow};
+use futures::StreamExt;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+use tokio::sync::{oneshot, watch};
+
+use super::context::{RosNode, topics};
+use super::msgs::{CartPoleAction, CartPoleState, Header, Image, Time, type_names};
+use super::qos;
+use super::stats::{Latencies, LatencySummary, Rejections};
+use crate::control::closed_loop::WARMUP_STEPS;
+use crate::eval::rollout::episode_seed;
+use crate::sim::{Action, CartPoleEnv, Renderer};
+
+/// What the sim applies when no command for the step has arrived.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MissingCommand {
+    /// Repeat the previous action.
+    Hold,
+    PushLeft,
+    PushRight,
+}
+
+#[derive(clap::Args, Debug, Clone, Serialize, Deserialize)]
+pub struct CameraSimConfig {
+    /// Frames (and control steps) per second; ignored with `--lockstep`.
+    #[arg(long, default_value_t = 30.0)]
+    pub rate: f64,
+    /// Image width in pixels.
+    #[arg(long, default_value_t = 600)]
+    pub width: usize,
+    /// Image height in pixels.
+    #[arg(long, default_value_t = 400)]
+    pub height: usize,
+    /// Run seed: episode i starts as `cartpole evaluate --seed S`'s episode i.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Stop after this many episodes (default: run until stopped).
+    #[arg(long)]
+    pub episodes: Option<usize>,
+    /// Wait for each step's command instead of ticking at `--rate` (exact evaluation).
+    #[arg(long)]
+    pub lockstep: bool,
+    /// With `--lockstep`: how long to wait for a command before applying the fallback.
+    #[arg(long, default_value_t = 1000)]
+    pub lockstep_timeout_ms: u64,
+    /// The action applied when a step's command is late or missing.
+    #[arg(long, value_enum, default_value = "hold")]
+    pub missing_command: MissingCommand,
+    /// Seconds to wait at start for a subscriber of the images and a commander (0: don't wait).
+    #[arg(long, default_value_t = 10.0)]
+    pub wait_for_peers: f64,
+    #[arg(long, default_value = topics::IMAGE)]
+    pub image_topic: String,
+    #[arg(long, default_value = topics::TRUE_STATE)]
+    pub true_state_topic: String,
+    #[arg(long, default_value = topics::APPLIED_ACTION)]
+    pub applied_action_topic: String,
+    #[arg(long, default_value = topics::ACTION)]
+    pub action_topic: String,
+}
+
+/// One episode as the sim played it.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EpisodeRecord {
+    pub episode: u32,
+    pub seed: u64,
+    /// True states s_0 .. s_T.
+    pub states: Vec<[f64; 4]>,
+    /// Applied actions a_0 .. a_{T-1}.
+    pub actions: Vec<u8>,
+    pub terminated: bool,
+    /// Steps where no command arrived in time and the fallback was applied.
+    pub held: u64,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct CameraSimReport {
+    pub frames_published: u64,
+    pub commands_applied: u64,
+    /// Steps after warm-up with no command in time (the fallback was applied).
+    pub commands_missing: u64,
+    /// Commands that arrived after their step was played.
+    pub commands_late: u64,
+    /// Commands for an episode that had just ended (the answer to its last frame): normal.
+    pub commands_after_episode: u64,
+    pub rejected: BTreeMap<String, u64>,
+    /// From publishing frame k to receiving the command computed from it.
+    pub image_to_action: LatencySummary,
+    pub seconds: f64,
+    pub episodes: Vec<EpisodeRecord>,
+}
+
+/// Commands waiting for their step, and the lateness bookkeeping.
+#[derive(Default)]
+struct CommandBook {
+    by_step: BTreeMap<u64, u8>,
+}
+
+/// Where an incoming command goes.
+#[derive(Debug, PartialEq, Eq)]
+enum Offer {
+    Booked,
+    Late,
+    AfterEpisode,
+    Rejected(&'static str),
+}
+
+impl CommandBook {
+    const MAX_AHEAD: u64 = 16;
+
+    fn offer(&mut self, cmd: &CartPoleAction, episode: u32, next_step: u64) -> Offer {
+        if cmd.action > 1 {
+            return Offer::Rejected("action out of range");
+        }
+        if cmd.episode != episode {
+            return if cmd.episode.wrapping_add(1) == episode {
+                Offer::AfterEpisode
+            } else {
+                Offer::Rejected("command for another episode")
+            };
+        }
+        if cmd.step < next_step {
+            return Offer::Late;
+        }
+        if cmd.step > next_step + Self::MAX_AHEAD {
+            return Offer::Rejected("command for a step far ahead");
+        }
+        // The first command for a step wins: a duplicate must not change a decision.
+        self.by_step.entry(cmd.step).or_insert(cmd.action);
+        Offer::Booked
+    }
+
+    fn take(&mut self, step: u64) -> Option<u8> {
+        let a = self.by_step.remove(&step);
+        self.by_step.retain(|s, _| *s > step);
+        a
+    }
+
+    fn clear(&mut self) {
+        self.by_step.clear();
+    }
+}
+
+struct Episode {
+    index: u32,
+    env: CartPoleEnv,
+    record: EpisodeRecord,
+    step: u64,
+}
+
+impl Episode {
+    fn start(run_seed: u64, index: u32) -> Self {
+        let seed = episode_seed(run_seed, index as usize);
+        let mut env = CartPoleEnv::new(seed);
+        let s0 = env.reset();
+        Self {
+            index,
+            env,
+            record: EpisodeRecord {
+                episode: index,
+                seed,
+                states: vec![s0.to_array()],
+                actions: Vec::new(),
+                terminated: false,
+                held: 0,
+            },
+            step: 0,
+        }
+    }
+}
+
+/// Runs the node until `shutdown` turns true or `--episodes` are played. With `go`, the first
+/// frame waits for it (the launcher sends it once every node has matched its peers).
+pub async fn run(
+    cfg: CameraSimConfig,
+    mut shutdown: watch::Receiver<bool>,
+    go: Option<oneshot::Receiver<()>>,
+) -> Result<CameraSimReport> {
+    if !(cfg.rate > 0.0 && cfg.rate <= 1000.0) {
+        return Err(anyhow!("--rate must be in (0, 1000] Hz, got {}", cfg.rate));
+    }
+    let mut renderer = Renderer::new(cfg.width, cfg.height)
+        .map_err(|e| anyhow!("cannot render {}x{}: {e}", cfg.width, cfg.height))?;
+    let mut ros = RosNode::open("camera_sim")?;
+    let image_pub =
+        ros.publisher::<Image>(&cfg.image_topic, type_names::IMAGE, qos::image_publisher())?;
+    let true_pub = ros.publisher::<CartPoleState>(
+        &cfg.true_state_topic,
+        type_names::STATE,
+        qos::state_and_action(),
+    )?;
+    let applied_pub = ros.publisher::<CartPoleAction>(
+        &cfg.applied_action_topic,
+        type_names::ACTION,
+        qos::state_and_action(),
+    )?;
+    let cmd_sub = ros.subscription::<CartPoleAction>(
+        &cfg.action_topic,
+        type_names::ACTION,
+        qos::state_and_action(),
+    )?;
+    let mut commands = Box::pin(cmd_sub.async_stream());
+
+    if let Some(go) = go {
+        tokio::select! {
+            _ = go => {}
+            _ = shutdown.changed() => return Ok(CameraSimReport::default()),
+        }
+    }
+    // Publishing before the readers are matched would lose the first frames and commands.
+    if cfg.wait_for_peers > 0.0 {
+        let matched = async {
+            futures::join!(
+                image_pub.wait_for_subscription(&ros.node),
+                applied_pub.wait_for_subscription(&ros.node),
+                cmd_sub.wait_for_publisher(&ros.node)
+            );
+        };
+        let wait = Duration::from_secs_f64(cfg.wait_for_peers);
+        tokio::select! {
+            r = tokio::time::timeout(wait, matched) => if r.is_err() {
+                tracing::warn!(node = "camera_sim", "no estimator or controller matched within {} s; starting anyway", cfg.wait_for_peers);
+            },
+            _ = shutdown.changed() => return Ok(CameraSimReport::default()),
+        }
+    }
+    tracing::info!(
+        node = "camera_sim",
+        width = cfg.width,
+        height = cfg.height,
+        rate = cfg.rate,
+        lockstep = cfg.lockstep,
+        "publishing {} -> {}",
+        cfg.image_topic,
+        cfg.action_topic
+    );
+
+    let t0 = Instant::now();
+    let mut inbox = Inbox::default();
+    let mut ep = Episode::start(cfg.seed, 0);
+    let mut last_action = Action::PushLeft;
+    let mut frame = vec![0u8; cfg.width * cfg.height * 3];
+    let period = Duration::from_secs_f64(1.0 / cfg.rate);
+    let mut ticker = tokio::time::interval(period);
+    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+    let lockstep_timeout = Duration::from_millis(cfg.lockstep_timeout_ms);
+
+    'run: loop {
+        // Pace the loop (or not, in lockstep), taking commands while waiting.
+        if !cfg.lockstep {
+            loop {
+                tokio::select! {
+                    _ = ticker.tick() => break,
+                    Some(c) = commands.next() => inbox.receive(c, &ep),
+                    _ = shutdown.changed() => break 'run,
+                }
+            }
+        } else if *shutdown.borrow() {
+            break 'run;
+        }
+
+        let stamp = Time::now();
+        let state = ep.env.state();
+        renderer.render_into(&state, &mut frame);
+        let image = Image {
+            header: Header::new(stamp),
+            height: cfg.height as u32,
+            width: cfg.width as u32,
+            encoding: "rgb8".into(),
+            is_bigendian: 0,
+            step: (cfg.width * 3) as u32,
+            data: frame.clone(),
+        };
+        inbox.sent(stamp);
+        if let Err(e) = image_pub.async_publish(image).await {
+            tracing::warn!(node = "camera_sim", "image not sent: {e:?}");
+        }
+        inbox.report.frames_published += 1;
+        let truth = CartPoleState::new(Header::new(stamp), ep.step, ep.index, state.to_array());
+        if let Err(e) = true_pub.async_publish(truth).await {
+            tracing::warn!(node = "camera_sim", "true state not sent: {e:?}");
+        }
+
+        let action = if (ep.step as usize) < WARMUP_STEPS {
+            Action::from_index(ep.env.rng().random_range(0..2)).expect("0 or 1")
+        } else {
+            if cfg.lockstep && !inbox.book.by_step.contains_key(&ep.step) {
+                let deadline = tokio::time::Instant::now() + lockstep_timeout;
+                while !inbox.book.by_step.contains_key(&ep.step) {
+                    tokio::select! {
+                        Some(c) = commands.next() => inbox.receive(c, &ep),
+                        _ = tokio::time::sleep_until(deadline) => break,
+                        _ = shutdown.changed() => break 'run,
+                    }
+                }
+            }
+            match inbox.book.take(ep.step).and_then(Action::from_index) {
+                Some(a) => {
+                    inbox.report.commands_applied += 1;
+                    a
+                }
+                None => {
+                    inbox.report.commands_missing += 1;
+                    ep.record.held += 1;
+                    match cfg.missing_command {
+                        MissingCommand::Hold => last_action,
+                        MissingCommand::PushLeft => Action::PushLeft,
+                        MissingCommand::PushRight => Action::PushRight,
+                    }
+                }
+            }
+        };
+        last_action = action;
+        let applied = CartPoleAction {
+            header: Header::new(stamp),
+            step: ep.step,
+            episode: ep.index,
+            action: action.index(),
+        };
+        if let Err(e) = applied_pub.async_publish(applied).await {
+            tracing::warn!(node = "camera_sim", "applied action not sent: {e:?}");
+        }
+        let out = ep.env.step(action);
+        ep.step += 1;
+        ep.record.states.push(out.state.to_array());
+        ep.record.actions.push(action.index());
+        if out.done() {
+            ep.record.terminated = out.terminated;
+            tracing::info!(
+                node = "camera_sim",
+                episode = ep.index,
+                steps = ep.step,
+                terminated = out.terminated,
+                held = ep.record.held,
+                "episode over"
+            );
+            let next = ep.index + 1;
+            let done = std::mem::replace(&mut ep, Episode::start(cfg.seed, next));
+            inbox.report.episodes.push(done.record);
+            inbox.book.clear();
+            if cfg
+                .episodes
+                .is_some_and(|n| inbox.report.episodes.len() >= n)
+            {
+                break 'run;
+            }
+        }
+    }
+    drop(commands);
+    drop(cmd_sub);
+    drop(image_pub);
+    drop(true_pub);
+    drop(applied_pub);
+    ros.close().await;
+    let mut report = inbox.report;
+    report.rejected = inbox.rejections.counts();
+    report.image_to_action = inbox.latencies.summary();
+    report.seconds = t0.elapsed().as_secs_f64();
+    Ok(report)
+}
+
+/// Incoming commands and what the sim counts about them.
+#[derive(Default)]
+struct Inbox {
+    book: CommandBook,
+    report: CameraSimReport,
+    rejections: Rejections,
+    latencies: Latencies,
+    /// When recent frames went out, by stamp (for the image-to-action latency).
+    sent: VecDeque<(Time, Instant)>,
+}
+
+impl Inbox {
+    const SENT_KEPT: usize = 64;
+
+    fn sent(&mut self, stamp: Time) {
+        if self.sent.len() == Self::SENT_KEPT {
+            self.sent.pop_front();
+        }
+        self.sent.push_back((stamp, Instant::now()));
+    }
+
+    fn receive(
+        &mut self,
+        msg: ros2_client::ReadResult<(CartPoleAction, ros2_client::MessageInfo)>,
+        ep: &Episode,
+    ) {
+        let cmd = match msg {
+            Ok((cmd, _)) => cmd,
+            Err(e) => {
+                self.rejections
+                    .reject("camera_sim", "undecodable command", &format_args!("{e:?}"));
+                return;
+            }
+        };
+        match self.book.offer(&cmd, ep.index, ep.step) {
+            Offer::Booked => {
+                if let Some((_, at)) = self.sent.iter().find(|(t, _)| *t == cmd.header.stamp) {
+                    self.latencies.add(at.elapsed());
+                }
+            }
+            Offer::Late => self.report.commands_late += 1,
+            Offer::AfterEpisode => self.report.commands_after_episode += 1,
+            Offer::Rejected(reason) => self.rejections.reject(
+                "camera_sim",
+                reason,
+                &format_args!(
+                    "episode {} step {} action {}",
+                    cmd.episode, cmd.step, cmd.action
+                ),
+            ),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cmd(episode: u32, step: u64, action: u8) -> CartPoleAction {
+        CartPoleAction {
+            header: Header::default(),
+            step,
+            episode,
+            action,
+        }
+    }
+
+    #[test]
+    fn commands_are_booked_for_their_step_and_checked() {
+        let mut b = CommandBook::default();
+        assert_eq!(b.offer(&cmd(2, 5, 1), 2, 5), Offer::Booked);
+        assert_eq!(b.offer(&cmd(2, 5, 0), 2, 5), Offer::Booked); // duplicate: first one wins
+        assert_eq!(b.offer(&cmd(2, 4, 0), 2, 5), Offer::Late);
+        assert_eq!(b.offer(&cmd(1, 9, 0), 2, 5), Offer::AfterEpisode);
+        assert!(matches!(b.offer(&cmd(7, 5, 0), 2, 5), Offer::Rejected(_)));
+        assert!(matches!(b.offer(&cmd(2, 5, 2), 2, 5), Offer::Rejected(_)));
+        assert!(matches!(b.offer(&cmd(2, 500, 0), 2, 5), Offer::Rejected(_)));
+        assert_eq!(b.take(5), Some(1));
+        assert_eq!(b.take(5), None);
+    }
+
+    #[test]
+    fn episodes_start_like_the_evaluation_loop() {
+        let ep = Episode::start(0, 3);
+        let mut env = CartPoleEnv::new(episode_seed(0, 3));
+        assert_eq!(ep.record.states[0], env.reset().to_array());
+    }
+}

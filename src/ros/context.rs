@@ -1,0 +1,165 @@
+//! Opening a ROS 2 node: the DDS domain from `ROS_DOMAIN_ID` (ros2-client's `Context::new()`
+//! ignores it), the `/cartpole` namespace, topic names with remapping, and the node's spinner
+//! on the tokio runtime.
+
+use anyhow::{Context as _, Result, anyhow, bail};
+use ros2_client::{
+    Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher,
+    QosProfile, Subscription,
+};
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+
+/// Namespace of every node and default topic.
+pub const NAMESPACE: &str = "/cartpole";
+
+/// Default topic names (relative ones resolve under the node's namespace).
+pub mod topics {
+    pub const IMAGE: &str = "/cartpole/image_raw";
+    pub const APPLIED_ACTION: &str = "/cartpole/applied_action";
+    pub const ESTIMATED_STATE: &str = "/cartpole/estimated_state";
+    pub const ACTION: &str = "/cartpole/action";
+    pub const TRUE_STATE: &str = "/cartpole/true_state";
+}
+
+/// The DDS domain: `ROS_DOMAIN_ID` if set (0..=232, as ROS 2 allows), else 0.
+pub fn domain_id_from_env() -> Result<u16> {
+    match std::env::var("ROS_DOMAIN_ID") {
+        Ok(v) if !v.trim().is_empty() => parse_domain_id(&v),
+        _ => Ok(0),
+    }
+}
+
+fn parse_domain_id(v: &str) -> Result<u16> {
+    let id: u16 = v
+        .trim()
+        .parse()
+        .map_err(|_| anyhow!("ROS_DOMAIN_ID must be an integer in 0..=232, got {v:?}"))?;
+    if id > 232 {
+        bail!("ROS_DOMAIN_ID must be in 0..=232, got {id}");
+    }
+    Ok(id)
+}
+
+/// `/a/b/topic` or `topic` to ros2-client's `Name`.
+pub fn topic_name(full: &str) -> Result<Name> {
+    let (ns, base) = match full.rfind('/') {
+        Some(0) => ("/", &full[1..]),
+        Some(i) => (&full[..i], &full[i + 1..]),
+        None => ("", full),
+    };
+    Name::new(ns, base).map_err(|e| anyhow!("bad topic name {full:?}: {e:?}"))
+}
+
+/// One node with its own DDS participant, spinning on the current tokio runtime.
+pub struct RosNode {
+    pub node: Node,
+    spinner: tokio::task::JoinHandle<()>,
+    // Kept so the participant outlives the node and its spinner.
+    context: Context,
+}
+
+impl RosNode {
+    pub fn open(name: &str) -> Result<Self> {
+        let domain = domain_id_from_env()?;
+        let context = Context::with_options(ContextOptions::new().domain_id(domain))
+            .map_err(|e| anyhow!("cannot open DDS domain {domain}: {e:?}"))?;
+        let mut node = context
+            .new_node(
+                NodeName::new(NAMESPACE, name)
+                    .map_err(|e| anyhow!("bad node name {name:?}: {e:?}"))?,
+                NodeOptions::new().enable_rosout(true),
+            )
+            .map_err(|e| anyhow!("cannot create node {name}: {e:?}"))?;
+        let spinner = node
+            .spinner()
+            .map_err(|e| anyhow!("cannot start the spinner of {name}: {e:?}"))?;
+        let node_name = name.to_string();
+        let spinner = tokio::spawn(async move {
+            if let Err(e) = spinner.spin().await {
+                tracing::warn!(node = node_name, "spinner stopped: {e:?}");
+            }
+        });
+        tracing::info!(node = name, namespace = NAMESPACE, domain, "node up");
+        Ok(Self {
+            node,
+            spinner,
+            context,
+        })
+    }
+
+    /// Shuts down in order: the node (which stops its spinner), the spinner's readers, then the
+    /// participant. Drop this node's publishers and subscriptions first.
+    pub async fn close(self) {
+        let RosNode {
+            node,
+            spinner,
+            context,
+        } = self;
+        drop(node);
+        let _ = tokio::time::timeout(std::time::Duration::from_secs(2), spinner).await;
+        drop(context);
+    }
+
+    pub fn publisher<M: Serialize>(
+        &mut self,
+        topic: &str,
+        type_name: (&str, &str),
+        qos: QosProfile,
+    ) -> Result<Publisher<M>> {
+        let t = self
+            .node
+            .create_topic(
+                &topic_name(topic)?,
+                MessageTypeName::new(type_name.0, type_name.1),
+                &qos,
+            )
+            .map_err(|e| anyhow!("cannot create topic {topic}: {e:?}"))?;
+        self.node
+            .create_publisher(&t, Some(qos))
+            .map_err(|e| anyhow!("cannot publish {topic}: {e:?}"))
+    }
+
+    pub fn subscription<M: DeserializeOwned + 'static>(
+        &mut self,
+        topic: &str,
+        type_name: (&str, &str),
+        qos: QosProfile,
+    ) -> Result<Subscription<M>> {
+        let t = self
+            .node
+            .create_topic(
+                &topic_name(topic)?,
+                MessageTypeName::new(type_name.0, type_name.1),
+                &qos,
+            )
+            .map_err(|e| anyhow!("cannot create topic {topic}: {e:?}"))?;
+        self.node
+            .create_subscription(&t, Some(qos))
+            .map_err(|e| anyhow!("cannot subscribe {topic}: {e:?}"))
+            .context("subscription")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn domain_ids_follow_ros_rules() {
+        assert_eq!(parse_domain_id(" 42 ").unwrap(), 42);
+        assert!(parse_domain_id("233").is_err());
+        assert!(parse_domain_id("-1").is_err());
+        assert!(parse_domain_id("x").is_err());
+    }
+
+    #[test]
+    fn topic_names_split_at_the_last_slash() {
+        assert_eq!(
+            topic_name("/cartpole/image_raw").unwrap().to_string(),
+            "/cartpole/image_raw"
+        );
+        assert_eq!(topic_name("/image").unwrap().to_string(), "/image");
+        assert!(topic_name("/cartpole/").is_err());
+    }
+}

@@ -1,0 +1,340 @@
+//! `cartpole launch`: the three nodes over real DDS (a participant each, in one process) with
+//! the shipped models, a monitor participant for the live status line, and a final summary.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context as _, Result, anyhow};
+use serde::Serialize;
+use tokio::sync::{oneshot, watch};
+
+use super::camera_sim::{self, CameraSimConfig, CameraSimReport, EpisodeRecord, MissingCommand};
+use super::context::topics;
+use super::controller_node::{self, ControllerNodeConfig, ControllerNodeReport};
+use super::estimator_node::{self, EstimatorNodeConfig, EstimatorNodeReport};
+use super::monitor::{self, Snapshot};
+use super::qos::ReliabilityKind;
+use super::stats::LatencySummary;
+use crate::control::policy::{GreedyPolicy, shipped_dir};
+use crate::estimator::bundle::{load_estimator, shipped_dir as estimator_dir};
+use crate::estimator::stream::StreamingEstimator;
+use crate::eval::metrics::MaeAccumulator;
+use crate::sim::MAX_EPISODE_STEPS;
+
+#[derive(clap::Args, Debug, Clone, Serialize, serde::Deserialize)]
+pub struct LaunchArgs {
+    /// Episodes to play (0: until Ctrl-C).
+    #[arg(long, default_value_t = 3)]
+    pub episodes: usize,
+    /// Run seed (episode i starts as in `cartpole evaluate --seed S`).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Camera frames per second.
+    #[arg(long, default_value_t = 30.0)]
+    pub rate: f64,
+    #[arg(long, default_value_t = 600)]
+    pub width: usize,
+    #[arg(long, default_value_t = 400)]
+    pub height: usize,
+    /// Wait for each step's command instead of ticking: reproduces `cartpole evaluate` exactly.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Estimator model directory; default: the shipped one.
+    #[arg(long)]
+    pub estimator: Option<PathBuf>,
+    /// DQN agent directory; default: the shipped estimated-state agent.
+    #[arg(long)]
+    pub agent: Option<PathBuf>,
+    /// Write the summary as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Include every episode's states and actions in the JSON.
+    #[arg(long)]
+    pub trajectories: bool,
+    /// No live status line.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Seconds to wait for the nodes to discover each other.
+    #[arg(long, default_value_t = 30.0)]
+    pub discovery_timeout: f64,
+}
+
+#[derive(Debug, Serialize)]
+pub struct LaunchReport {
+    pub seed: u64,
+    pub lockstep: bool,
+    pub width: usize,
+    pub height: usize,
+    pub rate_hz: f64,
+    pub episodes: usize,
+    pub episodes_balanced_to_500: usize,
+    pub mean_length: f64,
+    /// Estimate vs true state at the same step, over what the monitor saw (% of state ranges).
+    pub estimate_rmse_pct: [f64; 4],
+    pub estimate_steps: usize,
+    /// True state vs [0, 0, 0, 0] over all played steps (% of state ranges).
+    pub tracking_mae_pct: [f64; 4],
+    pub image_to_action: LatencySummary,
+    pub frames_published: u64,
+    pub frames_lost: u64,
+    pub commands_missing: u64,
+    pub seconds: f64,
+    pub steps_per_s: f64,
+    pub camera_sim: CameraSimReport,
+    pub estimator: EstimatorNodeReport,
+    pub controller: ControllerNodeReport,
+}
+
+fn load_models(args: &LaunchArgs) -> Result<(StreamingEstimator, GreedyPolicy)> {
+    let dev = burn::prelude::Device::flex();
+    let est_path = args.estimator.clone().unwrap_or_else(estimator_dir);
+    let estimator = StreamingEstimator::new(load_estimator(&est_path, &dev)?, dev);
+    let policy = GreedyPolicy::load(
+        &args
+            .agent
+            .clone()
+            .unwrap_or_else(|| shipped_dir("estimated")),
+    )?;
+    Ok((estimator, policy))
+}
+
+async fn ready_or_timeout(rx: oneshot::Receiver<()>, who: &str, timeout: Duration) -> Result<()> {
+    match tokio::time::timeout(timeout, rx).await {
+        Ok(Ok(())) => Ok(()),
+        Ok(Err(_)) => Err(anyhow!("the {who} node stopped before it was ready")),
+        Err(_) => Err(anyhow!(
+            "the {who} node did not discover its peers within {} s; DDS discovery needs multicast \
+             (on an isolated machine: loopback with multicast on, e.g. launch_scripts/netns-run)",
+            timeout.as_secs_f64()
+        )),
+    }
+}
+
+/// Runs the pipeline; returns the summary (also printed, and written as JSON if asked).
+pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
+    let (estimator, policy) = load_models(args)?;
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let (snap_tx, snap_rx) = watch::channel(Snapshot::default());
+    let timeout = Duration::from_secs_f64(args.discovery_timeout);
+
+    let (mon_ready, mon_ready_rx) = oneshot::channel();
+    let monitor = tokio::spawn(monitor::run(snap_tx, stop_rx.clone(), Some(mon_ready)));
+    let (ctl_ready, ctl_ready_rx) = oneshot::channel();
+    let controller = tokio::spawn(controller_node::run(
+        ControllerNodeConfig {
+            agent: args.agent.clone(),
+            // In lockstep the sim waits for every command: age says nothing there.
+            max_state_age_ms: if args.lockstep { 0.0 } else { 100.0 },
+            state_topic: topics::ESTIMATED_STATE.into(),
+            action_topic: topics::ACTION.into(),
+        },
+        policy,
+        stop_rx.clone(),
+        Some(ctl_ready),
+    ));
+    let (est_ready, est_ready_rx) = oneshot::channel();
+    let estimator = tokio::spawn(estimator_node::run(
+        EstimatorNodeConfig {
+            model: args.estimator.clone(),
+            crop: None,
+            image_reliability: ReliabilityKind::Reliable,
+            image_topic: topics::IMAGE.into(),
+            applied_action_topic: topics::APPLIED_ACTION.into(),
+            estimated_state_topic: topics::ESTIMATED_STATE.into(),
+        },
+        estimator,
+        stop_rx.clone(),
+        Some(est_ready),
+    ));
+    let (go_tx, go_rx) = oneshot::channel();
+    let sim = tokio::spawn(camera_sim::run(
+        CameraSimConfig {
+            rate: args.rate,
+            width: args.width,
+            height: args.height,
+            seed: args.seed,
+            episodes: (args.episodes > 0).then_some(args.episodes),
+            lockstep: args.lockstep,
+            lockstep_timeout_ms: 2000,
+            missing_command: MissingCommand::Hold,
+            wait_for_peers: args.discovery_timeout,
+            image_topic: topics::IMAGE.into(),
+            true_state_topic: topics::TRUE_STATE.into(),
+            applied_action_topic: topics::APPLIED_ACTION.into(),
+            action_topic: topics::ACTION.into(),
+        },
+        stop_rx.clone(),
+        Some(go_rx),
+    ));
+
+    let started = async {
+        ready_or_timeout(est_ready_rx, "estimator", timeout).await?;
+        ready_or_timeout(ctl_ready_rx, "controller", timeout).await?;
+        ready_or_timeout(mon_ready_rx, "monitor", timeout).await
+    };
+    if let Err(e) = started.await {
+        let _ = stop_tx.send(true);
+        return Err(e);
+    }
+    let _ = go_tx.send(());
+    tracing::info!("all nodes matched; running");
+
+    let status = (!args.quiet).then(|| status_line(snap_rx.clone()));
+    let mut sim = sim;
+    let sim_report = tokio::select! {
+        r = &mut sim => r,
+        _ = tokio::signal::ctrl_c() => {
+            tracing::info!("Ctrl-C: stopping");
+            let _ = stop_tx.send(true);
+            sim.await
+        }
+    }
+    .context("camera_sim task")??;
+    // Let the last estimates and commands arrive before the others stop.
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let _ = stop_tx.send(true);
+    let est_report = estimator.await.context("estimator task")??;
+    let ctl_report = controller.await.context("controller task")??;
+    let mon_report = monitor.await.context("monitor task")??;
+    if let Some(s) = status {
+        s.abort();
+        eprintln!();
+    }
+
+    let mut mae = MaeAccumulator::default();
+    for e in &sim_report.episodes {
+        e.states[1..].iter().for_each(|s| mae.add(s));
+    }
+    let n = sim_report.episodes.len();
+    let steps: usize = sim_report.episodes.iter().map(|e| e.actions.len()).sum();
+    let report = LaunchReport {
+        seed: args.seed,
+        lockstep: args.lockstep,
+        width: args.width,
+        height: args.height,
+        rate_hz: args.rate,
+        episodes: n,
+        episodes_balanced_to_500: sim_report
+            .episodes
+            .iter()
+            .filter(|e| e.actions.len() == MAX_EPISODE_STEPS as usize)
+            .count(),
+        mean_length: steps as f64 / n.max(1) as f64,
+        estimate_rmse_pct: mon_report.estimate_error.rmse_pct(),
+        estimate_steps: mon_report.estimate_error.count(),
+        tracking_mae_pct: mae.mae_pct(),
+        image_to_action: sim_report.image_to_action,
+        frames_published: sim_report.frames_published,
+        frames_lost: sim_report
+            .frames_published
+            .saturating_sub(est_report.frames_received),
+        commands_missing: sim_report.commands_missing,
+        seconds: sim_report.seconds,
+        steps_per_s: steps as f64 / sim_report.seconds.max(1e-9),
+        camera_sim: strip_episodes(&sim_report, args.trajectories),
+        estimator: est_report,
+        controller: ctl_report,
+    };
+    print!("{}", summary_table(&report));
+    if let Some(path) = &args.json {
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create {}", dir.display()))?;
+        }
+        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(report)
+}
+
+fn strip_episodes(r: &CameraSimReport, keep: bool) -> CameraSimReport {
+    let mut r = r.clone();
+    if !keep {
+        r.episodes = Vec::<EpisodeRecord>::new();
+    }
+    r
+}
+
+/// Redraws one status line on stderr four times a second.
+fn status_line(mut snap: watch::Receiver<Snapshot>) -> tokio::task::JoinHandle<()> {
+    tokio::spawn(async move {
+        let bar = indicatif::ProgressBar::new_spinner();
+        bar.set_style(
+            indicatif::ProgressStyle::with_template("{spinner} {msg}").expect("template"),
+        );
+        let mut tick = tokio::time::interval(Duration::from_millis(250));
+        loop {
+            tick.tick().await;
+            let _ = snap.has_changed();
+            let s = snap.borrow_and_update().clone();
+            bar.set_message(status_text(&s));
+            bar.tick();
+        }
+    })
+}
+
+fn status_text(s: &Snapshot) -> String {
+    let fmt = |v: &Option<super::msgs::CartPoleState>| match v {
+        Some(v) => format!("x {:+.3} θ {:+.3}", v.x, v.theta),
+        None => "-".into(),
+    };
+    let (ep, step) = s.truth.as_ref().map_or((0, 0), |t| (t.episode, t.step));
+    let (action, latency) = match &s.command {
+        Some(c) => (
+            if c.action == 1 { "right" } else { "left" },
+            format!(
+                "{:.1} ms",
+                c.header.stamp.seconds_until(super::msgs::Time::now()) * 1e3
+            ),
+        ),
+        None => ("-", "-".into()),
+    };
+    format!(
+        "episode {ep} step {step:>3} | true {} | estimated {} | action {action:<5} | age of last command {latency}",
+        fmt(&s.truth),
+        fmt(&s.estimate)
+    )
+}
+
+pub fn summary_table(r: &LaunchReport) -> String {
+    let p = |v: [f64; 4]| format!("{:>7.2} {:>7.2} {:>7.2} {:>9.2}", v[0], v[1], v[2], v[3]);
+    format!(
+        "\ncartpole launch: {} episodes at {}x{}, {}\n\
+         episodes balanced to 500   {} of {} (mean length {:.1})\n\
+         {:<26} {:>7} {:>7} {:>7} {:>9}\n\
+         {:<26} {}\n\
+         {:<26} {}\n\
+         image-to-action latency    p50 {:.2} ms, p99 {:.2} ms, max {:.2} ms ({} samples)\n\
+         frames                     {} published, {} lost; {} steps without a command in time\n\
+         {:.1} s, {:.0} steps/s\n",
+        r.episodes,
+        r.width,
+        r.height,
+        if r.lockstep {
+            "lockstep".to_string()
+        } else {
+            format!("{} Hz", r.rate_hz)
+        },
+        r.episodes_balanced_to_500,
+        r.episodes,
+        r.mean_length,
+        "% of state range",
+        "x",
+        "x_dot",
+        "theta",
+        "theta_dot",
+        "estimate RMSE",
+        p(r.estimate_rmse_pct),
+        "tracking MAE",
+        p(r.tracking_mae_pct),
+        r.image_to_action.p50_ms,
+        r.image_to_action.p99_ms,
+        r.image_to_action.max_ms,
+        r.image_to_action.samples,
+        r.frames_published,
+        r.frames_lost,
+        r.commands_missing,
+        r.seconds,
+        r.steps_per_s,
+    )
+}
