@@ -28,9 +28,14 @@ pub enum Observer {
 
 impl Observer {
     pub fn estimated(estimator: StreamingEstimator) -> Self {
+        Self::estimated_via(estimator, RenderPath::Direct64)
+    }
+
+    /// The estimate from frames made along `path` (e.g. the camera's 600x400 + resize).
+    pub fn estimated_via(estimator: StreamingEstimator, path: RenderPath) -> Self {
         Observer::Estimated {
             estimator: Box::new(estimator),
-            frames: Box::new(FrameMaker::new(RenderPath::Direct64)),
+            frames: Box::new(FrameMaker::new(path)),
         }
     }
 

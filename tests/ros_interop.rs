@@ -1,0 +1,48 @@
+//! Interop with real ROS 2: rclpy (ROS 2 Kilted from PyPI's ros-* wheels, Fast DDS) sees our
+//! three nodes and their topic types in the graph, decodes our images and estimated states with
+//! correct values, and commands our sim. The venv comes from `scripts/setup_ros_venv.sh`
+//! (`.venv-ros`, or `CARTPOLE_ROS_VENV`); CI sets `CARTPOLE_REQUIRE_ROS=1` so that a missing
+//! venv fails there instead of skipping.
+
+mod common;
+
+use std::path::PathBuf;
+
+use common::{cartpole_bin, in_netns, repo, run_ok};
+
+fn ros_venv() -> Option<PathBuf> {
+    let dir = std::env::var_os("CARTPOLE_ROS_VENV")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo().join(".venv-ros"));
+    dir.join("bin/python").exists().then_some(dir)
+}
+
+#[test]
+fn rclpy_sees_decodes_and_commands_our_nodes() {
+    let Some(venv) = ros_venv() else {
+        assert!(
+            std::env::var("CARTPOLE_REQUIRE_ROS").as_deref() != Ok("1"),
+            "CARTPOLE_REQUIRE_ROS=1 but no ROS venv: run scripts/setup_ros_venv.sh"
+        );
+        eprintln!("SKIPPED: no ROS 2 venv (run scripts/setup_ros_venv.sh to enable this test)");
+        return;
+    };
+    let script = repo().join("tests/interop/run_interop.sh");
+    let out = run_ok(in_netns(
+        script.to_str().unwrap(),
+        &[cartpole_bin().to_str().unwrap(), venv.to_str().unwrap()],
+    ));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let results: Vec<serde_json::Value> = stdout
+        .lines()
+        .filter_map(|l| serde_json::from_str(l).ok())
+        .collect();
+    eprintln!("{stdout}");
+    for check in ["graph", "values", "command"] {
+        let r = results
+            .iter()
+            .find(|r| r["check"] == check)
+            .unwrap_or_else(|| panic!("no result for the {check} check:\n{stdout}"));
+        assert_eq!(r["ok"], true, "{r}");
+    }
+}

@@ -1,0 +1,83 @@
+//! `cartpole launch --lockstep` over real DDS (three participants, loopback-only namespace)
+//! plays exactly the trajectories of the in-process evaluation loop, bit for bit: same starts,
+//! same warm-up actions, same frames, same estimates, same commands.
+
+mod common;
+
+use cartpole::cli::control_cmds::streaming_estimator;
+use cartpole::control::closed_loop::Observer;
+use cartpole::control::policy::{GreedyPolicy, shipped_dir};
+use cartpole::estimator::RenderPath;
+use cartpole::estimator::bundle::shipped_dir as estimator_dir;
+use cartpole::eval::rollout::{episode_seed, run_episode};
+use common::{cartpole_bin, in_netns, run_ok};
+
+fn launch_lockstep(width: usize, height: usize, episodes: usize, seed: u64) -> serde_json::Value {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("launch.json");
+    let bin = cartpole_bin();
+    let (w, h, n, s) = (
+        width.to_string(),
+        height.to_string(),
+        episodes.to_string(),
+        seed.to_string(),
+    );
+    let args = [
+        "launch",
+        "--lockstep",
+        "--quiet",
+        "--trajectories",
+        "--episodes",
+        &n,
+        "--seed",
+        &s,
+        "--width",
+        &w,
+        "--height",
+        &h,
+        "--json",
+        json.to_str().unwrap(),
+    ];
+    run_ok(in_netns(bin.to_str().unwrap(), &args));
+    serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
+}
+
+fn assert_same_as_evaluate(report: &serde_json::Value, path: RenderPath, seed: u64) {
+    let policy = GreedyPolicy::load(&shipped_dir("estimated")).unwrap();
+    let episodes = report["camera_sim"]["episodes"].as_array().unwrap();
+    assert!(!episodes.is_empty());
+    assert_eq!(report["camera_sim"]["commands_missing"], 0, "{report:#}");
+    for (i, ep) in episodes.iter().enumerate() {
+        let est = streaming_estimator(&estimator_dir()).unwrap();
+        let (want, _) = run_episode(
+            &policy,
+            Observer::estimated_via(est, path),
+            episode_seed(seed, i),
+        );
+        let got_states: Vec<[f64; 4]> = serde_json::from_value(ep["states"].clone()).unwrap();
+        let got_actions: Vec<u8> = serde_json::from_value(ep["actions"].clone()).unwrap();
+        assert_eq!(got_actions, want.actions, "episode {i}: actions differ");
+        assert_eq!(
+            got_states.len(),
+            want.states.len(),
+            "episode {i}: lengths differ"
+        );
+        for (k, (g, w)) in got_states.iter().zip(&want.states).enumerate() {
+            let bits = |s: &[f64; 4]| s.map(f64::to_bits);
+            assert_eq!(bits(g), bits(w), "episode {i} step {k}: {g:?} vs {w:?}");
+        }
+    }
+}
+
+#[test]
+fn lockstep_64x64_reproduces_the_evaluation_loop() {
+    let report = launch_lockstep(64, 64, 2, 0);
+    assert_same_as_evaluate(&report, RenderPath::Direct64, 0);
+    assert_eq!(report["frames_lost"], 0);
+}
+
+#[test]
+fn lockstep_600x400_reproduces_the_camera_path() {
+    let report = launch_lockstep(600, 400, 1, 7);
+    assert_same_as_evaluate(&report, RenderPath::Resize600x400, 7);
+}
