@@ -38,7 +38,7 @@ fn rclpy_sees_decodes_and_commands_our_nodes() {
         .filter_map(|l| serde_json::from_str(l).ok())
         .collect();
     eprintln!("{stdout}");
-    for check in ["graph", "values", "command"] {
+    for check in ["graph", "values", "tool", "command"] {
         let r = results
             .iter()
             .find(|r| r["check"] == check)

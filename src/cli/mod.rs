@@ -1,6 +1,7 @@
 //! The `cartpole` command line: argument structs and dispatch into the library.
 
 pub mod bench_inference;
+pub mod bench_pipeline;
 pub mod bench_sim;
 pub mod collect;
 pub mod config;
@@ -70,6 +71,8 @@ pub enum BenchCommand {
         #[arg(long, default_value_t = 20_000)]
         frames: usize,
     },
+    /// The three nodes over DDS at 30 Hz: latency, frames lost, CPU, RSS; lockstep steps/s.
+    Pipeline(bench_pipeline::BenchPipelineArgs),
     /// Streaming estimator and policy latency per frame (median, p99).
     Estimator {
         /// Estimator model directory; default: the shipped one.
@@ -110,6 +113,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Launch(a) => ros_cmds::run_launch(&a),
         Command::Node(n) => ros_cmds::run_node(&n),
         Command::Bench(BenchCommand::Sim { frames }) => bench_sim::run(frames),
+        Command::Bench(BenchCommand::Pipeline(a)) => bench_pipeline::run(&a),
         Command::Bench(BenchCommand::Estimator { model, frames }) => bench_inference::run(
             &model.unwrap_or_else(crate::estimator::bundle::shipped_dir),
             frames,

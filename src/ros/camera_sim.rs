@@ -51,6 +51,9 @@ pub struct CameraSimConfig {
     /// Stop after this many episodes (default: run until stopped).
     #[arg(long)]
     pub episodes: Option<usize>,
+    /// Stop after this many seconds of publishing (default: no limit).
+    #[arg(long)]
+    pub duration: Option<f64>,
     /// Wait for each step's command instead of ticking at `--rate` (exact evaluation).
     #[arg(long)]
     pub lockstep: bool,
@@ -270,6 +273,12 @@ pub async fn run(
                 }
             }
         } else if *shutdown.borrow() {
+            break 'run;
+        }
+        if cfg
+            .duration
+            .is_some_and(|d| t0.elapsed().as_secs_f64() >= d)
+        {
             break 'run;
         }
 

@@ -154,6 +154,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
             height: args.height,
             seed: args.seed,
             episodes: (args.episodes > 0).then_some(args.episodes),
+            duration: None,
             lockstep: args.lockstep,
             lockstep_timeout_ms: 2000,
             missing_command: MissingCommand::Hold,

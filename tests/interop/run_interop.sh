@@ -28,6 +28,23 @@ pids+=($ctl)
 
 "$py" "$here/rclpy_probe.py" graph --timeout 30
 "$py" "$here/rclpy_probe.py" values --seconds 6 --width 600 --height 400
+# The shipped rclpy tool, as a user without ros2cli runs it.
+tool="$repo/launch_scripts/ros_tool.py"
+"$py" "$tool" node list | tee "$logs/nodes.txt" >&2
+"$py" "$tool" topic list -t | tee "$logs/topics.txt" >&2
+"$py" "$tool" topic echo /cartpole/estimated_state --count 2 | tee "$logs/echo.txt" >&2
+"$py" - "$logs" <<'PY'
+import json, sys, re
+logs = sys.argv[1]
+nodes = open(f"{logs}/nodes.txt").read().split()
+topics = open(f"{logs}/topics.txt").read()
+echo = open(f"{logs}/echo.txt").read()
+ok = {"/cartpole/camera_sim", "/cartpole/estimator", "/cartpole/controller"} <= set(nodes) \
+    and "/cartpole/estimated_state [cartpole_msgs/msg/CartPoleState]" in topics \
+    and echo.count("---") == 2 and re.search(r"^theta_dot: -?[0-9.e-]+$", echo, re.M) is not None
+print(json.dumps({"ok": ok, "check": "tool", "nodes": nodes}))
+sys.exit(0 if ok else 1)
+PY
 kill -INT "$ctl"
 wait "$ctl" || true
 "$py" "$here/rclpy_probe.py" command --seconds 6

@@ -1,0 +1,23 @@
+# The cartpole binary and its shipped models. Build from the repository root:
+#   docker build -f docker/Dockerfile -t cartpole .
+# Run a node (DDS needs the containers on one network with multicast, e.g. compose's default):
+#   docker run --rm cartpole node camera-sim
+
+FROM rust:1.95-bookworm AS build
+WORKDIR /src
+COPY Cargo.toml Cargo.lock ./
+COPY src ./src
+COPY benches ./benches
+COPY tests ./tests
+COPY msgs ./msgs
+RUN cargo build --release --locked --bin cartpole
+
+FROM debian:bookworm-slim AS runtime
+RUN useradd --create-home --uid 1000 cartpole
+WORKDIR /opt/cartpole
+COPY --from=build /src/target/release/cartpole /usr/local/bin/cartpole
+# The binary finds the shipped models relative to its working directory.
+COPY models ./models
+USER cartpole
+ENTRYPOINT ["/usr/local/bin/cartpole"]
+CMD ["launch"]

@@ -1,0 +1,336 @@
+//! `cartpole bench pipeline`: the nodes as three processes over DDS, as users run them. Per image
+//! size, for `--seconds` at 30 Hz: image-to-action latency (p50, p99, max), frames lost, steps
+//! without a command, CPU % and RSS of each node (RSS after warm-up and at the end, for the
+//! soak); then lockstep steps/s of the in-process launcher. Run it where DDS may open sockets
+//! (on an isolated machine: `launch_scripts/netns-run cartpole bench pipeline`).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use serde::Serialize;
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct BenchPipelineArgs {
+    /// Seconds per image size at 30 Hz (600 for the 10-minute soak).
+    #[arg(long, default_value_t = 30.0)]
+    pub seconds: f64,
+    /// Image sizes, WxH, comma separated.
+    #[arg(long, default_value = "128x128,600x400", value_delimiter = ',')]
+    pub sizes: Vec<String>,
+    /// Seconds of warm-up before the RSS baseline is taken.
+    #[arg(long, default_value_t = 10.0)]
+    pub warmup: f64,
+    /// Episodes of the lockstep measurement.
+    #[arg(long, default_value_t = 4)]
+    pub lockstep_episodes: usize,
+    /// Write the figures as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+#[derive(Debug, Serialize, Default, Clone)]
+struct NodeUsage {
+    cpu_pct: f64,
+    rss_after_warmup_mb: f64,
+    rss_end_mb: f64,
+    rss_max_mb: f64,
+}
+
+#[derive(Debug, Serialize)]
+struct SizeResult {
+    size: String,
+    seconds: f64,
+    frames_published: u64,
+    frames_received: u64,
+    frames_lost: u64,
+    commands_missing: u64,
+    p50_ms: f64,
+    p99_ms: f64,
+    max_ms: f64,
+    camera_sim: NodeUsage,
+    estimator: NodeUsage,
+    controller: NodeUsage,
+}
+
+#[derive(Debug, Serialize)]
+struct LockstepResult {
+    size: String,
+    steps: usize,
+    steps_per_s: f64,
+}
+
+/// CPU seconds (user + system) and RSS in MB of a process, from /proc.
+fn proc_usage(pid: u32) -> Option<(f64, f64)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = &stat[stat.rfind(')')? + 2..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks: f64 = f.get(11)?.parse::<f64>().ok()? + f.get(12)?.parse::<f64>().ok()?;
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let rss_kb: f64 = status
+        .lines()
+        .find(|l| l.starts_with("VmRSS:"))?
+        .split_whitespace()
+        .nth(1)?
+        .parse()
+        .ok()?;
+    Some((ticks / 100.0, rss_kb / 1024.0))
+}
+
+struct Watched {
+    child: Child,
+    /// CPU seconds and when, at the end of the warm-up and at the latest sample.
+    warm: Option<(f64, Instant)>,
+    last: Option<(f64, Instant)>,
+    usage: NodeUsage,
+}
+
+impl Watched {
+    fn spawn(bin: &Path, args: &[&str], out: &Path) -> Result<Self> {
+        let child = Command::new(bin)
+            .args(["--log", "warn"])
+            .args(args)
+            .stdout(std::fs::File::create(out)?)
+            .stderr(Stdio::inherit())
+            .spawn()
+            .with_context(|| format!("cannot start {} {args:?}", bin.display()))?;
+        Ok(Self {
+            child,
+            warm: None,
+            last: None,
+            usage: NodeUsage::default(),
+        })
+    }
+
+    fn sample(&mut self) {
+        if let Some((cpu, rss)) = proc_usage(self.child.id()) {
+            self.usage.rss_max_mb = self.usage.rss_max_mb.max(rss);
+            self.usage.rss_end_mb = rss;
+            self.last = Some((cpu, Instant::now()));
+        }
+    }
+
+    fn mark_warm(&mut self) {
+        if let Some((cpu, rss)) = proc_usage(self.child.id()) {
+            self.warm = Some((cpu, Instant::now()));
+            self.usage.rss_after_warmup_mb = rss;
+        }
+    }
+
+    /// CPU % between the end of the warm-up and the latest sample.
+    fn finish_cpu(&mut self) {
+        if let (Some((c0, t0)), Some((c1, t1))) = (self.warm, self.last) {
+            let wall = t1.duration_since(t0).as_secs_f64();
+            self.usage.cpu_pct = 100.0 * (c1 - c0) / wall.max(1e-9);
+        }
+    }
+
+    fn interrupt_and_wait(&mut self) -> Result<()> {
+        let _ = Command::new("kill")
+            .args(["-INT", &self.child.id().to_string()])
+            .status();
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while Instant::now() < deadline {
+            if self.child.try_wait()?.is_some() {
+                return Ok(());
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        self.child.kill()?;
+        bail!("a node did not stop within 10 s of Ctrl-C")
+    }
+}
+
+fn read_json(path: &Path) -> Result<serde_json::Value> {
+    let text = std::fs::read_to_string(path)?;
+    serde_json::from_str(&text).with_context(|| format!("{} is not JSON: {text}", path.display()))
+}
+
+fn parse_size(s: &str) -> Result<(usize, usize)> {
+    let (w, h) = s
+        .split_once('x')
+        .ok_or_else(|| anyhow!("size must be WxH, got {s:?}"))?;
+    Ok((w.trim().parse()?, h.trim().parse()?))
+}
+
+fn run_size(bin: &Path, size: &str, args: &BenchPipelineArgs, dir: &Path) -> Result<SizeResult> {
+    let (w, h) = parse_size(size)?;
+    let (ws, hs) = (w.to_string(), h.to_string());
+    let total = args.seconds + args.warmup;
+    let dur = total.to_string();
+    let mut est = Watched::spawn(
+        bin,
+        &["node", "estimator", "--image-reliability", "reliable"],
+        &dir.join("estimator.json"),
+    )?;
+    let mut ctl = Watched::spawn(bin, &["node", "controller"], &dir.join("controller.json"))?;
+    let mut sim = Watched::spawn(
+        bin,
+        &[
+            "node",
+            "camera-sim",
+            "--width",
+            &ws,
+            "--height",
+            &hs,
+            "--duration",
+            &dur,
+        ],
+        &dir.join("camera_sim.json"),
+    )?;
+    let t0 = Instant::now();
+    let bar = indicatif::ProgressBar::new(total.ceil() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} s")
+            .expect("template"),
+    );
+    bar.set_prefix(format!("pipeline {size}"));
+    let mut warm = false;
+    // Up to 30 s for discovery on top of the run itself.
+    while sim.child.try_wait()?.is_none() {
+        std::thread::sleep(Duration::from_millis(500));
+        for n in [&mut sim, &mut est, &mut ctl] {
+            n.sample();
+        }
+        if !warm && t0.elapsed().as_secs_f64() >= args.warmup {
+            for n in [&mut sim, &mut est, &mut ctl] {
+                n.mark_warm();
+            }
+            warm = true;
+        }
+        bar.set_position(t0.elapsed().as_secs().min(total as u64));
+        if t0.elapsed().as_secs_f64() > total + 60.0 {
+            sim.child.kill()?;
+            bail!("camera-sim did not finish within {} s", total + 60.0);
+        }
+    }
+    bar.finish_and_clear();
+    // The sim has exited: its figures are those of its last sample (at most 0.5 s before).
+    for n in [&mut est, &mut ctl] {
+        n.sample();
+    }
+    for n in [&mut sim, &mut est, &mut ctl] {
+        n.finish_cpu();
+    }
+    est.interrupt_and_wait()?;
+    ctl.interrupt_and_wait()?;
+    let s = read_json(&dir.join("camera_sim.json"))?;
+    let e = read_json(&dir.join("estimator.json"))?;
+    let published = s["frames_published"].as_u64().unwrap_or(0);
+    let received = e["frames_received"].as_u64().unwrap_or(0);
+    Ok(SizeResult {
+        size: size.to_string(),
+        seconds: s["seconds"].as_f64().unwrap_or(0.0),
+        frames_published: published,
+        frames_received: received,
+        frames_lost: published.saturating_sub(received),
+        commands_missing: s["commands_missing"].as_u64().unwrap_or(0),
+        p50_ms: s["image_to_action"]["p50_ms"].as_f64().unwrap_or(f64::NAN),
+        p99_ms: s["image_to_action"]["p99_ms"].as_f64().unwrap_or(f64::NAN),
+        max_ms: s["image_to_action"]["max_ms"].as_f64().unwrap_or(f64::NAN),
+        camera_sim: sim.usage,
+        estimator: est.usage,
+        controller: ctl.usage,
+    })
+}
+
+fn run_lockstep(bin: &Path, size: &str, episodes: usize, dir: &Path) -> Result<LockstepResult> {
+    let (w, h) = parse_size(size)?;
+    let json = dir.join("lockstep.json");
+    let status = Command::new(bin)
+        .args([
+            "--log",
+            "warn",
+            "launch",
+            "--lockstep",
+            "--quiet",
+            "--episodes",
+        ])
+        .arg(episodes.to_string())
+        .args([
+            "--width",
+            &w.to_string(),
+            "--height",
+            &h.to_string(),
+            "--json",
+        ])
+        .arg(&json)
+        .stdout(Stdio::null())
+        .status()?;
+    if !status.success() {
+        bail!("cartpole launch --lockstep failed ({status})");
+    }
+    let r = read_json(&json)?;
+    let steps = r["camera_sim"]["commands_applied"].as_u64().unwrap_or(0) as usize;
+    Ok(LockstepResult {
+        size: size.to_string(),
+        steps,
+        steps_per_s: r["steps_per_s"].as_f64().unwrap_or(0.0),
+    })
+}
+
+pub fn run(args: &BenchPipelineArgs) -> Result<()> {
+    let bin = std::env::current_exe().context("cannot find the cartpole binary")?;
+    let dir = std::env::temp_dir().join(format!("cartpole-bench-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let mut sizes = Vec::new();
+    for size in &args.sizes {
+        sizes.push(run_size(&bin, size, args, &dir)?);
+    }
+    let mut lockstep = Vec::new();
+    for size in &args.sizes {
+        lockstep.push(run_lockstep(&bin, size, args.lockstep_episodes, &dir)?);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    println!(
+        "{:<9} {:>6} {:>9} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>14} {:>14}",
+        "size",
+        "s",
+        "frames",
+        "lost",
+        "no cmd",
+        "p50 ms",
+        "p99 ms",
+        "max ms",
+        "sim CPU",
+        "est CPU",
+        "ctl CPU",
+        "est RSS MB",
+        "sim RSS MB"
+    );
+    for r in &sizes {
+        println!(
+            "{:<9} {:>6.0} {:>9} {:>6} {:>8} {:>8.2} {:>8.2} {:>8.2} {:>7.1}% {:>7.1}% {:>7.1}% {:>6.1} -> {:>5.1} {:>6.1} -> {:>5.1}",
+            r.size,
+            r.seconds,
+            r.frames_published,
+            r.frames_lost,
+            r.commands_missing,
+            r.p50_ms,
+            r.p99_ms,
+            r.max_ms,
+            r.camera_sim.cpu_pct,
+            r.estimator.cpu_pct,
+            r.controller.cpu_pct,
+            r.estimator.rss_after_warmup_mb,
+            r.estimator.rss_end_mb,
+            r.camera_sim.rss_after_warmup_mb,
+            r.camera_sim.rss_end_mb,
+        );
+    }
+    for l in &lockstep {
+        println!(
+            "lockstep {:<9} {:>6} steps {:>8.0} steps/s (in-process launcher)",
+            l.size, l.steps, l.steps_per_s
+        );
+    }
+    if let Some(path) = &args.json {
+        let v =
+            serde_json::json!({ "at_30_hz": sizes, "lockstep": lockstep, "seconds": args.seconds });
+        std::fs::write(path, serde_json::to_string_pretty(&v)? + "\n")
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    Ok(())
+}
