@@ -59,6 +59,8 @@ pub struct EstimatorNodeReport {
     pub rejected: BTreeMap<String, u64>,
     /// From receiving the action that completes a window to publishing the estimate.
     pub action_to_state: LatencySummary,
+    /// Frames taken before the first estimate went out (4 when the first window was whole).
+    pub frames_before_first_estimate: Option<u64>,
 }
 
 /// Where the ring stands: which episode and step it last took.
@@ -147,6 +149,10 @@ pub async fn run(
                         continue;
                     }
                 };
+                if img.is_bigendian > 1 {
+                    rejections.reject(NODE, "bad is_bigendian flag", &format_args!("is_bigendian = {}", img.is_bigendian));
+                    continue;
+                }
                 match decode(&img.view()).and_then(|rgb| pre.to_frame64_into(&rgb, &mut frame)) {
                     Ok(()) => {
                         let features = estimator.encode(&frame);
@@ -214,6 +220,9 @@ pub async fn run(
                 applied.episode,
                 estimate,
             );
+            if report.frames_before_first_estimate.is_none() {
+                report.frames_before_first_estimate = Some(report.frames_received);
+            }
             match state_pub.async_publish(msg).await {
                 Ok(()) => report.states_published += 1,
                 Err(e) => tracing::warn!(node = NODE, "estimate not sent: {e:?}"),

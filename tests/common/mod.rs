@@ -39,3 +39,118 @@ pub fn tail(s: &str, lines: usize) -> String {
     let v: Vec<&str> = s.lines().collect();
     v[v.len().saturating_sub(lines)..].join("\n")
 }
+
+/// Whether this process already runs inside the loopback-only namespace.
+pub fn inside_netns() -> bool {
+    std::env::var("CARTPOLE_IN_NETNS").as_deref() == Ok("1")
+}
+
+/// Re-runs test `name` of this test binary inside a fresh loopback-only namespace and asserts
+/// that it passed. Returns true when the caller is the outer process (and must return).
+pub fn rerun_in_netns(name: &str) -> bool {
+    if inside_netns() {
+        return false;
+    }
+    let exe = std::env::current_exe().unwrap();
+    let out = in_netns(
+        exe.to_str().unwrap(),
+        &[name, "--exact", "--nocapture", "--test-threads=1"],
+    )
+    .output()
+    .expect("spawn the test in a namespace");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    eprintln!("{}", tail(&stderr, 80));
+    assert!(
+        out.status.success() && stdout.contains("1 passed"),
+        "{name} failed inside the namespace ({}):\n{}",
+        out.status,
+        tail(&stdout, 80)
+    );
+    true
+}
+
+/// A node process of ours, its stdout (the JSON report) and stderr (the log) in files.
+pub struct NodeProcess {
+    pub child: std::process::Child,
+    pub stdout: PathBuf,
+    pub stderr: PathBuf,
+}
+
+impl NodeProcess {
+    pub fn start(dir: &std::path::Path, label: &str, args: &[&str]) -> Self {
+        let stdout = dir.join(format!("{label}.json"));
+        let stderr = dir.join(format!("{label}.log"));
+        let child = Command::new(cartpole_bin())
+            .args(["--log", "info"])
+            .args(args)
+            .current_dir(repo())
+            .stdout(std::fs::File::create(&stdout).unwrap())
+            .stderr(std::fs::File::create(&stderr).unwrap())
+            .spawn()
+            .expect("spawn node");
+        Self {
+            child,
+            stdout,
+            stderr,
+        }
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Still running (never crashed)?
+    pub fn alive(&mut self) -> bool {
+        self.child.try_wait().unwrap().is_none()
+    }
+
+    /// Ctrl-C, then its JSON report; panics if it had crashed or does not stop.
+    pub fn stop(mut self) -> serde_json::Value {
+        assert!(self.alive(), "node crashed:\n{}", tail(&self.log(), 40));
+        Command::new("kill")
+            .args(["-INT", &self.pid().to_string()])
+            .status()
+            .unwrap();
+        let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+        while self.alive() {
+            assert!(
+                std::time::Instant::now() < deadline,
+                "node did not stop on Ctrl-C"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        }
+        let status = self.child.wait().unwrap();
+        assert!(
+            status.success(),
+            "node exited {status}:\n{}",
+            tail(&self.log(), 40)
+        );
+        let text = std::fs::read_to_string(&self.stdout).unwrap();
+        serde_json::from_str(&text).unwrap_or_else(|e| panic!("report is not JSON ({e}): {text}"))
+    }
+
+    /// Kills it hard (a crash, as far as its peers can tell).
+    pub fn kill(mut self) {
+        self.child.kill().unwrap();
+        self.child.wait().unwrap();
+    }
+
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(&self.stderr).unwrap_or_default()
+    }
+}
+
+/// Threads and RSS (MB) of a process.
+pub fn threads_and_rss(pid: u32) -> (u64, f64) {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let field = |name: &str| -> f64 {
+        status
+            .lines()
+            .find(|l| l.starts_with(name))
+            .and_then(|l| l.split_whitespace().nth(1))
+            .and_then(|v| v.parse().ok())
+            .unwrap()
+    };
+    (field("Threads:") as u64, field("VmRSS:") / 1024.0)
+}

@@ -1,0 +1,259 @@
+//! Bad input over DDS: a corpus of broken images, actions and states published at running
+//! nodes. Each is rejected with a counted, rate-limited log line; nothing is published from it;
+//! the nodes keep serving good input around it. Runs inside a loopback-only namespace.
+
+mod common;
+
+use std::collections::BTreeSet;
+use std::time::{Duration, Instant};
+
+use cartpole::ros::context::RosNode;
+use cartpole::ros::msgs::{CartPoleAction, CartPoleState, Header, Image, Time, type_names};
+use cartpole::ros::qos;
+use cartpole::sim::{Action, CartPoleEnv, Renderer};
+use common::{NodeProcess, rerun_in_netns};
+use futures::StreamExt;
+
+const W: usize = 128;
+const H: usize = 128;
+
+fn image(stamp: Time, data: Vec<u8>) -> Image {
+    Image {
+        header: Header::new(stamp),
+        height: H as u32,
+        width: W as u32,
+        encoding: "rgb8".into(),
+        is_bigendian: 0,
+        step: (W * 3) as u32,
+        data,
+    }
+}
+
+fn applied(stamp: Time, step: u64, action: u8) -> CartPoleAction {
+    CartPoleAction {
+        header: Header::new(stamp),
+        step,
+        episode: 0,
+        action,
+    }
+}
+
+fn count(report: &serde_json::Value, reason: &str) -> u64 {
+    report["rejected"][reason].as_u64().unwrap_or(0)
+}
+
+#[test]
+fn bad_input_is_rejected_counted_and_never_published_from() {
+    if rerun_in_netns("bad_input_is_rejected_counted_and_never_published_from") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let est = NodeProcess::start(
+        dir.path(),
+        "estimator",
+        &["node", "estimator", "--image-reliability", "reliable"],
+    );
+    let ctl = NodeProcess::start(dir.path(), "controller", &["node", "controller"]);
+    let sim_topics = [
+        "--image-topic",
+        "/sim/image_raw",
+        "--true-state-topic",
+        "/sim/true_state",
+        "--applied-action-topic",
+        "/sim/applied_action",
+        "--action-topic",
+        "/sim/action",
+    ];
+    // Slow, so its episode (held actions: ~10 steps) outlasts the few ms the commands take.
+    let mut sim_args = vec![
+        "node",
+        "camera-sim",
+        "--width",
+        "64",
+        "--height",
+        "64",
+        "--rate",
+        "2",
+        "--wait-for-peers",
+        "0",
+    ];
+    sim_args.extend_from_slice(&sim_topics);
+    let sim = NodeProcess::start(dir.path(), "camera_sim", &sim_args);
+
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let (estimates, commands) = rt.block_on(async {
+        let mut ros = RosNode::open("corpus").unwrap();
+        let img_pub = ros.publisher::<Image>("/cartpole/image_raw", type_names::IMAGE, qos::image_publisher()).unwrap();
+        let act_pub = ros.publisher::<CartPoleAction>("/cartpole/applied_action", type_names::ACTION, qos::state_and_action()).unwrap();
+        let state_pub = ros.publisher::<CartPoleState>("/cartpole/estimated_state", type_names::STATE, qos::state_and_action()).unwrap();
+        let sim_cmd_pub = ros.publisher::<CartPoleAction>("/sim/action", type_names::ACTION, qos::state_and_action()).unwrap();
+        let est_sub = ros.subscription::<CartPoleState>("/cartpole/estimated_state", type_names::STATE, qos::state_and_action()).unwrap();
+        let cmd_sub = ros.subscription::<CartPoleAction>("/cartpole/action", type_names::ACTION, qos::state_and_action()).unwrap();
+        let sim_truth = ros.subscription::<CartPoleState>("/sim/true_state", type_names::STATE, qos::state_and_action()).unwrap();
+        tokio::time::timeout(Duration::from_secs(30), async {
+            futures::join!(
+                img_pub.wait_for_subscription(&ros.node),
+                act_pub.wait_for_subscription(&ros.node),
+                state_pub.wait_for_subscription(&ros.node),
+                sim_cmd_pub.wait_for_subscription(&ros.node),
+                est_sub.wait_for_publisher(&ros.node),
+                cmd_sub.wait_for_publisher(&ros.node),
+            )
+        })
+        .await
+        .expect("the nodes did not match the corpus publisher");
+        // Readers of both directions are matched; give the reverse matches a moment.
+        tokio::time::sleep(Duration::from_millis(500)).await;
+
+        let mut env = CartPoleEnv::new(3);
+        env.reset();
+        let mut renderer = Renderer::new(W, H).unwrap();
+        let mut frame = vec![0u8; W * H * 3];
+        let mut step = 0u64;
+        let mut stamps = Vec::new();
+        // Good frames k with the action applied after each.
+        macro_rules! good_steps {
+            ($n:expr) => {
+                for _ in 0..$n {
+                    let stamp = Time::now();
+                    renderer.render_into(&env.state(), &mut frame);
+                    img_pub.async_publish(image(stamp, frame.clone())).await.unwrap();
+                    let a = (step % 2) as u8;
+                    act_pub.async_publish(applied(stamp, step, a)).await.unwrap();
+                    env.step(Action::from_index(a).unwrap());
+                    stamps.push(stamp);
+                    step += 1;
+                    tokio::time::sleep(Duration::from_millis(30)).await;
+                }
+            };
+        }
+        good_steps!(6);
+
+        // The corpus: every kind of broken image, each with a fresh stamp and no action.
+        let good = frame.clone();
+        let mut bad = Vec::new();
+        bad.push(image(Time::now(), good[..good.len() - 1].to_vec()));
+        bad.push(image(Time::now(), [good.clone(), vec![0; 7]].concat()));
+        bad.push(Image { step: (W * 3 - 1) as u32, ..image(Time::now(), good.clone()) });
+        bad.push(Image { encoding: "yuv422".into(), ..image(Time::now(), good.clone()) });
+        bad.push(Image { encoding: String::new(), ..image(Time::now(), good.clone()) });
+        bad.push(Image { width: 0, ..image(Time::now(), good.clone()) });
+        bad.push(Image { width: 100_000, height: 100_000, step: 300_000, ..image(Time::now(), good.clone()) });
+        bad.push(Image { is_bigendian: 2, ..image(Time::now(), good.clone()) });
+        for _ in 0..50 {
+            bad.push(Image { encoding: "yuv422".into(), ..image(Time::now(), vec![0; 16]) });
+        }
+        // A duplicate of the last good frame's stamp and one older than it.
+        bad.push(image(*stamps.last().unwrap(), good.clone()));
+        bad.push(image(stamps[0], good.clone()));
+        for b in bad {
+            img_pub.async_publish(b).await.unwrap();
+            tokio::time::sleep(Duration::from_millis(2)).await;
+        }
+        act_pub.async_publish(applied(Time::now(), step, 7)).await.unwrap();
+        // States the controller must not answer: NaN, inf, stale, a repeat of an answered step.
+        let corpus_state = |step: u64, episode: u32, s: [f64; 4], stamp: Time| {
+            let mut m = CartPoleState::new(Header::new(stamp), step, episode, s);
+            m.header.frame_id = "corpus".into();
+            m
+        };
+        let old = Time { sec: Time::now().sec - 5, nanosec: 0 };
+        for m in [
+            corpus_state(900, 99, [f64::NAN, 0.0, 0.0, 0.0], Time::now()),
+            corpus_state(901, 99, [0.0, 0.0, f64::INFINITY, 0.0], Time::now()),
+            corpus_state(902, 99, [0.0, 0.0, 0.01, 0.0], old),
+            corpus_state(5, 0, [0.0, 0.0, 0.01, 0.0], stamps[4]),
+        ] {
+            state_pub.async_publish(m).await.unwrap();
+        }
+        // Commands the sim must refuse: out of range, another episode, far ahead (for the episode
+        // it is playing now).
+        let (now_ep, now_step) = {
+            let mut truths = Box::pin(sim_truth.async_stream());
+            let (mut t, _) = truths.next().await.unwrap().unwrap();
+            // The newest one.
+            while let Ok(Some(Ok((newer, _)))) =
+                tokio::time::timeout(Duration::from_millis(50), truths.next()).await
+            {
+                t = newer;
+            }
+            (t.episode, t.step)
+        };
+        for (episode, s, a) in [(now_ep, now_step + 1, 9u8), (now_ep + 50, 10, 1), (now_ep, now_step + 100_000, 1)] {
+            let c = CartPoleAction { header: Header::new(Time::now()), step: s, episode, action: a };
+            sim_cmd_pub.async_publish(c).await.unwrap();
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+
+        // Good input again: the same episode goes on.
+        good_steps!(6);
+
+        let mut estimates = Vec::new();
+        let mut commands = Vec::new();
+        let mut est_stream = Box::pin(est_sub.async_stream());
+        let mut cmd_stream = Box::pin(cmd_sub.async_stream());
+        let deadline = Instant::now() + Duration::from_secs(3);
+        while Instant::now() < deadline {
+            tokio::select! {
+                Some(Ok((s, _))) = est_stream.next() => if s.header.frame_id != "corpus" { estimates.push(s) },
+                Some(Ok((c, _))) = cmd_stream.next() => commands.push(c),
+                _ = tokio::time::sleep(Duration::from_millis(100)) => {}
+            }
+        }
+        (estimates, commands)
+    });
+
+    // Only the good windows were estimated: steps 4..=6 from the first 6 frames, 7..=12 after.
+    let steps: BTreeSet<u64> = estimates.iter().map(|s| s.step).collect();
+    assert_eq!(steps, (4..=12).collect(), "estimated steps");
+    assert!(
+        estimates
+            .iter()
+            .all(|s| s.to_array().iter().all(|v| v.is_finite()))
+    );
+    // Every estimate got its command; no corpus state did.
+    let answered: BTreeSet<(u32, u64)> = commands.iter().map(|c| (c.episode, c.step)).collect();
+    assert_eq!(
+        answered,
+        (4..=12).map(|s| (0, s)).collect(),
+        "commanded steps"
+    );
+
+    let est_log = est.log();
+    let ctl_log = ctl.log();
+    let sim_log = sim.log();
+    let est_report = est.stop();
+    let ctl_report = ctl.stop();
+    let sim_report = sim.stop();
+    eprintln!(
+        "estimator: {est_report:#}\ncontroller: {ctl_report:#}\nsim: {}",
+        sim_report["rejected"]
+    );
+    for (reason, n) in [
+        ("data length mismatch", 2),
+        ("row step too small", 1),
+        ("unsupported encoding", 52),
+        ("zero image size", 1),
+        ("image too large", 1),
+        ("bad is_bigendian flag", 1),
+        ("action out of range", 1),
+    ] {
+        assert_eq!(count(&est_report, reason), n, "estimator: {reason}");
+        assert!(est_log.contains(reason), "estimator log names {reason}");
+    }
+    assert_eq!(est_report["pairing"]["frames_stale"], 2);
+    // 52 rejections of one kind, one log line (the next allowed only after 5 s).
+    assert_eq!(
+        est_log.matches("reason=\"unsupported encoding\"").count(),
+        1,
+        "rate limit"
+    );
+    assert_eq!(count(&ctl_report, "non-finite state"), 2);
+    assert_eq!(count(&ctl_report, "stale state"), 1);
+    assert_eq!(count(&ctl_report, "duplicate or out-of-order step"), 1);
+    assert!(ctl_log.contains("non-finite state") && ctl_log.contains("stale state"));
+    assert_eq!(count(&sim_report, "action out of range"), 1);
+    assert_eq!(count(&sim_report, "command for another episode"), 1);
+    assert_eq!(count(&sim_report, "command for a step far ahead"), 1);
+    assert!(sim_log.contains("command for another episode"));
+}
