@@ -1,0 +1,173 @@
+//! Faults: each node killed and restarted during a run (inside a loopback-only namespace).
+//! The sim holds its action while no commands arrive and counts it; estimates resume within a
+//! window of the estimator's return; commands resume when the controller returns; the
+//! estimator survives sim restarts without leaking threads or memory.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use cartpole::ros::context::RosNode;
+use cartpole::ros::msgs::{CartPoleAction, CartPoleState, type_names};
+use cartpole::ros::qos;
+use common::{NodeProcess, rerun_in_netns, threads_and_rss};
+use futures::StreamExt;
+use ros2_client::Subscription;
+
+/// Messages of each kind seen by the observer in a time window.
+#[derive(Debug, Default)]
+struct Seen {
+    estimates: usize,
+    applied: usize,
+    commands: usize,
+}
+
+async fn observe(
+    est: &Subscription<CartPoleState>,
+    applied: &Subscription<CartPoleAction>,
+    cmd: &Subscription<CartPoleAction>,
+    for_: Duration,
+) -> Seen {
+    let mut seen = Seen::default();
+    let (mut e, mut a, mut c) = (
+        Box::pin(est.async_stream()),
+        Box::pin(applied.async_stream()),
+        Box::pin(cmd.async_stream()),
+    );
+    let end = tokio::time::Instant::now() + for_;
+    loop {
+        tokio::select! {
+            Some(_) = e.next() => seen.estimates += 1,
+            Some(_) = a.next() => seen.applied += 1,
+            Some(_) = c.next() => seen.commands += 1,
+            _ = tokio::time::sleep_until(end) => return seen,
+        }
+    }
+}
+
+fn start_sim(dir: &std::path::Path, label: &str) -> NodeProcess {
+    NodeProcess::start(
+        dir,
+        label,
+        &["node", "camera-sim", "--width", "128", "--height", "128"],
+    )
+}
+
+fn start_estimator(dir: &std::path::Path, label: &str) -> NodeProcess {
+    NodeProcess::start(
+        dir,
+        label,
+        &["node", "estimator", "--image-reliability", "reliable"],
+    )
+}
+
+#[test]
+fn nodes_survive_restarts_of_each_other() {
+    if rerun_in_netns("nodes_survive_restarts_of_each_other") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let mut est = start_estimator(d, "estimator0");
+    let mut ctl = NodeProcess::start(d, "controller0", &["node", "controller"]);
+    let mut sim = start_sim(d, "sim0");
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let (sim, est, ctl) = rt.block_on(async move {
+        let mut ros = RosNode::open("fault_observer").unwrap();
+        let q = qos::state_and_action();
+        let est_sub = ros.subscription::<CartPoleState>("/cartpole/estimated_state", type_names::STATE, q.clone()).unwrap();
+        let applied_sub = ros.subscription::<CartPoleAction>("/cartpole/applied_action", type_names::ACTION, q.clone()).unwrap();
+        let cmd_sub = ros.subscription::<CartPoleAction>("/cartpole/action", type_names::ACTION, q).unwrap();
+        let watch = |secs: f64| observe(&est_sub, &applied_sub, &cmd_sub, Duration::from_secs_f64(secs));
+
+        // Steady state: everything flows.
+        let t0 = Instant::now();
+        loop {
+            let s = watch(1.0).await;
+            if s.estimates > 20 && s.commands > 20 {
+                break;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(30), "the loop never started: {s:?}");
+        }
+
+        // The sim restarts three times; the estimator keeps serving each new sim, and its
+        // threads and memory do not grow with the reconnects.
+        let (threads0, rss0) = threads_and_rss(est.pid());
+        for i in 1..=3 {
+            sim.kill();
+            tokio::time::sleep(Duration::from_millis(500)).await;
+            sim = start_sim(d, &format!("sim{i}"));
+            let t = Instant::now();
+            loop {
+                let s = watch(1.0).await;
+                if s.estimates > 10 && s.commands > 10 {
+                    break;
+                }
+                assert!(t.elapsed() < Duration::from_secs(30), "no estimates after sim restart {i}: {s:?}");
+            }
+        }
+        let (threads1, rss1) = threads_and_rss(est.pid());
+        eprintln!("estimator across 3 sim restarts: threads {threads0} -> {threads1}, RSS {rss0:.1} -> {rss1:.1} MB");
+        assert_eq!(threads1, threads0, "estimator threads grew across sim restarts");
+        assert!(rss1 - rss0 < 20.0, "estimator RSS grew {:.1} MB", rss1 - rss0);
+
+        // The estimator dies: no estimates, the sim goes on (holding its action).
+        est.kill();
+        let s = watch(1.5).await;
+        assert!(s.applied > 30, "the sim stopped with the estimator: {s:?}");
+        assert!(s.estimates < 3 && s.commands < 3, "estimates without an estimator: {s:?}");
+        est = start_estimator(d, "estimator1");
+        let t = Instant::now();
+        loop {
+            let s = watch(1.0).await;
+            if s.estimates > 10 {
+                break;
+            }
+            assert!(t.elapsed() < Duration::from_secs(30), "no estimates after the estimator's return: {s:?}");
+        }
+
+        // The controller dies: estimates go on, commands stop, then resume with a new one.
+        ctl.kill();
+        let s = watch(1.5).await;
+        assert!(s.estimates > 30 || s.applied > 30, "{s:?}");
+        assert!(s.commands < 3, "commands without a controller: {s:?}");
+        ctl = NodeProcess::start(d, "controller1", &["node", "controller"]);
+        let t = Instant::now();
+        loop {
+            let s = watch(1.0).await;
+            if s.commands > 10 {
+                break;
+            }
+            assert!(t.elapsed() < Duration::from_secs(30), "no commands after the controller's return: {s:?}");
+        }
+        (sim, est, ctl)
+    });
+
+    let sim_report = sim.stop();
+    let est_report = est.stop();
+    let ctl_report = ctl.stop();
+    eprintln!(
+        "sim: {} frames, {} commands applied, {} missing (held); estimator back after {} frames",
+        sim_report["frames_published"],
+        sim_report["commands_applied"],
+        sim_report["commands_missing"],
+        est_report["frames_before_first_estimate"]
+    );
+    // Both outages happened during the last sim's run: the held steps were counted.
+    assert!(
+        sim_report["commands_missing"].as_u64().unwrap() >= 60,
+        "{sim_report}"
+    );
+    assert!(
+        sim_report["commands_applied"].as_u64().unwrap() > 60,
+        "{sim_report}"
+    );
+    // A returning estimator needs one window of 4 frames (plus at most one whose partner it
+    // missed while its readers were matching).
+    let back_after = est_report["frames_before_first_estimate"].as_u64().unwrap();
+    assert!(
+        back_after <= 5,
+        "estimates resumed only after {back_after} frames"
+    );
+    assert!(ctl_report["actions_published"].as_u64().unwrap() > 10);
+}
