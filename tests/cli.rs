@@ -170,3 +170,132 @@ fn collect_is_deterministic_and_respects_the_bin_cap() {
     assert!(ds.manifest.bin_counts.iter().all(|&n| n <= 30));
     assert!(a.join("state_histogram.png").exists());
 }
+
+/// A copy of a shipped model directory (weights and config only).
+fn model_copy(dir: &std::path::Path, shipped: &str, name: &str) -> std::path::PathBuf {
+    let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("models")
+        .join(shipped);
+    let dst = dir.join(name);
+    std::fs::create_dir_all(&dst).unwrap();
+    for f in ["model.bpk", "model_config.json"] {
+        std::fs::copy(src.join(f), dst.join(f)).unwrap();
+    }
+    dst
+}
+
+#[test]
+fn bad_files_fail_with_a_message_naming_them_not_a_panic() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    // Models: truncated weights, an agent's weights where the estimator's belong (wrong
+    // architecture), a config of another version, a missing directory.
+    let truncated = model_copy(d, "estimator", "truncated");
+    let bytes = std::fs::read(truncated.join("model.bpk")).unwrap();
+    std::fs::write(truncated.join("model.bpk"), &bytes[..bytes.len() / 3]).unwrap();
+    let wrong_arch = model_copy(d, "estimator", "wrong_arch");
+    std::fs::copy(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("models/dqn_full_state/model.bpk"),
+        wrong_arch.join("model.bpk"),
+    )
+    .unwrap();
+    let wrong_version = model_copy(d, "dqn_estimated_state", "wrong_version");
+    std::fs::write(
+        wrong_version.join("model_config.json"),
+        r#"{"version": 99}"#,
+    )
+    .unwrap();
+    // A dataset with a corrupt manifest, and one with truncated frames.
+    let ds = d.join("ds");
+    let out = cartpole(&[
+        "collect",
+        "--samples",
+        "300",
+        "--quiet",
+        "--out",
+        ds.to_str().unwrap(),
+    ]);
+    assert!(out.status.success());
+    let bad_manifest = d.join("bad_manifest");
+    std::fs::create_dir_all(&bad_manifest).unwrap();
+    for e in std::fs::read_dir(&ds).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), bad_manifest.join(e.file_name())).unwrap();
+    }
+    std::fs::write(bad_manifest.join("manifest.json"), "{ truncated").unwrap();
+    let frames = ds.join("frames.npz");
+    let fb = std::fs::read(&frames).unwrap();
+    std::fs::write(&frames, &fb[..fb.len() / 2]).unwrap();
+    let bad_toml = d.join("bad.toml");
+    std::fs::write(&bad_toml, "[launch\nepisodes = ").unwrap();
+    let p = |x: &std::path::Path| x.to_str().unwrap().to_string();
+
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (
+            vec![
+                "node".into(),
+                "estimator".into(),
+                "--model".into(),
+                p(&truncated),
+            ],
+            "model.bpk",
+        ),
+        (
+            vec!["launch".into(), "--estimator".into(), p(&wrong_arch)],
+            "model.bpk",
+        ),
+        (
+            vec![
+                "node".into(),
+                "controller".into(),
+                "--agent".into(),
+                p(&wrong_version),
+            ],
+            "model_config.json",
+        ),
+        (
+            vec![
+                "node".into(),
+                "controller".into(),
+                "--agent".into(),
+                p(&d.join("missing")),
+            ],
+            "missing",
+        ),
+        (
+            vec![
+                "train-estimator".into(),
+                "--dataset".into(),
+                p(&bad_manifest),
+                "--run-dir".into(),
+                p(&d.join("r1")),
+            ],
+            "manifest.json",
+        ),
+        (
+            vec![
+                "train-estimator".into(),
+                "--dataset".into(),
+                p(&ds),
+                "--run-dir".into(),
+                p(&d.join("r2")),
+            ],
+            "frames.npz",
+        ),
+        (
+            vec!["--config".into(), p(&bad_toml), "launch".into()],
+            "bad.toml",
+        ),
+    ];
+    for (args, names) in cases {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let out = cartpole(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} should fail");
+        assert!(!err.contains("panicked"), "{args:?} panicked: {err}");
+        assert!(
+            err.contains("rror") && err.contains(names),
+            "{args:?} should name {names}: {err}"
+        );
+    }
+}
