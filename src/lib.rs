@@ -7,6 +7,7 @@ pub mod cli;
 pub mod control;
 pub mod estimator;
 pub mod eval;
+pub mod filter;
 pub mod model_io;
 pub mod plot;
 pub mod ros;

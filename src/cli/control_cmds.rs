@@ -46,6 +46,12 @@ pub struct TrainDqnArgs {
     /// Estimator model directory (for `--observation estimated`); default: the shipped one.
     #[arg(long)]
     pub estimator: Option<PathBuf>,
+    /// Filter between the estimator and the agent (with `--observation estimated`).
+    #[arg(long, value_enum, default_value = "none")]
+    pub filter: crate::filter::FilterKind,
+    /// The EKF's noise model; default: `filter.json` beside the estimator.
+    #[arg(long)]
+    pub filter_noise: Option<PathBuf>,
     #[command(flatten)]
     pub dqn: DqnConfig,
     /// Run directory (episode CSV, reward plot, the model in `model/`).
@@ -67,9 +73,11 @@ pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
         .with_context(|| format!("cannot create {}", run_dir.display()))?;
     let observer = match args.observation {
         ObservationKind::True => Observer::TrueState,
-        ObservationKind::Estimated => Observer::estimated(streaming_estimator(
-            &args.estimator.clone().unwrap_or_else(estimator_dir),
-        )?),
+        ObservationKind::Estimated => {
+            let dir = args.estimator.clone().unwrap_or_else(estimator_dir);
+            let filter = make_filter(args.filter, args.filter_noise.as_deref(), &dir)?;
+            Observer::estimated(streaming_estimator(&dir)?).with_filter(filter)
+        }
     };
     let out = train_dqn(
         &args.dqn,
@@ -90,6 +98,7 @@ pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
     let mean_len = last.iter().map(|e| e.length as f64).sum::<f64>() / last.len().max(1) as f64;
     let report = serde_json::json!({
         "observation": args.observation,
+        "filter": args.filter,
         "config": args.dqn,
         "episodes": out.episodes.len(),
         "seconds": out.seconds,
@@ -134,6 +143,55 @@ pub struct EvaluateArgs {
     /// Directory for trajectory PNGs.
     #[arg(long, default_value = "runs/evaluate")]
     pub plots: PathBuf,
+    /// Filter over the estimate the estimated-state agent acts on.
+    #[arg(long, value_enum, default_value = "none")]
+    pub filter: crate::filter::FilterKind,
+    /// The EKF's noise model; default: `filter.json` beside the estimator.
+    #[arg(long)]
+    pub filter_noise: Option<PathBuf>,
+    /// Agent trained on EKF-filtered estimates, evaluated with the EKF; default: the shipped
+    /// one if there is one.
+    #[arg(long)]
+    pub filtered_state_agent: Option<PathBuf>,
+    /// Skip the agent trained on filtered estimates.
+    #[arg(long)]
+    pub no_filtered_agent: bool,
+    #[command(flatten)]
+    pub corruption: crate::eval::corruption::CorruptionArgs,
+}
+
+/// The EKF for `kind` (None for `none`), with the noise model at `path` or the shipped one.
+pub fn make_filter(
+    kind: crate::filter::FilterKind,
+    path: Option<&std::path::Path>,
+    estimator: &std::path::Path,
+) -> Result<Option<crate::filter::Ekf>> {
+    match kind {
+        crate::filter::FilterKind::None => Ok(None),
+        crate::filter::FilterKind::Ekf => {
+            let p = path
+                .map(PathBuf::from)
+                .unwrap_or_else(|| estimator.join("filter.json"));
+            Ok(Some(crate::filter::Ekf::new(&crate::filter::noise::load(
+                &p,
+            )?)))
+        }
+    }
+}
+
+/// The estimated-state observer with the asked filter and camera corruption.
+fn estimated_observer(
+    estimator: &std::path::Path,
+    filter: Option<crate::filter::Ekf>,
+    corruption: crate::eval::corruption::CorruptionArgs,
+    seed: u64,
+) -> Result<Observer> {
+    let est = streaming_estimator(estimator)?;
+    let c = (!corruption.is_clean())
+        .then(|| crate::eval::corruption::FrameCorruption::new(corruption, seed));
+    Ok(Observer::estimated(est)
+        .with_filter(filter)
+        .with_corruption(c))
 }
 
 pub fn evaluate(args: &EvaluateArgs) -> Result<EvaluationReport> {
@@ -149,22 +207,43 @@ pub fn evaluate(args: &EvaluateArgs) -> Result<EvaluationReport> {
             .clone()
             .unwrap_or_else(|| shipped_dir("estimated")),
     )?;
-    let estimator = streaming_estimator(&args.estimator.clone().unwrap_or_else(estimator_dir))?;
+    args.corruption.validate()?;
+    let est_dir = args.estimator.clone().unwrap_or_else(estimator_dir);
+    let filter = make_filter(args.filter, args.filter_noise.as_deref(), &est_dir)?;
     let (full_report, full_ts) =
         evaluate_agent(&full, Observer::TrueState, args.seed, args.episodes);
-    let (est_report, est_ts) = evaluate_agent(
-        &est_agent,
-        Observer::estimated(estimator),
-        args.seed,
-        args.episodes,
-    );
+    let observer = estimated_observer(&est_dir, filter, args.corruption, args.seed)?;
+    let (est_report, est_ts) = evaluate_agent(&est_agent, observer, args.seed, args.episodes);
+    let filtered_dir = args
+        .filtered_state_agent
+        .clone()
+        .or_else(|| Some(shipped_dir("filtered")).filter(|d| d.join("model.bpk").exists()))
+        .filter(|_| !args.no_filtered_agent);
+    let filtered = match filtered_dir {
+        Some(dir) => {
+            let agent = GreedyPolicy::load(&dir)?;
+            let ekf = make_filter(
+                crate::filter::FilterKind::Ekf,
+                args.filter_noise.as_deref(),
+                &est_dir,
+            )?;
+            let observer = estimated_observer(&est_dir, ekf, args.corruption, args.seed)?;
+            let (mut r, ts) = evaluate_agent(&agent, observer, args.seed, args.episodes);
+            r.observation = "ekf-filtered".into();
+            Some((r, ts))
+        }
+        None => None,
+    };
     let report = EvaluationReport {
         seed: args.seed,
         episodes: args.episodes,
+        filter: args.filter,
+        corruption: args.corruption,
         estimator: estimator_report(&est_ts),
         agents: Agents {
             full_state: full_report,
             estimated_state: est_report,
+            filtered_state: filtered.as_ref().map(|(r, _)| r.clone()),
         },
         paper: paper_json(),
     };

@@ -8,6 +8,7 @@ pub mod config;
 pub mod control_cmds;
 pub mod device;
 pub mod estimator_cmds;
+pub mod filter_cmds;
 pub mod reproduce;
 pub mod ros_cmds;
 pub mod sim_cmds;
@@ -46,6 +47,8 @@ pub enum Command {
     Estimate(estimator_cmds::EstimateArgs),
     /// The estimator's RMSE on held-out random-action episodes; JSON and plots.
     EvaluateEstimator(estimator_cmds::EvaluateEstimatorArgs),
+    /// Fit the EKF's noise model on held-out episodes (writes filter.json beside the estimator).
+    FitFilter(filter_cmds::FitFilterArgs),
     /// Train a DQN agent on the true or the estimated state.
     TrainDqn(control_cmds::TrainDqnArgs),
     /// Evaluate both agents closed loop: the paper's two tables, JSON, plots.
@@ -91,6 +94,7 @@ pub const SUBCOMMANDS: &[&str] = &[
     "train-estimator",
     "estimate",
     "evaluate-estimator",
+    "fit-filter",
     "train-dqn",
     "evaluate",
     "reproduce",
@@ -107,6 +111,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::TrainEstimator(a) => estimator_cmds::train_estimator(&a),
         Command::Estimate(a) => estimator_cmds::estimate(&a),
         Command::EvaluateEstimator(a) => estimator_cmds::evaluate_estimator(&a),
+        Command::FitFilter(a) => filter_cmds::fit_filter(&a),
         Command::TrainDqn(a) => control_cmds::train(&a).map(|_| ()),
         Command::Evaluate(a) => control_cmds::evaluate(&a).map(|_| ()),
         Command::Reproduce(a) => reproduce::run(&a),

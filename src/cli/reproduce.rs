@@ -79,6 +79,8 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         agents.push(super::control_cmds::train(&TrainDqnArgs {
             observation,
             estimator: Some(estimator_dir.clone()),
+            filter: crate::filter::FilterKind::None,
+            filter_noise: None,
             dqn: dqn.clone(),
             run_dir: Some(args.out.join(format!("dqn_{observation:?}").to_lowercase())),
             device: args.device,
@@ -93,6 +95,11 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         estimator: Some(estimator_dir),
         json: Some(args.out.join("evaluation.json")),
         plots: args.out.join("plots"),
+        filter: crate::filter::FilterKind::None,
+        filter_noise: None,
+        filtered_state_agent: None,
+        no_filtered_agent: true,
+        corruption: Default::default(),
     })?;
     Ok(())
 }

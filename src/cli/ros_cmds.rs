@@ -53,9 +53,13 @@ pub fn run_node(cmd: &NodeCommand) -> Result<()> {
             NodeCommand::Estimator(cfg) => {
                 let path = cfg.model.clone().unwrap_or_else(estimator_dir);
                 let est = crate::cli::control_cmds::streaming_estimator(&path)?;
-                serde_json::to_string_pretty(
-                    &estimator_node::run(cfg.clone(), est, stop_rx, None).await?,
-                )?
+                let filter = crate::cli::control_cmds::make_filter(
+                    cfg.filter,
+                    cfg.filter_noise.as_deref(),
+                    &path,
+                )?;
+                let report = estimator_node::run(cfg.clone(), est, filter, stop_rx, None).await?;
+                serde_json::to_string_pretty(&report)?
             }
             NodeCommand::Controller(cfg) => {
                 let path = cfg

@@ -9,6 +9,8 @@ use rand::Rng;
 
 use crate::estimator::collect::{FrameMaker, RenderPath};
 use crate::estimator::stream::StreamingEstimator;
+use crate::eval::corruption::FrameCorruption;
+use crate::filter::Ekf;
 use crate::sim::{Action, CartPoleEnv, State};
 use crate::vision::FRAME_BYTES;
 
@@ -19,10 +21,17 @@ pub const WARMUP_STEPS: usize = 4;
 pub enum Observer {
     /// The simulator's state.
     TrueState,
-    /// The CNN-GRU estimate from frames rendered at 64x64.
+    /// The CNN-GRU estimate from rendered frames, optionally degraded and optionally filtered.
     Estimated {
         estimator: Box<StreamingEstimator>,
         frames: Box<FrameMaker>,
+        /// The EKF over the estimate (None: the estimate as it is).
+        filter: Option<Box<Ekf>>,
+        /// Dropped frames and pixel noise (None: a clean camera).
+        corruption: Option<Box<FrameCorruption>>,
+        /// The last thing observed: what an unfiltered agent keeps acting on while a broken
+        /// window refills.
+        held: Option<[f64; 4]>,
     },
 }
 
@@ -36,6 +45,42 @@ impl Observer {
         Observer::Estimated {
             estimator: Box::new(estimator),
             frames: Box::new(FrameMaker::new(path)),
+            filter: None,
+            corruption: None,
+            held: None,
+        }
+    }
+
+    /// Adds a filter over the estimate (no effect on `TrueState`).
+    pub fn with_filter(mut self, ekf: Option<Ekf>) -> Self {
+        if let Observer::Estimated { filter, .. } = &mut self {
+            *filter = ekf.map(Box::new);
+        }
+        self
+    }
+
+    /// Degrades the camera (no effect on `TrueState`).
+    pub fn with_corruption(mut self, c: Option<FrameCorruption>) -> Self {
+        if let Observer::Estimated { corruption, .. } = &mut self {
+            *corruption = c.map(Box::new);
+        }
+        self
+    }
+
+    /// Forgets the episode (the estimator's ring, the filter, what was held).
+    pub fn reset(&mut self) {
+        if let Observer::Estimated {
+            estimator,
+            filter,
+            held,
+            ..
+        } = self
+        {
+            estimator.reset();
+            if let Some(f) = filter {
+                f.reset();
+            }
+            *held = None;
         }
     }
 
@@ -52,6 +97,9 @@ impl Observer {
 pub struct LoopStep {
     /// What the agent observes after the action (None only while the estimator's ring fills).
     pub observation: Option<[f64; 4]>,
+    /// The learned estimator's own output for this step (None in warm-up or after a lost
+    /// frame), before any filter; the true state for `TrueState`.
+    pub estimate: Option<[f64; 4]>,
     /// The simulator's state after the action.
     pub state: State,
     pub terminated: bool,
@@ -75,12 +123,34 @@ impl ClosedLoop {
 
     /// Applies `action` to the current state; returns what the agent sees next.
     pub fn step(&mut self, action: Action) -> LoopStep {
+        let mut raw = None;
         let observation = match &mut self.observer {
             Observer::TrueState => None,
-            Observer::Estimated { estimator, frames } => {
+            Observer::Estimated {
+                estimator,
+                frames,
+                filter,
+                corruption,
+                held,
+            } => {
                 frames.make_into(&self.env.state(), &mut self.frame);
-                let frame: &[u8; FRAME_BYTES] = self.frame.as_slice().try_into().expect("64x64x3");
-                estimator.push(frame, action)
+                let kept = corruption.as_mut().is_none_or(|c| c.apply(&mut self.frame));
+                let estimate = if kept {
+                    let frame: &[u8; FRAME_BYTES] =
+                        self.frame.as_slice().try_into().expect("64x64x3");
+                    estimator.push(frame, action)
+                } else {
+                    // A lost frame breaks the window: like the node, start a new one.
+                    estimator.reset();
+                    None
+                };
+                raw = estimate;
+                let seen = match filter {
+                    Some(f) => f.step(action, estimate),
+                    None => estimate.or(*held),
+                };
+                *held = seen;
+                seen
             }
         };
         let out = self.env.step(action);
@@ -88,6 +158,10 @@ impl ClosedLoop {
             observation: match self.observer {
                 Observer::TrueState => Some(out.state.to_array()),
                 Observer::Estimated { .. } => observation,
+            },
+            estimate: match self.observer {
+                Observer::TrueState => Some(out.state.to_array()),
+                Observer::Estimated { .. } => raw,
             },
             state: out.state,
             terminated: out.terminated,
@@ -100,9 +174,7 @@ impl ClosedLoop {
     /// ended, in which case the caller starts another.
     pub fn begin_episode(&mut self, start: State) -> Vec<(Action, LoopStep)> {
         self.env.reset_to(start);
-        if let Observer::Estimated { estimator, .. } = &mut self.observer {
-            estimator.reset();
-        }
+        self.observer.reset();
         let mut steps = Vec::with_capacity(WARMUP_STEPS);
         for _ in 0..WARMUP_STEPS {
             let a = Action::from_index(self.env.rng().random_range(0..2)).expect("0 or 1");

@@ -45,9 +45,7 @@ pub fn random_action_episodes(
             StartKind::Targeted => lp.env.reset_in(&ResetRanges::TARGETED),
         };
         lp.env.reset_to(start_state);
-        if let Observer::Estimated { estimator, .. } = &mut lp.observer {
-            estimator.reset();
-        }
+        lp.observer.reset();
         let mut rng = ChaCha8Rng::seed_from_u64(s);
         let mut t = Trajectory::new(s, start_state);
         loop {

@@ -44,12 +44,18 @@ pub struct EstimatorReport {
 pub struct Agents {
     pub full_state: AgentReport,
     pub estimated_state: AgentReport,
+    /// The agent trained on EKF-filtered estimates, acting on them (when one is available).
+    pub filtered_state: Option<AgentReport>,
 }
 
 #[derive(Debug, Clone, Serialize)]
 pub struct EvaluationReport {
     pub seed: u64,
     pub episodes: usize,
+    /// The filter between the estimator and the estimated-state agent.
+    pub filter: crate::filter::FilterKind,
+    pub corruption: crate::eval::corruption::CorruptionArgs,
+    /// The learned estimator's own error along the estimated-state agent's episodes.
     pub estimator: EstimatorReport,
     pub agents: Agents,
     pub paper: serde_json::Value,
@@ -80,7 +86,7 @@ pub fn summarise(observation: &str, ts: &[Trajectory]) -> AgentReport {
         let m = t.mae();
         mae.merge(&m);
         per_episode.push(m.mae_pct());
-        rmse.merge(&t.estimate_error());
+        rmse.merge(&t.observation_error());
     }
     let std =
         std::array::from_fn(|d| mean_std(&per_episode.iter().map(|p| p[d]).collect::<Vec<_>>()).1);
@@ -145,6 +151,18 @@ pub fn table(r: &EvaluationReport) -> String {
         &format!("ours ({} steps)", r.estimator.steps),
         r.estimator.rmse_pct.to_array(),
     );
+    if r.filter != crate::filter::FilterKind::None
+        && let Some(o) = &r.agents.estimated_state.observation_rmse_pct
+    {
+        s += &row("ours + EKF, what the agent saw", o.to_array());
+    }
+    if !r.corruption.is_clean() {
+        s += &format!(
+            "(camera: {:.0} % of frames dropped, pixel noise sigma {} levels)\n",
+            100.0 * r.corruption.drop_frames,
+            r.corruption.pixel_noise
+        );
+    }
     s += &format!(
         "\n{:<34} {:>8} {:>8} {:>8} {:>9}\n",
         "Table 2: tracking MAE %", "x", "x_dot", "theta", "theta_dot"
@@ -156,11 +174,24 @@ pub fn table(r: &EvaluationReport) -> String {
     );
     s += &row("paper, estimated-state agent", PAPER_MAE_ESTIMATED_PCT);
     s += &row(
-        "ours, estimated-state agent",
+        if r.filter == crate::filter::FilterKind::None {
+            "ours, estimated-state agent"
+        } else {
+            "ours, estimated-state agent + EKF"
+        },
         r.agents.estimated_state.mae_pct.to_array(),
     );
+    if let Some(f) = &r.agents.filtered_state {
+        s += &row("ours, agent trained on EKF state", f.mae_pct.to_array());
+        if let Some(o) = &f.observation_rmse_pct {
+            s += &row("  (its EKF state's RMSE %)", o.to_array());
+        }
+    }
     s += "\n";
-    for a in [&r.agents.full_state, &r.agents.estimated_state] {
+    for a in [&r.agents.full_state, &r.agents.estimated_state]
+        .into_iter()
+        .chain(r.agents.filtered_state.as_ref())
+    {
         s += &format!(
             "{:<10} agent: {:>5.1} % of episodes reach 500 steps, mean length {:.1}, mean action switches {:.1}\n",
             a.observation,

@@ -19,6 +19,9 @@ pub struct Trajectory {
     pub states: Vec<[f64; 4]>,
     /// What the agent observed of s_k (None where it saw nothing yet: warm-up).
     pub observations: Vec<Option<[f64; 4]>>,
+    /// The learned estimator's own output for s_k (differs from the observation when a filter
+    /// runs or a lost frame left the agent holding an older one).
+    pub estimates: Vec<Option<[f64; 4]>>,
     pub actions: Vec<u8>,
     pub terminated: bool,
 }
@@ -30,6 +33,7 @@ impl Trajectory {
             seed,
             states: vec![start.to_array()],
             observations: vec![None],
+            estimates: vec![None],
             actions: Vec::new(),
             terminated: false,
         }
@@ -39,6 +43,7 @@ impl Trajectory {
     pub fn record(&mut self, action: Action, step: &crate::control::closed_loop::LoopStep) {
         self.states.push(step.state.to_array());
         self.observations.push(step.observation);
+        self.estimates.push(step.estimate);
         self.actions.push(action.index());
         self.terminated = step.terminated;
     }
@@ -58,17 +63,28 @@ impl Trajectory {
         m
     }
 
-    /// The observer's error where it observed something.
+    /// The observer's error where it observed something (what the agent saw).
+    pub fn observation_error(&self) -> RmseAccumulator {
+        error_where_some(&self.states, &self.observations)
+    }
+
+    /// The learned estimator's own error where it produced an estimate.
     pub fn estimate_error(&self) -> RmseAccumulator {
-        let mut r = RmseAccumulator::default();
-        for (s, o) in self.states.iter().zip(&self.observations) {
-            if let Some(o) = o {
-                r.add(s, o);
-            }
-        }
-        r
+        error_where_some(&self.states, &self.estimates)
     }
 }
+
+fn error_where_some(states: &[[f64; 4]], seen: &[Option<[f64; 4]>]) -> RmseAccumulator {
+    let mut r = RmseAccumulator::default();
+    for (s, o) in states.iter().zip(seen) {
+        if let Some(o) = o {
+            r.add(s, o);
+        }
+    }
+    r
+}
+
+impl Trajectory {}
 
 /// The seed of evaluation episode `i` under run seed `seed`: the same for every agent, so all
 /// agents face the same starts and warm-up actions.

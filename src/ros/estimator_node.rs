@@ -38,6 +38,12 @@ pub struct EstimatorNodeConfig {
     /// repairs lost fragments (our sim publishes reliably).
     #[arg(long, value_enum, default_value = "best-effort")]
     pub image_reliability: ReliabilityKind,
+    /// Filter over the estimate; `ekf` also fills the published covariance.
+    #[arg(long, value_enum, default_value = "none")]
+    pub filter: crate::filter::FilterKind,
+    /// The EKF's noise model; default: `filter.json` beside the estimator model.
+    #[arg(long)]
+    pub filter_noise: Option<PathBuf>,
     #[arg(long, default_value = topics::IMAGE)]
     pub image_topic: String,
     #[arg(long, default_value = topics::APPLIED_ACTION)]
@@ -91,11 +97,13 @@ impl RingPosition {
 pub async fn run(
     cfg: EstimatorNodeConfig,
     estimator: StreamingEstimator,
+    filter: Option<crate::filter::Ekf>,
     mut shutdown: watch::Receiver<bool>,
     ready: Option<oneshot::Sender<()>>,
 ) -> Result<EstimatorNodeReport> {
     const NODE: &str = "estimator";
     let mut estimator = estimator;
+    let mut filter = filter;
     let mut ros = RosNode::open(NODE)?;
     let image_sub = ros.subscription::<Image>(
         &cfg.image_topic,
@@ -191,6 +199,9 @@ pub async fn run(
                 Continuity::NewEpisode => {
                     report.episodes_seen += 1;
                     estimator.reset();
+                    if let Some(f) = &mut filter {
+                        f.reset();
+                    }
                 }
                 Continuity::Gap => {
                     report.step_gaps += 1;
@@ -203,23 +214,32 @@ pub async fn run(
                         ),
                     );
                     estimator.reset();
+                    if let Some(f) = &mut filter {
+                        f.reset();
+                    }
                 }
             }
             let action = Action::from_index(applied.action).expect("checked on arrival");
-            let Some(estimate) = estimator.push_encoded(features, action) else {
+            let mut estimate = estimator.push_encoded(features, action);
+            if let Some(e) = estimate
+                && !e.iter().all(|v| v.is_finite())
+            {
+                rejections.reject(NODE, "non-finite estimate", &format_args!("{e:?}"));
+                estimator.reset();
+                estimate = None;
+            }
+            // With the EKF, publish the filtered state and its covariance (it predicts through
+            // a window that is refilling); without, the estimate alone.
+            let (state, covariance) = match &mut filter {
+                Some(f) => (f.step(action, estimate), f.covariance()),
+                None => (estimate, [0.0; 16]),
+            };
+            let Some(state) = state else {
                 continue;
             };
-            if !estimate.iter().all(|v| v.is_finite()) {
-                rejections.reject(NODE, "non-finite estimate", &format_args!("{estimate:?}"));
-                estimator.reset();
-                continue;
-            }
-            let msg = CartPoleState::new(
-                Header::new(stamp),
-                applied.step + 1,
-                applied.episode,
-                estimate,
-            );
+            let mut msg =
+                CartPoleState::new(Header::new(stamp), applied.step + 1, applied.episode, state);
+            msg.covariance = covariance;
             if report.frames_before_first_estimate.is_none() {
                 report.frames_before_first_estimate = Some(report.frames_received);
             }

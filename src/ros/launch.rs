@@ -54,6 +54,12 @@ pub struct LaunchArgs {
     /// No live status line.
     #[arg(long)]
     pub quiet: bool,
+    /// Filter in the estimator node (`ekf` publishes the covariance too).
+    #[arg(long, value_enum, default_value = "none")]
+    pub filter: crate::filter::FilterKind,
+    /// The EKF's noise model; default: `filter.json` beside the estimator.
+    #[arg(long)]
+    pub filter_noise: Option<PathBuf>,
     /// Seconds to wait for the nodes to discover each other.
     #[arg(long, default_value_t = 30.0)]
     pub discovery_timeout: f64,
@@ -113,6 +119,9 @@ async fn ready_or_timeout(rx: oneshot::Receiver<()>, who: &str, timeout: Duratio
 /// Runs the pipeline; returns the summary (also printed, and written as JSON if asked).
 pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
     let (estimator, policy) = load_models(args)?;
+    let est_dir = args.estimator.clone().unwrap_or_else(estimator_dir);
+    let filter =
+        crate::cli::control_cmds::make_filter(args.filter, args.filter_noise.as_deref(), &est_dir)?;
     let (stop_tx, stop_rx) = watch::channel(false);
     let (snap_tx, snap_rx) = watch::channel(Snapshot::default());
     let timeout = Duration::from_secs_f64(args.discovery_timeout);
@@ -138,11 +147,14 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
             model: args.estimator.clone(),
             crop: None,
             image_reliability: ReliabilityKind::Reliable,
+            filter: args.filter,
+            filter_noise: args.filter_noise.clone(),
             image_topic: topics::IMAGE.into(),
             applied_action_topic: topics::APPLIED_ACTION.into(),
             estimated_state_topic: topics::ESTIMATED_STATE.into(),
         },
         estimator,
+        filter,
         stop_rx.clone(),
         Some(est_ready),
     ));

@@ -72,8 +72,11 @@ def check_values(node, args):
     def on_truth(m):
         truths[(m.episode, m.step)] = (m.x, m.x_dot, m.theta, m.theta_dot)
 
+    covariances = []
+
     def on_estimate(m):
         estimates[(m.episode, m.step)] = (m.x, m.x_dot, m.theta, m.theta_dot)
+        covariances.append(list(m.covariance))
 
     node.create_subscription(Image, "/cartpole/image_raw", on_image, qos_profile_sensor_data)
     node.create_subscription(CartPoleState, "/cartpole/true_state", on_truth, RELIABLE)
@@ -97,10 +100,16 @@ def check_values(node, args):
     rmse_pct = [100 * math.sqrt(sum(e[i] ** 2 for e in errors) / len(errors)) / RANGES[i] for i in range(4)]
     if max(rmse_pct) > args.max_rmse_pct:
         fail(f"estimate RMSE % {rmse_pct} above {args.max_rmse_pct}", rmse_pct=rmse_pct)
+    if args.want_covariance:
+        # The EKF's covariance: symmetric, positive variances, on every estimate.
+        for c in covariances:
+            if not all(c[i * 5] > 0 for i in range(4)) or any(abs(c[r * 4 + k] - c[k * 4 + r]) > 1e-12 for r in range(4) for k in range(4)):
+                fail(f"covariance is not a covariance: {c}")
     rate = len(images) / elapsed
     if rate < args.min_image_rate:
         fail(f"images arrived at {rate:.1f} Hz, want >= {args.min_image_rate}", images=len(images))
-    return {"images": len(images), "image_rate_hz": rate, "matched_estimates": len(errors), "rmse_pct": rmse_pct}
+    return {"images": len(images), "image_rate_hz": rate, "matched_estimates": len(errors), "rmse_pct": rmse_pct,
+            "variances": covariances[-1][::5] if covariances else None}
 
 
 def check_commands(node, args):
@@ -143,6 +152,7 @@ def main():
     p.add_argument("--height", type=int, default=128)
     p.add_argument("--max-rmse-pct", type=float, default=6.0)
     p.add_argument("--min-image-rate", type=float, default=25.0)
+    p.add_argument("--want-covariance", action="store_true", help="estimates carry the EKF's covariance")
     args = p.parse_args()
     rclpy.init()
     node = rclpy.create_node(f"interop_probe_{args.check}")

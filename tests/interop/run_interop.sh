@@ -20,14 +20,14 @@ trap cleanup EXIT
 
 "$bin" --log warn node camera-sim --width 600 --height 400 >"$logs/sim.json" 2>"$logs/sim.log" &
 pids+=($!)
-"$bin" --log warn node estimator --image-reliability reliable >"$logs/est.json" 2>"$logs/est.log" &
+"$bin" --log warn node estimator --image-reliability reliable --filter ekf >"$logs/est.json" 2>"$logs/est.log" &
 pids+=($!)
 "$bin" --log warn node controller >"$logs/ctl.json" 2>"$logs/ctl.log" &
 ctl=$!
 pids+=($ctl)
 
 "$py" "$here/rclpy_probe.py" graph --timeout 30
-"$py" "$here/rclpy_probe.py" values --seconds 6 --width 600 --height 400
+"$py" "$here/rclpy_probe.py" values --seconds 6 --width 600 --height 400 --want-covariance
 # The shipped rclpy tool, as a user without ros2cli runs it.
 tool="$repo/launch_scripts/ros_tool.py"
 "$py" "$tool" node list | tee "$logs/nodes.txt" >&2

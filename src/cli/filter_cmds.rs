@@ -1,0 +1,140 @@
+//! `cartpole fit-filter`: the EKF's noise model from held-out episodes, and the filtered
+//! figures shared by `evaluate-estimator --filter ekf`.
+
+use std::path::PathBuf;
+
+use anyhow::Result;
+use clap::Args;
+
+use crate::control::closed_loop::Observer;
+use crate::control::policy::{GreedyPolicy, shipped_dir};
+use crate::eval::estimator_eval::{StartKind, random_action_episodes};
+use crate::eval::metrics::RmseAccumulator;
+use crate::eval::report::evaluate_agent;
+use crate::eval::rollout::Trajectory;
+use crate::filter::noise::{self, FilterNoise};
+
+#[derive(Args, Debug)]
+pub struct FitFilterArgs {
+    /// Estimator model directory; default: the shipped one.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// Held-out random-action episodes per kind of start (gymnasium's and targeted).
+    #[arg(long, default_value_t = 100)]
+    pub episodes: usize,
+    /// Closed-loop episodes of the shipped estimated-state agent, added to the fit.
+    #[arg(long, default_value_t = 20)]
+    pub closed_loop_episodes: usize,
+    /// Held out from `evaluate-estimator` (seed 1) and `evaluate` (seed 0).
+    #[arg(long, default_value_t = 2)]
+    pub seed: u64,
+    /// Where to write the noise model; default: `filter.json` in the model directory.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// RMSE % of the filtered states and the mean NEES over replayed trajectories.
+pub fn filtered_figures(ts: &[Trajectory], n: &FilterNoise) -> (RmseAccumulator, f64) {
+    let mut acc = RmseAccumulator::default();
+    let mut nees = Vec::new();
+    for t in ts {
+        let (xs, e) = noise::replay(t, n);
+        for (s, x) in t.states.iter().zip(&xs) {
+            if let Some(x) = x {
+                acc.add(s, x);
+            }
+        }
+        nees.extend(e);
+    }
+    (acc, nees.iter().sum::<f64>() / nees.len().max(1) as f64)
+}
+
+pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
+    let model = args
+        .model
+        .clone()
+        .unwrap_or_else(crate::estimator::bundle::shipped_dir);
+    let est = super::control_cmds::streaming_estimator(&model)?;
+    let observer = Observer::estimated(est);
+    let (_, mut ts, observer) =
+        random_action_episodes(observer, StartKind::Default, args.seed, args.episodes);
+    let (_, targeted, observer) =
+        random_action_episodes(observer, StartKind::Targeted, args.seed, args.episodes);
+    ts.extend(targeted);
+    let policy = GreedyPolicy::load(&shipped_dir("estimated"))?;
+    let (_, closed) = evaluate_agent(
+        &policy,
+        observer,
+        args.seed + 1000,
+        args.closed_loop_episodes,
+    );
+    let random_nees_of = |n: &FilterNoise| filtered_figures(&ts, n).1;
+    // R from every residual; Q for consistency where the filter is used: long closed-loop
+    // episodes (in the short random-action ones it hardly leaves its start-up transient).
+    let mut all = ts.clone();
+    all.extend(closed.iter().cloned());
+    let steps: usize = all.iter().map(|t| t.estimate_error().count()).sum();
+    let r = noise::measurement_std(&all);
+    let (mut fitted, tried) = noise::fit_process_noise(&closed, r);
+    let random_nees = random_nees_of(&fitted);
+    let ts = all;
+    let (filtered, nees) = filtered_figures(&ts, &fitted);
+    let (_, closed_nees) = filtered_figures(&closed, &fitted);
+    let raw = ts.iter().fold(RmseAccumulator::default(), |mut a, t| {
+        a.merge(&t.estimate_error());
+        a
+    });
+    fitted.fit = serde_json::json!({
+        "command": format!("cartpole fit-filter --episodes {} --closed-loop-episodes {} --seed {}", args.episodes, args.closed_loop_episodes, args.seed),
+        "estimator": model.display().to_string(),
+        "trajectories": ts.len(),
+        "estimated_steps": steps,
+        "process_scale_tried_vs_mean_nees": tried,
+        "mean_nees": nees,
+        "mean_nees_closed_loop": closed_nees,
+        "mean_nees_random_action": random_nees,
+        "raw_rmse_pct": raw.rmse_pct(),
+        "filtered_rmse_pct": filtered.rmse_pct(),
+    });
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| model.join("filter.json"));
+    noise::save(&fitted, &out)?;
+    println!(
+        "fitted on {} trajectories, {steps} estimated steps",
+        ts.len()
+    );
+    println!(
+        "{:<28} {:>10} {:>10} {:>10} {:>10}",
+        "", "x", "x_dot", "theta", "theta_dot"
+    );
+    let row = |name: &str, v: [f64; 4], prec: usize| {
+        println!(
+            "{name:<28} {:>10.prec$e} {:>10.prec$e} {:>10.prec$e} {:>10.prec$e}",
+            v[0], v[1], v[2], v[3]
+        )
+    };
+    row("measurement std (SI)", fitted.measurement_std, 2);
+    row("process std per step (SI)", fitted.process_std, 2);
+    let pct = |name: &str, v: [f64; 4]| {
+        println!(
+            "{name:<28} {:>10.2} {:>10.2} {:>10.2} {:>10.2}",
+            v[0], v[1], v[2], v[3]
+        )
+    };
+    pct("RMSE %, estimator", raw.rmse_pct());
+    pct("RMSE %, EKF", filtered.rmse_pct());
+    println!(
+        "mean NEES {nees:.2} (4 when consistent): closed loop {closed_nees:.2}, random actions {random_nees:.2}; written to {}",
+        out.display()
+    );
+    println!("\nprocess noise scale (x measurement std) vs mean NEES and RMSE % in closed loop:");
+    for (scale, nees, rmse) in &tried {
+        println!(
+            "  {scale:>9.2e}  NEES {nees:>9.2}  RMSE % {:.2} / {:.2} / {:.2} / {:.2}",
+            rmse[0], rmse[1], rmse[2], rmse[3]
+        );
+    }
+    Ok(())
+}
