@@ -131,15 +131,16 @@ fn bad_input_is_rejected_counted_and_never_published_from() {
 
         // The corpus: every kind of broken image, each with a fresh stamp and no action.
         let good = frame.clone();
-        let mut bad = Vec::new();
-        bad.push(image(Time::now(), good[..good.len() - 1].to_vec()));
-        bad.push(image(Time::now(), [good.clone(), vec![0; 7]].concat()));
-        bad.push(Image { step: (W * 3 - 1) as u32, ..image(Time::now(), good.clone()) });
-        bad.push(Image { encoding: "yuv422".into(), ..image(Time::now(), good.clone()) });
-        bad.push(Image { encoding: String::new(), ..image(Time::now(), good.clone()) });
-        bad.push(Image { width: 0, ..image(Time::now(), good.clone()) });
-        bad.push(Image { width: 100_000, height: 100_000, step: 300_000, ..image(Time::now(), good.clone()) });
-        bad.push(Image { is_bigendian: 2, ..image(Time::now(), good.clone()) });
+        let mut bad = vec![
+            image(Time::now(), good[..good.len() - 1].to_vec()),
+            image(Time::now(), [good.clone(), vec![0; 7]].concat()),
+            Image { step: (W * 3 - 1) as u32, ..image(Time::now(), good.clone()) },
+            Image { encoding: "yuv422".into(), ..image(Time::now(), good.clone()) },
+            Image { encoding: String::new(), ..image(Time::now(), good.clone()) },
+            Image { width: 0, ..image(Time::now(), good.clone()) },
+            Image { width: 100_000, height: 100_000, step: 300_000, ..image(Time::now(), good.clone()) },
+            Image { is_bigendian: 2, ..image(Time::now(), good.clone()) },
+        ];
         for _ in 0..50 {
             bad.push(Image { encoding: "yuv422".into(), ..image(Time::now(), vec![0; 16]) });
         }

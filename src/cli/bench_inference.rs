@@ -24,6 +24,8 @@ pub fn run(model: &Path, frames: usize) -> Result<()> {
         .init(&burn::prelude::Device::flex())
         .to_host();
     let mut policy_times = Vec::with_capacity(frames);
+    let mut ekf = crate::filter::Ekf::new(&crate::filter::FilterNoise::default());
+    let mut filter_times = Vec::with_capacity(frames);
     for k in 0..frames + 50 {
         let s = State::new(
             0.5 * (k as f64 * 0.01).sin(),
@@ -45,13 +47,23 @@ pub fn run(model: &Path, frames: usize) -> Result<()> {
         let t = Instant::now();
         std::hint::black_box(policy.greedy(&out.unwrap_or_default().map(|v| v as f32)));
         let dp = t.elapsed().as_secs_f64() * 1e6;
+        let a = if k % 2 == 0 {
+            Action::PushLeft
+        } else {
+            Action::PushRight
+        };
+        let t = Instant::now();
+        std::hint::black_box(ekf.step(a, out));
+        let df = t.elapsed().as_secs_f64() * 1e6;
         if k >= 50 {
             times.push(dt);
             policy_times.push(dp);
+            filter_times.push(df);
         }
     }
     times.sort_by(f64::total_cmp);
     policy_times.sort_by(f64::total_cmp);
+    filter_times.sort_by(f64::total_cmp);
     println!(
         "{:<44} {:>10} {:>10} {:>10}",
         "per frame, one at a time", "median", "p99", "max"
@@ -72,6 +84,13 @@ pub fn run(model: &Path, frames: usize) -> Result<()> {
         percentile(&policy_times, 0.5),
         percentile(&policy_times, 0.99),
         policy_times[policy_times.len() - 1]
+    );
+    println!(
+        "{:<44} {:>7.2} us {:>7.2} us {:>7.2} us",
+        "EKF step (predict + update)",
+        percentile(&filter_times, 0.5),
+        percentile(&filter_times, 0.99),
+        filter_times[filter_times.len() - 1]
     );
     Ok(())
 }

@@ -65,6 +65,12 @@ pub struct EstimateArgs {
     /// Crop X,Y,W,H (pixels) applied before the resize to 64x64.
     #[arg(long)]
     pub crop: Option<crate::vision::Crop>,
+    /// `ekf`: also print the filtered state and its covariance.
+    #[arg(long, value_enum, default_value = "none")]
+    pub filter: crate::filter::FilterKind,
+    /// The EKF's noise model; default: `filter.json` beside the estimator.
+    #[arg(long)]
+    pub filter_noise: Option<PathBuf>,
     /// Frames in time order (PNG, any size).
     #[arg(required = true)]
     pub frames: Vec<PathBuf>,
@@ -79,12 +85,13 @@ pub fn estimate(args: &EstimateArgs) -> Result<()> {
         args.actions.len(),
         args.frames.len()
     );
-    let mut est = super::control_cmds::streaming_estimator(
-        &args
-            .model
-            .clone()
-            .unwrap_or_else(crate::estimator::bundle::shipped_dir),
-    )?;
+    let model = args
+        .model
+        .clone()
+        .unwrap_or_else(crate::estimator::bundle::shipped_dir);
+    let mut est = super::control_cmds::streaming_estimator(&model)?;
+    let mut filter =
+        super::control_cmds::make_filter(args.filter, args.filter_noise.as_deref(), &model)?;
     let mut pre = crate::vision::Preprocessor::new(args.crop);
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
@@ -93,12 +100,15 @@ pub fn estimate(args: &EstimateArgs) -> Result<()> {
         let frame = pre
             .to_frame64(&img)
             .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        if let Some(state) = est.push(&frame, a) {
-            writeln!(
-                out,
-                "{}",
-                serde_json::json!({"window_end": k, "state": state})
-            )?;
+        let state = est.push(&frame, a);
+        let line = match &mut filter {
+            Some(f) => f.step(a, state).map(|x| {
+                serde_json::json!({"window_end": k, "state": state, "filtered": x, "covariance": f.covariance()})
+            }),
+            None => state.map(|s| serde_json::json!({"window_end": k, "state": s})),
+        };
+        if let Some(line) = line {
+            writeln!(out, "{line}")?;
         }
     }
     Ok(())
@@ -120,18 +130,44 @@ pub struct EvaluateEstimatorArgs {
     /// Directory for the true-vs-estimate PNGs.
     #[arg(long, default_value = "runs/evaluate_estimator")]
     pub plots: PathBuf,
+    /// Also report the EKF over the estimate.
+    #[arg(long, value_enum, default_value = "none")]
+    pub filter: crate::filter::FilterKind,
+    /// The EKF's noise model; default: `filter.json` beside the estimator.
+    #[arg(long)]
+    pub filter_noise: Option<PathBuf>,
+    #[command(flatten)]
+    pub corruption: crate::eval::corruption::CorruptionArgs,
 }
 
 pub fn evaluate_estimator(args: &EvaluateEstimatorArgs) -> Result<()> {
     use crate::control::closed_loop::Observer;
     use crate::eval::estimator_eval::{StartKind, random_action_episodes};
-    let est = super::control_cmds::streaming_estimator(
-        &args
-            .model
-            .clone()
-            .unwrap_or_else(crate::estimator::bundle::shipped_dir),
-    )?;
-    let mut observer = Observer::estimated(est);
+    args.corruption.validate()?;
+    let model = args
+        .model
+        .clone()
+        .unwrap_or_else(crate::estimator::bundle::shipped_dir);
+    let est = super::control_cmds::streaming_estimator(&model)?;
+    let noise = match args.filter {
+        crate::filter::FilterKind::None => None,
+        crate::filter::FilterKind::Ekf => Some(crate::filter::noise::load(
+            &args
+                .filter_noise
+                .clone()
+                .unwrap_or_else(|| model.join("filter.json")),
+        )?),
+    };
+    let corruption = (!args.corruption.is_clean())
+        .then(|| crate::eval::corruption::FrameCorruption::new(args.corruption, args.seed));
+    let mut observer = Observer::estimated(est).with_corruption(corruption);
+    if !args.corruption.is_clean() {
+        println!(
+            "camera: {:.0} % of frames dropped, pixel noise sigma {} levels",
+            100.0 * args.corruption.drop_frames,
+            args.corruption.pixel_noise
+        );
+    }
     let mut results = Vec::new();
     std::fs::create_dir_all(&args.plots)?;
     println!(
@@ -153,6 +189,17 @@ pub fn evaluate_estimator(args: &EvaluateEstimatorArgs) -> Result<()> {
             r.theta,
             r.theta_dot
         );
+        let mut filtered_json = serde_json::Value::Null;
+        if let Some(n) = &noise {
+            let (acc, nees) = super::filter_cmds::filtered_figures(&ts, n);
+            let f = acc.rmse_pct();
+            println!(
+                "{:<44} {:>8.2} {:>8.2} {:>8.2} {:>9.2}   (mean NEES {nees:.2})",
+                "  + EKF", f[0], f[1], f[2], f[3]
+            );
+            filtered_json =
+                serde_json::json!({"rmse_pct": f, "steps": acc.count(), "mean_nees": nees});
+        }
         if let Some(t) = ts.iter().max_by_key(|t| t.length()) {
             let path = args
                 .plots
@@ -163,13 +210,16 @@ pub fn evaluate_estimator(args: &EvaluateEstimatorArgs) -> Result<()> {
                 &format!("Estimator on a random-action episode ({start:?} reset)"),
             )?;
         }
-        results.push(eval);
+        results.push(serde_json::json!({"estimator": eval, "ekf": filtered_json}));
     }
     println!("plots in {}", args.plots.display());
     if let Some(path) = &args.json {
         std::fs::write(
             path,
-            serde_json::to_string_pretty(&serde_json::json!({"random_action": results}))? + "\n",
+            serde_json::to_string_pretty(&serde_json::json!({
+                "random_action": results,
+                "corruption": args.corruption,
+            }))? + "\n",
         )?;
     }
     Ok(())
