@@ -74,3 +74,33 @@ fn estimate_tracks_a_gymnasium_rendered_episode() {
     eprintln!("RMSE % on gymnasium's frames: {pct:?}");
     assert!(pct.iter().all(|&v| v < 6.0), "RMSE % {pct:?}");
 }
+
+/// The shipped EKF noise model: the filtered closed-loop estimate beats the learned one several
+/// times on the velocities, and the filter stays consistent (mean NEES near 4).
+#[test]
+fn the_shipped_filter_cuts_the_velocity_error_and_is_consistent() {
+    use cartpole::filter::{Ekf, noise};
+    let n = noise::load(&noise::shipped_path()).expect("shipped filter.json");
+    let agent = GreedyPolicy::load(&shipped_dir("estimated")).unwrap();
+    let est = cartpole::cli::control_cmds::streaming_estimator(
+        &cartpole::estimator::bundle::shipped_dir(),
+    )
+    .unwrap();
+    // Closed loop, the agent on the unfiltered estimate; the filter replayed over it exactly.
+    let (_, ts) = evaluate_agent(&agent, Observer::estimated(est), 21, 3);
+    let (filtered, nees) = cartpole::cli::filter_cmds::filtered_figures(&ts, &n);
+    let raw = estimator_report(&ts).rmse_pct.to_array();
+    let f = filtered.rmse_pct();
+    assert!(f[1] < raw[1] / 3.0 && f[3] < raw[3] / 3.0, "EKF {f:?} vs estimator {raw:?}");
+    assert!(f.iter().zip(&raw).all(|(a, b)| a < b), "EKF {f:?} vs estimator {raw:?}");
+    assert!((2.5..7.0).contains(&nees), "mean NEES {nees}");
+    // Online in the loop, the same filter gives the same states as the replay.
+    let est = cartpole::cli::control_cmds::streaming_estimator(
+        &cartpole::estimator::bundle::shipped_dir(),
+    )
+    .unwrap();
+    let observer = Observer::estimated(est).with_filter(Some(Ekf::new(&n)));
+    let (_, online) = evaluate_agent(&agent, observer, 21, 1);
+    let (replayed, _) = noise::replay(&online[0], &n);
+    assert_eq!(online[0].observations[4..], replayed[4..]);
+}

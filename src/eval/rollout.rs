@@ -108,7 +108,12 @@ pub fn run_episode(policy: &GreedyPolicy, observer: Observer, seed: u64) -> (Tra
     while let Some(s) =
         last.filter(|s| !(s.terminated || s.truncated) && t.length() < MAX_EPISODE_STEPS as usize)
     {
-        let action: Action = policy.act(&s.observation.expect("observation after warm-up"));
+        // Nothing observed yet (a degraded camera lost a warm-up frame): hold the last action,
+        // as the sim does when no command comes.
+        let action: Action = match &s.observation {
+            Some(o) => policy.act(o),
+            None => Action::from_index(*t.actions.last().expect("warm-up acted")).expect("0 or 1"),
+        };
         let next = lp.step(action);
         t.record(action, &next);
         last = Some(next);
