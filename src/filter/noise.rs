@@ -127,8 +127,9 @@ pub fn fit_process_noise(
 ) -> (FilterNoise, Vec<(f64, f64, [f64; 4])>) {
     let mut tried = Vec::new();
     let mut best: Option<(f64, FilterNoise)> = None;
-    for exp in -16..=0 {
-        let scale = 10f64.powf(exp as f64 / 4.0);
+    // 1e-4 .. 1 in eighths of a decade.
+    for exp in -32..=0 {
+        let scale = 10f64.powf(exp as f64 / 8.0);
         let noise = FilterNoise {
             measurement_std: measurement,
             process_std: measurement.map(|m| m * scale),
