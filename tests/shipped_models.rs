@@ -91,8 +91,14 @@ fn the_shipped_filter_cuts_the_velocity_error_and_is_consistent() {
     let (filtered, nees) = cartpole::cli::filter_cmds::filtered_figures(&ts, &n);
     let raw = estimator_report(&ts).rmse_pct.to_array();
     let f = filtered.rmse_pct();
-    assert!(f[1] < raw[1] / 3.0 && f[3] < raw[3] / 3.0, "EKF {f:?} vs estimator {raw:?}");
-    assert!(f.iter().zip(&raw).all(|(a, b)| a < b), "EKF {f:?} vs estimator {raw:?}");
+    assert!(
+        f[1] < raw[1] / 3.0 && f[3] < raw[3] / 3.0,
+        "EKF {f:?} vs estimator {raw:?}"
+    );
+    assert!(
+        f.iter().zip(&raw).all(|(a, b)| a < b),
+        "EKF {f:?} vs estimator {raw:?}"
+    );
     assert!((2.5..7.0).contains(&nees), "mean NEES {nees}");
     // Online in the loop, the same filter gives the same states as the replay.
     let est = cartpole::cli::control_cmds::streaming_estimator(
