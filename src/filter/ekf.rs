@@ -260,11 +260,13 @@ mod tests {
         let before = ekf.state().unwrap();
         assert!(ekf.update([1.0, 0.0, 0.0, 0.0]).unwrap() > GATE_NIS);
         assert_eq!(ekf.state().unwrap(), before);
-        for _ in 0..MAX_GATED {
+        // The first was gated above; the MAX_GATED-th in a row restarts from the measurement.
+        for _ in 1..MAX_GATED {
             ekf.predict(Action::PushRight);
             ekf.update([1.0, 0.0, 0.0, 0.0]);
         }
         assert_eq!(ekf.state().unwrap()[0], 1.0);
+        assert_eq!(ekf.gated, MAX_GATED as u64);
         assert!(ekf.covariance()[0] > 0.0);
     }
 }
