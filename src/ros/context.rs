@@ -2,7 +2,8 @@
 //! ignores it), the `/cartpole` namespace, topic names with remapping, and the node's spinner
 //! on the tokio runtime.
 
-use anyhow::{Context as _, Result, anyhow, bail};
+use anyhow::{Result, anyhow, bail};
+use ros2_client::dds::rustdds::Topic;
 use ros2_client::{
     Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher,
     QosProfile, Subscription,
@@ -101,20 +102,23 @@ impl RosNode {
         drop(context);
     }
 
+    fn topic(&self, topic: &str, type_name: (&str, &str), qos: &QosProfile) -> Result<Topic> {
+        self.node
+            .create_topic(
+                &topic_name(topic)?,
+                MessageTypeName::new(type_name.0, type_name.1),
+                qos,
+            )
+            .map_err(|e| anyhow!("cannot create topic {topic}: {e:?}"))
+    }
+
     pub fn publisher<M: Serialize>(
         &mut self,
         topic: &str,
         type_name: (&str, &str),
         qos: QosProfile,
     ) -> Result<Publisher<M>> {
-        let t = self
-            .node
-            .create_topic(
-                &topic_name(topic)?,
-                MessageTypeName::new(type_name.0, type_name.1),
-                &qos,
-            )
-            .map_err(|e| anyhow!("cannot create topic {topic}: {e:?}"))?;
+        let t = self.topic(topic, type_name, &qos)?;
         self.node
             .create_publisher(&t, Some(qos))
             .map_err(|e| anyhow!("cannot publish {topic}: {e:?}"))
@@ -126,18 +130,10 @@ impl RosNode {
         type_name: (&str, &str),
         qos: QosProfile,
     ) -> Result<Subscription<M>> {
-        let t = self
-            .node
-            .create_topic(
-                &topic_name(topic)?,
-                MessageTypeName::new(type_name.0, type_name.1),
-                &qos,
-            )
-            .map_err(|e| anyhow!("cannot create topic {topic}: {e:?}"))?;
+        let t = self.topic(topic, type_name, &qos)?;
         self.node
             .create_subscription(&t, Some(qos))
             .map_err(|e| anyhow!("cannot subscribe {topic}: {e:?}"))
-            .context("subscription")
     }
 }
 
