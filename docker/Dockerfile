@@ -16,8 +16,9 @@ FROM debian:bookworm-slim AS runtime
 RUN useradd --create-home --uid 1000 cartpole
 WORKDIR /opt/cartpole
 COPY --from=build /src/target/release/cartpole /usr/local/bin/cartpole
-# The binary finds the shipped models relative to its working directory.
+# The binary looks for the shipped models where it was built unless told otherwise.
 COPY models ./models
+ENV CARTPOLE_MODELS=/opt/cartpole/models
 USER cartpole
 ENTRYPOINT ["/usr/local/bin/cartpole"]
 CMD ["launch"]
