@@ -88,7 +88,7 @@ fn the_shipped_filter_cuts_the_velocity_error_and_is_consistent() {
     .unwrap();
     // Closed loop, the agent on the unfiltered estimate; the filter replayed over it exactly.
     let (_, ts) = evaluate_agent(&agent, Observer::estimated(est), 21, 3);
-    let (filtered, nees) = cartpole::cli::filter_cmds::filtered_figures(&ts, &n);
+    let (filtered, nees) = noise::replay_figures(&ts, &n);
     let raw = estimator_report(&ts).rmse_pct.to_array();
     let f = filtered.rmse_pct();
     assert!(

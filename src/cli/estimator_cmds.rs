@@ -191,7 +191,7 @@ pub fn evaluate_estimator(args: &EvaluateEstimatorArgs) -> Result<()> {
         );
         let mut filtered_json = serde_json::Value::Null;
         if let Some(n) = &noise {
-            let (acc, nees) = super::filter_cmds::filtered_figures(&ts, n);
+            let (acc, nees) = crate::filter::noise::replay_figures(&ts, n);
             let f = acc.rmse_pct();
             println!(
                 "{:<44} {:>8.2} {:>8.2} {:>8.2} {:>9.2}   (mean NEES {nees:.2})",

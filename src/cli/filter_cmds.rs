@@ -11,7 +11,6 @@ use crate::control::policy::{GreedyPolicy, shipped_dir};
 use crate::eval::estimator_eval::{StartKind, random_action_episodes};
 use crate::eval::metrics::RmseAccumulator;
 use crate::eval::report::evaluate_agent;
-use crate::eval::rollout::Trajectory;
 use crate::filter::noise::{self, FilterNoise};
 
 #[derive(Args, Debug)]
@@ -33,22 +32,6 @@ pub struct FitFilterArgs {
     pub out: Option<PathBuf>,
 }
 
-/// RMSE % of the filtered states and the mean NEES over replayed trajectories.
-pub fn filtered_figures(ts: &[Trajectory], n: &FilterNoise) -> (RmseAccumulator, f64) {
-    let mut acc = RmseAccumulator::default();
-    let mut nees = Vec::new();
-    for t in ts {
-        let (xs, e) = noise::replay(t, n);
-        for (s, x) in t.states.iter().zip(&xs) {
-            if let Some(x) = x {
-                acc.add(s, x);
-            }
-        }
-        nees.extend(e);
-    }
-    (acc, nees.iter().sum::<f64>() / nees.len().max(1) as f64)
-}
-
 pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
     let model = args
         .model
@@ -68,7 +51,7 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
         args.seed + 1000,
         args.closed_loop_episodes,
     );
-    let random_nees_of = |n: &FilterNoise| filtered_figures(&ts, n).1;
+    let random_nees_of = |n: &FilterNoise| noise::replay_figures(&ts, n).1;
     // R from every residual; Q for consistency where the filter is used: long closed-loop
     // episodes (in the short random-action ones it hardly leaves its start-up transient).
     let mut all = ts.clone();
@@ -78,8 +61,8 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
     let (mut fitted, tried) = noise::fit_process_noise(&closed, r);
     let random_nees = random_nees_of(&fitted);
     let ts = all;
-    let (filtered, nees) = filtered_figures(&ts, &fitted);
-    let (_, closed_nees) = filtered_figures(&closed, &fitted);
+    let (filtered, nees) = noise::replay_figures(&ts, &fitted);
+    let (_, closed_nees) = noise::replay_figures(&closed, &fitted);
     let raw = ts.iter().fold(RmseAccumulator::default(), |mut a, t| {
         a.merge(&t.estimate_error());
         a

@@ -8,6 +8,7 @@ use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 
 use super::ekf::Ekf;
+use crate::eval::metrics::RmseAccumulator;
 use crate::eval::rollout::Trajectory;
 use crate::sim::Action;
 
@@ -84,24 +85,15 @@ pub fn replay(t: &Trajectory, noise: &FilterNoise) -> (Vec<Option<[f64; 4]>>, Ve
 
 /// Per-state RMS of the estimator's error where it observed: the measurement noise.
 pub fn measurement_std(ts: &[Trajectory]) -> [f64; 4] {
-    let mut sum = [0.0; 4];
-    let mut n = 0usize;
-    for t in ts {
-        for (s, o) in t.states.iter().zip(&t.estimates) {
-            if let Some(o) = o {
-                for i in 0..4 {
-                    sum[i] += (o[i] - s[i]).powi(2);
-                }
-                n += 1;
-            }
-        }
-    }
-    sum.map(|v| (v / n.max(1) as f64).sqrt())
+    let mut all = RmseAccumulator::default();
+    ts.iter().for_each(|t| all.merge(&t.estimate_error()));
+    all.rmse()
 }
 
-/// Mean NEES and RMSE % of the filter with `noise` replayed over `ts`.
-pub fn replay_figures(ts: &[Trajectory], noise: &FilterNoise) -> (f64, [f64; 4]) {
-    let mut acc = crate::eval::metrics::RmseAccumulator::default();
+/// The filter with `noise` replayed over `ts`: the error of the filtered states and the mean
+/// NEES.
+pub fn replay_figures(ts: &[Trajectory], noise: &FilterNoise) -> (RmseAccumulator, f64) {
+    let mut acc = RmseAccumulator::default();
     let mut nees = Vec::new();
     for t in ts {
         let (xs, e) = replay(t, noise);
@@ -112,10 +104,7 @@ pub fn replay_figures(ts: &[Trajectory], noise: &FilterNoise) -> (f64, [f64; 4])
         }
         nees.extend(e);
     }
-    (
-        nees.iter().sum::<f64>() / nees.len().max(1) as f64,
-        acc.rmse_pct(),
-    )
+    (acc, nees.iter().sum::<f64>() / nees.len().max(1) as f64)
 }
 
 /// Process noise as a fraction `scale` of the measurement noise per state; picks the scale
@@ -135,8 +124,8 @@ pub fn fit_process_noise(
             process_std: measurement.map(|m| m * scale),
             fit: serde_json::Value::Null,
         };
-        let (nees, rmse) = replay_figures(ts, &noise);
-        tried.push((scale, nees, rmse));
+        let (acc, nees) = replay_figures(ts, &noise);
+        tried.push((scale, nees, acc.rmse_pct()));
         let miss = (nees / 4.0).ln().abs();
         if best.as_ref().is_none_or(|(m, _)| miss < *m) {
             best = Some((miss, noise));

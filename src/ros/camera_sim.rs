@@ -256,7 +256,6 @@ pub async fn run(
     let mut inbox = Inbox::default();
     let mut ep = Episode::start(cfg.seed, 0);
     let mut last_action = Action::PushLeft;
-    let mut frame = vec![0u8; cfg.width * cfg.height * 3];
     let period = Duration::from_secs_f64(1.0 / cfg.rate);
     let mut ticker = tokio::time::interval(period);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
@@ -284,6 +283,8 @@ pub async fn run(
 
         let stamp = Time::now();
         let state = ep.env.state();
+        // Rendered straight into the message's buffer: no per-frame copy.
+        let mut frame = vec![0u8; cfg.width * cfg.height * 3];
         renderer.render_into(&state, &mut frame);
         let image = Image {
             header: Header::new(stamp),
@@ -292,7 +293,7 @@ pub async fn run(
             encoding: "rgb8".into(),
             is_bigendian: 0,
             step: (cfg.width * 3) as u32,
-            data: frame.clone(),
+            data: frame,
         };
         inbox.sent(stamp);
         if let Err(e) = image_pub.async_publish(image).await {
