@@ -110,3 +110,40 @@ fn the_shipped_filter_cuts_the_velocity_error_and_is_consistent() {
     let (replayed, _) = noise::replay(&online[0], &n);
     assert_eq!(online[0].observations[4..], replayed[4..]);
 }
+
+/// The shipped estimator gives the same states through burn's `Conv2d` and through the im2col
+/// convolution it runs by default, on windows of rendered frames.
+#[test]
+fn both_convolutions_give_the_shipped_estimators_output() {
+    use burn::prelude::*;
+    use cartpole::estimator::collect::{FrameMaker, RenderPath};
+    use cartpole::estimator::model::ConvImpl;
+    use cartpole::sim::State;
+    use cartpole::vision::{FRAME_BYTES, to_chw_f32};
+
+    let device = Device::flex();
+    let model = cartpole::estimator::bundle::load_estimator(
+        &cartpole::estimator::bundle::shipped_dir(),
+        &device,
+    )
+    .unwrap();
+    let mut maker = FrameMaker::new(RenderPath::Direct64);
+    let (windows, mut pixels) = (6, Vec::new());
+    let mut frame = vec![0u8; FRAME_BYTES];
+    for k in 0..windows * 4 {
+        let s = State::new(-1.5 + 0.12 * k as f64, 0.3, 0.15 - 0.013 * k as f64, -0.4);
+        maker.make_into(&s, &mut frame);
+        to_chw_f32(&frame, &mut pixels);
+    }
+    let frames = Tensor::<5>::from_data(TensorData::new(pixels, [windows, 4, 3, 64, 64]), &device);
+    let actions: Vec<f32> = (0..windows * 4)
+        .map(|k| (k % 3 == 0) as u8 as f32)
+        .collect();
+    let actions = Tensor::<2>::from_data(TensorData::new(actions, [windows, 4]), &device);
+    let burn = model.forward_with(frames.clone(), actions.clone(), ConvImpl::Burn);
+    let im2col = model.forward_with(frames, actions, ConvImpl::Im2col);
+    let diff = (burn.clone() - im2col).abs().max().into_scalar::<f32>();
+    let scale = burn.abs().max().into_scalar::<f32>();
+    assert!(scale > 0.01, "a non-trivial output");
+    assert!(diff < 1e-5, "normalised outputs differ by {diff}");
+}

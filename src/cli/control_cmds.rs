@@ -9,6 +9,7 @@ use super::device::{DeviceKind, device};
 use crate::control::closed_loop::Observer;
 use crate::control::dqn::{DqnConfig, plot_returns, train_dqn};
 use crate::control::policy::{GreedyPolicy, save_agent, shipped_dir};
+use crate::control::validation::{ValidationScore, Validator};
 use crate::estimator::bundle::{load_estimator, shipped_dir as estimator_dir};
 use crate::estimator::stream::StreamingEstimator;
 use crate::eval::report::{
@@ -71,29 +72,35 @@ pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
         .unwrap_or_else(|| PathBuf::from(format!("runs/dqn_{}_state", args.observation.name())));
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("cannot create {}", run_dir.display()))?;
-    let observer = match args.observation {
-        ObservationKind::True => Observer::TrueState,
-        ObservationKind::Estimated => {
-            let dir = args.estimator.clone().unwrap_or_else(estimator_dir);
-            let filter = make_filter(args.filter, args.filter_noise.as_deref(), &dir)?;
-            Observer::estimated(streaming_estimator(&dir)?).with_filter(filter)
-        }
-    };
+    let validator = (args.dqn.validation.eval_every > 0)
+        .then(|| observer_for(args).map(|o| Validator::new(args.dqn.validation.clone(), o)))
+        .transpose()?;
     let out = train_dqn(
         &args.dqn,
-        observer,
+        observer_for(args)?,
+        validator,
         &dev,
         Some(&run_dir.join("episodes.csv")),
         !args.quiet,
     )?;
+    // `model/` is what `evaluate` and the nodes take: the best validated checkpoint when there
+    // is one, else the last weights; the last weights are kept beside it either way.
     let model_dir = run_dir.join("model");
-    save_agent(&out.model, &model_dir)?;
+    let final_dir = run_dir.join("final_model");
+    save_agent(&out.model, &final_dir)?;
+    save_agent(out.best.as_ref().map_or(&out.model, |(_, m)| m), &model_dir)?;
+    write_validation_csv(&run_dir.join("validation.csv"), &out.validation)?;
     let title = format!(
         "DQN on the {} state ({} steps)",
         args.observation.name(),
         args.dqn.total_steps
     );
-    plot_returns(&run_dir.join("rewards.png"), &out.episodes, &title)?;
+    plot_returns(
+        &run_dir.join("rewards.png"),
+        &out.episodes,
+        &out.validation,
+        &title,
+    )?;
     let last: Vec<_> = out.episodes.iter().rev().take(20).collect();
     let mean_len = last.iter().map(|e| e.length as f64).sum::<f64>() / last.len().max(1) as f64;
     let report = serde_json::json!({
@@ -102,22 +109,73 @@ pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
         "config": args.dqn,
         "episodes": out.episodes.len(),
         "seconds": out.seconds,
+        "validation_seconds": out.validation_seconds,
         "steps_per_s": out.steps_per_s,
         "mean_length_last_20_episodes": mean_len,
+        "model": match &out.best {
+            Some((score, _)) => serde_json::json!({"checkpoint": "best validated", "validation": score}),
+            None => serde_json::json!({"checkpoint": "final"}),
+        },
     });
     std::fs::write(
         run_dir.join("training_report.json"),
         serde_json::to_string_pretty(&report)? + "\n",
     )?;
     println!(
-        "trained {} steps in {:.1} s ({:.0} steps/s), {} episodes, mean length of the last 20: {mean_len:.1}; model in {}",
+        "trained {} steps in {:.1} s ({:.0} steps/s without validation), {} episodes, mean length of the last 20: {mean_len:.1}",
         args.dqn.total_steps,
         out.seconds,
         out.steps_per_s,
         out.episodes.len(),
-        model_dir.display()
     );
+    match &out.best {
+        Some((s, _)) => println!(
+            "model in {}: the checkpoint at step {} (validation: {:.0} % balanced, MAE % {:.2} / {:.2} / {:.2} / {:.2}, worst ratio to the paper's full-state agent {:.2}); last weights in {}",
+            model_dir.display(),
+            s.step,
+            s.success_rate * 100.0,
+            s.mae_pct[0],
+            s.mae_pct[1],
+            s.mae_pct[2],
+            s.mae_pct[3],
+            s.worst_mae_ratio,
+            final_dir.display()
+        ),
+        None => println!("model in {} (the last weights)", model_dir.display()),
+    }
     Ok(model_dir)
+}
+
+/// What the agent sees: a fresh observer each call (training and validation need their own).
+fn observer_for(args: &TrainDqnArgs) -> Result<Observer> {
+    Ok(match args.observation {
+        ObservationKind::True => Observer::TrueState,
+        ObservationKind::Estimated => {
+            let dir = args.estimator.clone().unwrap_or_else(estimator_dir);
+            let filter = make_filter(args.filter, args.filter_noise.as_deref(), &dir)?;
+            Observer::estimated(streaming_estimator(&dir)?).with_filter(filter)
+        }
+    })
+}
+
+fn write_validation_csv(path: &std::path::Path, scores: &[ValidationScore]) -> Result<()> {
+    let mut out = String::from(
+        "step,success_rate,mean_length,mae_x_pct,mae_x_dot_pct,mae_theta_pct,mae_theta_dot_pct,worst_mae_ratio\n",
+    );
+    for s in scores {
+        out += &format!(
+            "{},{:.4},{:.1},{:.4},{:.4},{:.4},{:.4},{:.4}\n",
+            s.step,
+            s.success_rate,
+            s.mean_length,
+            s.mae_pct[0],
+            s.mae_pct[1],
+            s.mae_pct[2],
+            s.mae_pct[3],
+            s.worst_mae_ratio
+        );
+    }
+    std::fs::write(path, out).with_context(|| format!("cannot write {}", path.display()))
 }
 
 #[derive(Args, Debug)]

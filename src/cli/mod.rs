@@ -3,6 +3,7 @@
 pub mod bench_inference;
 pub mod bench_pipeline;
 pub mod bench_sim;
+pub mod bench_train;
 pub mod collect;
 pub mod config;
 pub mod control_cmds;
@@ -76,6 +77,8 @@ pub enum BenchCommand {
     },
     /// The three nodes over DDS at 30 Hz: latency, frames lost, CPU, RSS; lockstep steps/s.
     Pipeline(bench_pipeline::BenchPipelineArgs),
+    /// Where an estimator training step spends its time (whole step and per block).
+    TrainStep(bench_train::BenchTrainArgs),
     /// Streaming estimator and policy latency per frame (median, p99).
     Estimator {
         /// Estimator model directory; default: the shipped one.
@@ -119,6 +122,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Node(n) => ros_cmds::run_node(&n),
         Command::Bench(BenchCommand::Sim { frames }) => bench_sim::run(frames),
         Command::Bench(BenchCommand::Pipeline(a)) => bench_pipeline::run(&a),
+        Command::Bench(BenchCommand::TrainStep(a)) => bench_train::run(&a),
         Command::Bench(BenchCommand::Estimator { model, frames }) => bench_inference::run(
             &model.unwrap_or_else(crate::estimator::bundle::shipped_dir),
             frames,

@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use super::closed_loop::{ClosedLoop, LoopStep, Observer, to_f32};
 use super::qnet::{HostMlp, QNet, QNetConfig};
 use super::replay::{ReplayBuffer, Transition};
+use super::validation::{ValidationConfig, ValidationScore, Validator};
 use crate::estimator::collect::progress_bar;
 use crate::sim::{Action, CartPoleEnv, ShapedReward};
 
@@ -68,6 +69,9 @@ pub struct DqnConfig {
     pub reward_switch: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    #[command(flatten)]
+    #[serde(default)]
+    pub validation: ValidationConfig,
 }
 
 impl DqnConfig {
@@ -100,9 +104,17 @@ pub struct EpisodeLog {
 }
 
 pub struct DqnOutcome {
+    /// The weights after the last step.
     pub model: QNet,
+    /// The best validated checkpoint (None without validation).
+    pub best: Option<(ValidationScore, QNet)>,
+    /// Every validation, in order.
+    pub validation: Vec<ValidationScore>,
     pub episodes: Vec<EpisodeLog>,
     pub seconds: f64,
+    /// Of `seconds`, the time spent validating.
+    pub validation_seconds: f64,
+    /// Training speed, validation excluded.
     pub steps_per_s: f64,
 }
 
@@ -113,10 +125,12 @@ fn huber(diff: Tensor<2>) -> Tensor<1> {
     (quad.clone().powi_scalar(2).mul_scalar(0.5) + (abs - quad)).mean()
 }
 
-/// Trains an agent on what `observer` shows it, in seeded CartPole-v1 episodes.
+/// Trains an agent on what `observer` shows it, in seeded CartPole-v1 episodes; `validator`
+/// (with its own observer of the same kind) picks the best checkpoint along the way.
 pub fn train_dqn(
     cfg: &DqnConfig,
     observer: Observer,
+    mut validator: Option<Validator>,
     device: &Device,
     csv: Option<&Path>,
     progress: bool,
@@ -155,6 +169,7 @@ pub fn train_dqn(
     };
     let bar = progress_bar(progress, cfg.total_steps as u64, "DQN steps");
     let t0 = Instant::now();
+    let mut validation_seconds = 0.0;
     let mut episodes = Vec::new();
 
     let mut step = 0usize;
@@ -229,6 +244,22 @@ pub fn train_dqn(
         if step.is_multiple_of(cfg.target_update) {
             target = online.clone();
         }
+        if let Some(v) = validator.as_mut()
+            && step >= cfg.learning_starts
+            && v.due(step)
+        {
+            let tv = Instant::now();
+            let (score, best) = v.evaluate(step, &online.valid());
+            validation_seconds += tv.elapsed().as_secs_f64();
+            tracing::info!(
+                step,
+                success = score.success_rate,
+                mean_length = score.mean_length,
+                worst_mae_ratio = score.worst_mae_ratio,
+                best,
+                "validation"
+            );
+        }
 
         if terminated || truncated || step == cfg.total_steps {
             let log = EpisodeLog {
@@ -269,11 +300,18 @@ pub fn train_dqn(
         f.flush()?;
     }
     let seconds = t0.elapsed().as_secs_f64();
+    let (validation, best) = match validator {
+        Some(v) => v.finish(),
+        None => (Vec::new(), None),
+    };
     Ok(DqnOutcome {
         model: online.valid(),
+        best,
+        validation,
         episodes,
         seconds,
-        steps_per_s: step as f64 / seconds,
+        validation_seconds,
+        steps_per_s: step as f64 / (seconds - validation_seconds),
     })
 }
 
@@ -291,9 +329,16 @@ fn start_episode(lp: &mut ClosedLoop) -> ([f64; 4], Option<Action>) {
     }
 }
 
-pub fn plot_returns(path: &Path, episodes: &[EpisodeLog], title: &str) -> Result<()> {
+/// Returns and lengths per episode; with validation, a third panel of its success rate and
+/// worst MAE ratio.
+pub fn plot_returns(
+    path: &Path,
+    episodes: &[EpisodeLog],
+    validation: &[ValidationScore],
+    title: &str,
+) -> Result<()> {
     use crate::plot::{Panel, panels_png};
-    use plotters::style::{BLUE, RED};
+    use plotters::style::{BLUE, GREEN, RED};
     let ret: Vec<(f64, f64)> = episodes
         .iter()
         .map(|e| (e.total_steps as f64, e.shaped_return))
@@ -316,7 +361,28 @@ pub fn plot_returns(path: &Path, episodes: &[EpisodeLog], title: &str) -> Result
     let p2 = Panel::new("episode length", "environment steps", "steps")
         .series("", len, BLUE)
         .hline(500.0, RED);
-    panels_png(path, title, &[p1, p2], 2, (600, 420))
+    let mut panels = vec![p1, p2];
+    if !validation.is_empty() {
+        let at = |f: fn(&ValidationScore) -> f64| -> Vec<(f64, f64)> {
+            validation.iter().map(|v| (v.step as f64, f(v))).collect()
+        };
+        panels.push(
+            Panel::new(
+                "validation (greedy)",
+                "environment steps",
+                "success rate / worst MAE ratio",
+            )
+            .series("success rate", at(|v| v.success_rate), GREEN)
+            .series(
+                "worst MAE % / paper's full-state",
+                at(|v| v.worst_mae_ratio.min(5.0)),
+                RED,
+            )
+            .hline(1.0, BLUE),
+        );
+    }
+    let cols = panels.len();
+    panels_png(path, title, &panels, cols, (600, 420))
 }
 
 trait Mix {

@@ -6,3 +6,4 @@ pub mod dqn;
 pub mod policy;
 pub mod qnet;
 pub mod replay;
+pub mod validation;

@@ -3,6 +3,7 @@
 
 pub mod binning;
 pub mod collect;
+pub mod conv;
 pub mod dataset;
 pub mod model;
 

@@ -70,13 +70,46 @@ impl EstimatorConfig {
     }
 }
 
+/// How the CNN's convolutions are computed (same parameters, same function up to float
+/// rounding). im2col is the default: on `flex` it measured 1.3x faster per training step and
+/// 1.9x faster per streamed frame (`cartpole bench train-step`, `cartpole bench estimator`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+pub enum ConvImpl {
+    /// burn's `Conv2d`, NCHW.
+    Burn,
+    /// im2col + one matmul per layer, NHWC ([`super::conv`]).
+    #[default]
+    Im2col,
+}
+
 impl Estimator {
     /// CNN features of a batch of frames: [N, 3, 64, 64] in [0, 1] -> [N, features].
     pub fn encode(&self, frames: Tensor<4>) -> Tensor<2> {
-        let x = relu(self.conv1.forward(frames));
-        let x = relu(self.conv2.forward(x));
-        let x: Tensor<2> = x.flatten(1, 3);
+        self.encode_with(frames, ConvImpl::default())
+    }
+
+    /// [`Self::encode`] with the convolutions computed by `conv`.
+    pub fn encode_with(&self, frames: Tensor<4>, conv: ConvImpl) -> Tensor<2> {
+        let x: Tensor<2> = match conv {
+            ConvImpl::Burn => {
+                let x = relu(self.conv1.forward(frames));
+                relu(self.conv2.forward(x)).flatten(1, 3)
+            }
+            ConvImpl::Im2col => {
+                let x = frames.permute([0, 2, 3, 1]);
+                let x = relu(super::conv::conv3x3_s2_nhwc(&self.conv1, x));
+                let x = relu(super::conv::conv3x3_s2_nhwc(&self.conv2, x));
+                // Back to channel-major before flattening: the linear layer's weights are laid
+                // out for burn's NCHW flatten.
+                x.permute([0, 3, 1, 2]).flatten(1, 3)
+            }
+        };
         relu(self.fc.forward(x))
+    }
+
+    /// The CNN's layers, for benchmarks that time them one by one.
+    pub fn layers(&self) -> (&Conv2d, &Conv2d, &Linear) {
+        (&self.conv1, &self.conv2, &self.fc)
     }
 
     /// The normalised state from per-step features and actions: [B, T, F] and [B, T] -> [B, 4].
@@ -91,8 +124,13 @@ impl Estimator {
     /// Windows of frames and actions to the normalised state after the last action:
     /// [B, T, 3, 64, 64] and [B, T] -> [B, 4].
     pub fn forward(&self, frames: Tensor<5>, actions: Tensor<2>) -> Tensor<2> {
+        self.forward_with(frames, actions, ConvImpl::default())
+    }
+
+    /// [`Self::forward`] with the convolutions computed by `conv`.
+    pub fn forward_with(&self, frames: Tensor<5>, actions: Tensor<2>, conv: ConvImpl) -> Tensor<2> {
         let [b, t, c, h, w] = frames.dims();
-        let features = self.encode(frames.reshape([b * t, c, h, w]));
+        let features = self.encode_with(frames.reshape([b * t, c, h, w]), conv);
         let f = features.dims()[1];
         self.from_features(features.reshape([b, t, f]), actions)
     }

@@ -7,7 +7,7 @@ use anyhow::Result;
 use serde::Serialize;
 
 use super::metrics::{MaeAccumulator, PerState, RmseAccumulator, mean_std};
-use super::rollout::{Trajectory, episode_seed, run_episode};
+use super::rollout::{Trajectory, play_episodes};
 use crate::control::closed_loop::Observer;
 use crate::control::policy::GreedyPolicy;
 use crate::sim::dynamics::{THETA_THRESHOLD_RADIANS, X_THRESHOLD};
@@ -64,17 +64,12 @@ pub struct EvaluationReport {
 /// Runs `episodes` seeded episodes for one agent.
 pub fn evaluate_agent(
     policy: &GreedyPolicy,
-    mut observer: Observer,
+    observer: Observer,
     seed: u64,
     episodes: usize,
 ) -> (AgentReport, Vec<Trajectory>) {
     let name = observer.name().to_string();
-    let mut trajectories = Vec::with_capacity(episodes);
-    for i in 0..episodes {
-        let (t, back) = run_episode(policy, observer, episode_seed(seed, i));
-        observer = back;
-        trajectories.push(t);
-    }
+    let (trajectories, _) = play_episodes(policy, observer, seed, episodes);
     (summarise(&name, &trajectories), trajectories)
 }
 

@@ -84,8 +84,6 @@ fn error_where_some(states: &[[f64; 4]], seen: &[Option<[f64; 4]>]) -> RmseAccum
     r
 }
 
-impl Trajectory {}
-
 /// The seed of evaluation episode `i` under run seed `seed`: the same for every agent, so all
 /// agents face the same starts and warm-up actions.
 pub fn episode_seed(seed: u64, i: usize) -> u64 {
@@ -119,4 +117,20 @@ pub fn run_episode(policy: &GreedyPolicy, observer: Observer, seed: u64) -> (Tra
         last = Some(next);
     }
     (t, lp.observer)
+}
+
+/// Plays episodes `0..episodes` of run seed `seed`; gives the observer back for reuse.
+pub fn play_episodes(
+    policy: &GreedyPolicy,
+    mut observer: Observer,
+    seed: u64,
+    episodes: usize,
+) -> (Vec<Trajectory>, Observer) {
+    let mut trajectories = Vec::with_capacity(episodes);
+    for i in 0..episodes {
+        let (t, back) = run_episode(policy, observer, episode_seed(seed, i));
+        observer = back;
+        trajectories.push(t);
+    }
+    (trajectories, observer)
 }

@@ -1,0 +1,164 @@
+//! Greedy evaluation on held-out episodes during training, keeping the best checkpoint (what
+//! stable-baselines3's `EvalCallback` with `best_model_save_path` does). DQN's greedy policy
+//! swings between checkpoints by more than it improves late in training, so the last weights
+//! are a draw; the best validated ones are a choice made on episodes `evaluate` never plays.
+
+use serde::{Deserialize, Serialize};
+
+use super::closed_loop::Observer;
+use super::policy::GreedyPolicy;
+use super::qnet::QNet;
+use crate::eval::report::{PAPER_MAE_FULL_PCT, summarise};
+use crate::eval::rollout::play_episodes;
+
+/// When and on what to validate; part of the training config.
+#[derive(Debug, Clone, Serialize, Deserialize, clap::Args)]
+pub struct ValidationConfig {
+    /// Evaluate the greedy policy every this many environment steps and keep the best
+    /// checkpoint (0: never; the final weights are the model).
+    #[arg(long, default_value_t = 10_000)]
+    pub eval_every: usize,
+    /// Validation episodes per evaluation.
+    #[arg(long, default_value_t = 10)]
+    pub eval_episodes: usize,
+    /// Run seed of the validation episodes; keep it apart from `cartpole evaluate --seed`.
+    #[arg(long, default_value_t = 1_000)]
+    pub eval_seed: u64,
+}
+
+impl Default for ValidationConfig {
+    fn default() -> Self {
+        Self {
+            eval_every: 10_000,
+            eval_episodes: 10,
+            eval_seed: 1_000,
+        }
+    }
+}
+
+/// One evaluation's result.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct ValidationScore {
+    pub step: usize,
+    pub success_rate: f64,
+    pub mean_length: f64,
+    pub mae_pct: [f64; 4],
+    /// The largest ratio of an MAE % to the paper's full-state agent's (Table 2): below 1 means
+    /// every state is tracked at least as well as the paper's full-state agent.
+    pub worst_mae_ratio: f64,
+}
+
+impl ValidationScore {
+    /// Balancing comes first; among equally reliable checkpoints, the tighter tracking wins.
+    pub fn better_than(&self, other: &ValidationScore) -> bool {
+        if self.success_rate != other.success_rate {
+            return self.success_rate > other.success_rate;
+        }
+        self.worst_mae_ratio < other.worst_mae_ratio
+    }
+}
+
+pub fn worst_mae_ratio(mae_pct: &[f64; 4]) -> f64 {
+    mae_pct
+        .iter()
+        .zip(PAPER_MAE_FULL_PCT)
+        .map(|(m, r)| m / r)
+        .fold(0.0, f64::max)
+}
+
+/// Runs the evaluations and remembers the best network.
+pub struct Validator {
+    cfg: ValidationConfig,
+    /// Its own observer (estimator ring, filter): training's is mid-episode when this runs.
+    observer: Option<Observer>,
+    history: Vec<ValidationScore>,
+    best: Option<(ValidationScore, QNet)>,
+}
+
+impl Validator {
+    pub fn new(cfg: ValidationConfig, observer: Observer) -> Self {
+        Self {
+            cfg,
+            observer: Some(observer),
+            history: Vec::new(),
+            best: None,
+        }
+    }
+
+    pub fn due(&self, step: usize) -> bool {
+        self.cfg.eval_every > 0
+            && self.cfg.eval_episodes > 0
+            && step.is_multiple_of(self.cfg.eval_every)
+    }
+
+    /// Evaluates `net` (greedy) on the validation episodes; returns the score and whether it is
+    /// the best so far.
+    pub fn evaluate(&mut self, step: usize, net: &QNet) -> (ValidationScore, bool) {
+        let policy = GreedyPolicy::from_net(net);
+        let observer = self
+            .observer
+            .take()
+            .expect("the observer is put back after each run");
+        let name = observer.name();
+        let (ts, observer) = play_episodes(
+            &policy,
+            observer,
+            self.cfg.eval_seed,
+            self.cfg.eval_episodes,
+        );
+        self.observer = Some(observer);
+        let report = summarise(name, &ts);
+        let mae_pct = report.mae_pct.to_array();
+        let score = ValidationScore {
+            step,
+            success_rate: report.success_rate,
+            mean_length: report.mean_length,
+            mae_pct,
+            worst_mae_ratio: worst_mae_ratio(&mae_pct),
+        };
+        self.history.push(score);
+        let is_best = self.best.as_ref().is_none_or(|(b, _)| score.better_than(b));
+        if is_best {
+            self.best = Some((score, net.clone()));
+        }
+        (score, is_best)
+    }
+
+    /// Every score in order, and the best checkpoint.
+    pub fn finish(self) -> (Vec<ValidationScore>, Option<(ValidationScore, QNet)>) {
+        (self.history, self.best)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn score(success_rate: f64, mae_pct: [f64; 4]) -> ValidationScore {
+        ValidationScore {
+            step: 0,
+            success_rate,
+            mean_length: 500.0,
+            mae_pct,
+            worst_mae_ratio: worst_mae_ratio(&mae_pct),
+        }
+    }
+
+    #[test]
+    fn the_worst_state_decides_the_ratio() {
+        // x at twice the paper's 0.53 %, the rest at half theirs.
+        let s = score(1.0, [1.06, 1.995, 0.8, 1.95]);
+        assert!((s.worst_mae_ratio - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn balancing_beats_tracking() {
+        let reliable = score(1.0, [5.0, 5.0, 5.0, 5.0]);
+        let tight_but_falls = score(0.9, [0.1, 0.1, 0.1, 0.1]);
+        assert!(reliable.better_than(&tight_but_falls));
+        assert!(!tight_but_falls.better_than(&reliable));
+        let tighter = score(1.0, [0.5, 3.0, 1.0, 3.0]);
+        assert!(tighter.better_than(&reliable));
+        assert!(!reliable.better_than(&reliable));
+    }
+}
