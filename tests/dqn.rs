@@ -43,6 +43,18 @@ fn dqn_learns_saves_and_evaluates_deterministically() {
         policy.q_values(&[0.0; 4]),
         GreedyPolicy::from_net(&a.model).q_values(&[0.0; 4])
     );
+    // A second stage starts from the saved weights: before learning starts they are unchanged.
+    let stage2 = cartpole::control::dqn::DqnConfig {
+        total_steps: 50,
+        learning_starts: 1_000,
+        init_from: Some(dir.path().join("agent")),
+        ..cfg.clone()
+    };
+    let resumed = train_dqn(&stage2, Observer::TrueState, None, &device, None, false).unwrap();
+    assert_eq!(
+        GreedyPolicy::from_net(&resumed.model).q_values(&[0.1, -0.2, 0.03, 0.4]),
+        policy.q_values(&[0.1, -0.2, 0.03, 0.4])
+    );
     let (r1, t1) = evaluate_agent(&policy, Observer::TrueState, 7, 3);
     let (r2, t2) = evaluate_agent(&policy, Observer::TrueState, 7, 3);
     assert_eq!(

@@ -69,6 +69,11 @@ pub struct DqnConfig {
     pub reward_switch: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Start from this agent's weights (a model directory) instead of a random initialisation:
+    /// a second, fine-tuning stage, typically with a lower `--lr` and `--epsilon-start`.
+    #[arg(long)]
+    #[serde(default)]
+    pub init_from: Option<std::path::PathBuf>,
     #[command(flatten)]
     #[serde(default)]
     pub validation: ValidationConfig,
@@ -141,8 +146,10 @@ pub fn train_dqn(
     );
     let ad = device.clone().autodiff();
     ad.seed(cfg.seed);
-    let qcfg = QNetConfig::new();
-    let mut online: QNet = qcfg.init(&ad);
+    let mut online: QNet = match &cfg.init_from {
+        Some(dir) => super::policy::load_net(dir, &ad)?,
+        None => QNetConfig::new().init(&ad),
+    };
     let mut target = online.clone();
     let mut host: HostMlp = online.to_host();
     let mut optim = AdamConfig::new()

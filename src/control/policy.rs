@@ -18,6 +18,12 @@ pub fn save_agent(model: &QNet, dir: &Path) -> Result<()> {
     model_io::save_module(model, &QNetConfig::new(), dir)
 }
 
+/// A saved agent's Q-network on `device`.
+pub fn load_net(path: &Path, device: &Device) -> Result<QNet> {
+    let (_, net) = model_io::load_module(path, "DQN agent", |c: &QNetConfig| c.init(device))?;
+    Ok(net)
+}
+
 /// The greedy policy of a saved agent.
 pub struct GreedyPolicy {
     mlp: HostMlp,
@@ -25,9 +31,7 @@ pub struct GreedyPolicy {
 
 impl GreedyPolicy {
     pub fn load(path: &Path) -> Result<Self> {
-        let device = Device::flex();
-        let (_, net) = model_io::load_module(path, "DQN agent", |c: &QNetConfig| c.init(&device))?;
-        Ok(Self::from_net(&net))
+        Ok(Self::from_net(&load_net(path, &Device::flex())?))
     }
 
     pub fn from_net(net: &QNet) -> Self {
