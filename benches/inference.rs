@@ -1,5 +1,5 @@
 //! Streaming estimator latency per frame (CNN on the newest frame + 4 GRU steps + head) and the
-//! greedy policy's cost, on one thread.
+//! greedy policy's cost, one frame at a time (rayon may use every core for one frame).
 
 use burn::prelude::Device;
 use cartpole::control::qnet::QNetConfig;

@@ -29,6 +29,14 @@ pub struct Series {
     pub color: RGBColor,
 }
 
+impl Series {
+    /// Two pixels, or one for dense series: plotters draws a wide polyline's near-vertical
+    /// segments as spikes that overshoot the chart (seen on training curves of 1,000+ episodes).
+    fn line_width(&self) -> u32 {
+        if self.points.len() > 400 { 1 } else { 2 }
+    }
+}
+
 /// A horizontal reference line (a termination bound, say).
 pub struct HLine {
     pub y: f64,
@@ -157,7 +165,7 @@ pub fn panels_png(
                 for s in &panel.series {
                     let pts = s.points.iter().copied().filter(|p| p.1 > 0.0);
                     chart
-                        .draw_series(LineSeries::new(pts, s.color.stroke_width(2)))?
+                        .draw_series(LineSeries::new(pts, s.color.stroke_width(s.line_width())))?
                         .label(&s.label)
                         .legend(move |(x, y)| {
                             PathElement::new(vec![(x, y), (x + 18, y)], s.color.stroke_width(2))
@@ -188,7 +196,7 @@ pub fn panels_png(
                     chart
                         .draw_series(LineSeries::new(
                             s.points.iter().copied(),
-                            s.color.stroke_width(2),
+                            s.color.stroke_width(s.line_width()),
                         ))?
                         .label(&s.label)
                         .legend(move |(x, y)| {
