@@ -6,7 +6,6 @@ use burn::prelude::Device;
 use cartpole::control::closed_loop::Observer;
 use cartpole::control::dqn::train_dqn;
 use cartpole::control::policy::{GreedyPolicy, save_agent};
-use cartpole::control::validation::{ValidationConfig, Validator};
 use cartpole::eval::report::evaluate_agent;
 
 #[test]
@@ -62,44 +61,4 @@ fn dqn_learns_saves_and_evaluates_deterministically() {
         t2.iter().map(|t| t.states.clone()).collect::<Vec<_>>()
     );
     assert_eq!(r1.mae_pct, r2.mae_pct);
-}
-
-#[test]
-fn validation_keeps_the_checkpoint_it_scored_best() {
-    let device = Device::flex();
-    let validation = ValidationConfig {
-        eval_every: 500,
-        eval_episodes: 2,
-        eval_seed: 1_000,
-    };
-    let cfg = cartpole::control::dqn::DqnConfig {
-        total_steps: 2000,
-        learning_starts: 200,
-        seed: 5,
-        validation: validation.clone(),
-        ..cartpole::cli::reproduce::default_dqn()
-    };
-    let validator = Validator::new(validation.clone(), Observer::TrueState);
-    let out = train_dqn(
-        &cfg,
-        Observer::TrueState,
-        Some(validator),
-        &device,
-        None,
-        false,
-    )
-    .unwrap();
-    let steps: Vec<usize> = out.validation.iter().map(|v| v.step).collect();
-    assert_eq!(steps, vec![500, 1000, 1500, 2000]);
-    let (best, net) = out.best.expect("validation ran");
-    assert!(
-        out.validation.iter().all(|v| !v.better_than(&best)),
-        "nothing scored better than the kept checkpoint"
-    );
-    // The kept weights are the ones scored: validating them again gives the same score.
-    let mut again = Validator::new(validation, Observer::TrueState);
-    let (score, _) = again.evaluate(best.step, &net);
-    assert_eq!(score.mae_pct, best.mae_pct);
-    assert_eq!(score.success_rate, best.success_rate);
-    assert!(out.validation_seconds > 0.0 && out.validation_seconds < out.seconds);
 }

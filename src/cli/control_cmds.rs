@@ -160,12 +160,13 @@ fn observer_for(args: &TrainDqnArgs) -> Result<Observer> {
 
 fn write_validation_csv(path: &std::path::Path, scores: &[ValidationScore]) -> Result<()> {
     let mut out = String::from(
-        "step,success_rate,mean_length,mae_x_pct,mae_x_dot_pct,mae_theta_pct,mae_theta_dot_pct,worst_mae_ratio\n",
+        "step,episodes,success_rate,mean_length,mae_x_pct,mae_x_dot_pct,mae_theta_pct,mae_theta_dot_pct,worst_mae_ratio\n",
     );
     for s in scores {
         out += &format!(
-            "{},{:.4},{:.1},{:.4},{:.4},{:.4},{:.4},{:.4}\n",
+            "{},{},{:.4},{:.1},{:.4},{:.4},{:.4},{:.4},{:.4}\n",
             s.step,
+            s.episodes,
             s.success_rate,
             s.mean_length,
             s.mae_pct[0],

@@ -260,6 +260,7 @@ pub fn train_dqn(
             validation_seconds += tv.elapsed().as_secs_f64();
             tracing::info!(
                 step,
+                episodes = score.episodes,
                 success = score.success_rate,
                 mean_length = score.mean_length,
                 worst_mae_ratio = score.worst_mae_ratio,

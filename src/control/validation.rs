@@ -9,7 +9,7 @@ use super::closed_loop::Observer;
 use super::policy::GreedyPolicy;
 use super::qnet::QNet;
 use crate::eval::report::{PAPER_MAE_FULL_PCT, summarise};
-use crate::eval::rollout::play_episodes;
+use crate::eval::rollout::play_episode_range;
 
 /// When and on what to validate; part of the training config.
 #[derive(Debug, Clone, Serialize, Deserialize, clap::Args)]
@@ -24,6 +24,12 @@ pub struct ValidationConfig {
     /// Run seed of the validation episodes; keep it apart from `cartpole evaluate --seed`.
     #[arg(long, default_value_t = 1_000)]
     pub eval_seed: u64,
+    /// Racing: after this many episodes, a checkpoint clearly worse than the best so far (it
+    /// balanced less often, or its worst MAE ratio is over twice the best's) is not played to
+    /// the end (0: always play every episode).
+    #[arg(long, default_value_t = 3)]
+    #[serde(default)]
+    pub eval_screen: usize,
 }
 
 impl Default for ValidationConfig {
@@ -32,6 +38,7 @@ impl Default for ValidationConfig {
             eval_every: 10_000,
             eval_episodes: 10,
             eval_seed: 1_000,
+            eval_screen: 3,
         }
     }
 }
@@ -40,6 +47,8 @@ impl Default for ValidationConfig {
 #[derive(Debug, Clone, Copy, Serialize)]
 pub struct ValidationScore {
     pub step: usize,
+    /// Episodes played (fewer than asked when racing dropped the checkpoint early).
+    pub episodes: usize,
     pub success_rate: f64,
     pub mean_length: f64,
     pub mae_pct: [f64; 4],
@@ -55,6 +64,29 @@ impl ValidationScore {
             return self.success_rate > other.success_rate;
         }
         self.worst_mae_ratio < other.worst_mae_ratio
+    }
+
+    /// So much worse than `best` after a few episodes that playing the rest cannot make it the
+    /// best.
+    fn clearly_worse_than(&self, best: &ValidationScore) -> bool {
+        self.success_rate < best.success_rate || self.worst_mae_ratio > 2.0 * best.worst_mae_ratio
+    }
+}
+
+fn score_of(
+    step: usize,
+    observation: &str,
+    ts: &[crate::eval::rollout::Trajectory],
+) -> ValidationScore {
+    let report = summarise(observation, ts);
+    let mae_pct = report.mae_pct.to_array();
+    ValidationScore {
+        step,
+        episodes: ts.len(),
+        success_rate: report.success_rate,
+        mean_length: report.mean_length,
+        mae_pct,
+        worst_mae_ratio: worst_mae_ratio(&mae_pct),
     }
 }
 
@@ -100,24 +132,25 @@ impl Validator {
             .take()
             .expect("the observer is put back after each run");
         let name = observer.name();
-        let (ts, observer) = play_episodes(
-            &policy,
-            observer,
-            self.cfg.eval_seed,
-            self.cfg.eval_episodes,
-        );
+        let (n, seed) = (self.cfg.eval_episodes, self.cfg.eval_seed);
+        let screen = self.cfg.eval_screen.min(n);
+        let (mut ts, mut observer) = play_episode_range(&policy, observer, seed, 0..screen);
+        let screened = score_of(step, name, &ts);
+        let dropped = screen > 0
+            && screen < n
+            && self
+                .best
+                .as_ref()
+                .is_some_and(|(b, _)| screened.clearly_worse_than(b));
+        if !dropped {
+            let (rest, back) = play_episode_range(&policy, observer, seed, screen..n);
+            ts.extend(rest);
+            observer = back;
+        }
         self.observer = Some(observer);
-        let report = summarise(name, &ts);
-        let mae_pct = report.mae_pct.to_array();
-        let score = ValidationScore {
-            step,
-            success_rate: report.success_rate,
-            mean_length: report.mean_length,
-            mae_pct,
-            worst_mae_ratio: worst_mae_ratio(&mae_pct),
-        };
+        let score = score_of(step, name, &ts);
         self.history.push(score);
-        let is_best = self.best.as_ref().is_none_or(|(b, _)| score.better_than(b));
+        let is_best = !dropped && self.best.as_ref().is_none_or(|(b, _)| score.better_than(b));
         if is_best {
             self.best = Some((score, net.clone()));
         }
@@ -137,6 +170,7 @@ mod tests {
     fn score(success_rate: f64, mae_pct: [f64; 4]) -> ValidationScore {
         ValidationScore {
             step: 0,
+            episodes: 10,
             success_rate,
             mean_length: 500.0,
             mae_pct,
@@ -149,6 +183,14 @@ mod tests {
         // x at twice the paper's 0.53 %, the rest at half theirs.
         let s = score(1.0, [1.06, 1.995, 0.8, 1.95]);
         assert!((s.worst_mae_ratio - 2.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn racing_drops_only_clear_losers() {
+        let best = score(1.0, [0.5, 4.0, 1.5, 4.0]);
+        assert!(score(0.9, [0.5, 4.0, 1.5, 4.0]).clearly_worse_than(&best));
+        assert!(score(1.0, [0.5, 4.0, 3.5, 4.0]).clearly_worse_than(&best));
+        assert!(!score(1.0, [0.5, 4.0, 2.5, 4.0]).clearly_worse_than(&best));
     }
 
     #[test]

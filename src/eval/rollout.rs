@@ -122,12 +122,22 @@ pub fn run_episode(policy: &GreedyPolicy, observer: Observer, seed: u64) -> (Tra
 /// Plays episodes `0..episodes` of run seed `seed`; gives the observer back for reuse.
 pub fn play_episodes(
     policy: &GreedyPolicy,
-    mut observer: Observer,
+    observer: Observer,
     seed: u64,
     episodes: usize,
 ) -> (Vec<Trajectory>, Observer) {
-    let mut trajectories = Vec::with_capacity(episodes);
-    for i in 0..episodes {
+    play_episode_range(policy, observer, seed, 0..episodes)
+}
+
+/// Plays episodes `range` of run seed `seed` (episode i is the same whatever the range).
+pub fn play_episode_range(
+    policy: &GreedyPolicy,
+    mut observer: Observer,
+    seed: u64,
+    range: std::ops::Range<usize>,
+) -> (Vec<Trajectory>, Observer) {
+    let mut trajectories = Vec::with_capacity(range.len());
+    for i in range {
         let (t, back) = run_episode(policy, observer, episode_seed(seed, i));
         observer = back;
         trajectories.push(t);
