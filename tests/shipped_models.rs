@@ -81,13 +81,19 @@ fn estimate_tracks_a_gymnasium_rendered_episode() {
 fn the_shipped_filter_cuts_the_velocity_error_and_is_consistent() {
     use cartpole::filter::{Ekf, noise};
     let n = noise::load(&noise::shipped_path()).expect("shipped filter.json");
-    let agent = GreedyPolicy::load(&shipped_dir("estimated")).unwrap();
+    // The loop the filter serves: the agent trained on the filtered estimate, acting on it.
+    let agent = GreedyPolicy::load(&shipped_dir("filtered")).unwrap();
     let est = cartpole::cli::control_cmds::streaming_estimator(
         &cartpole::estimator::bundle::shipped_dir(),
     )
     .unwrap();
-    // Closed loop, the agent on the unfiltered estimate; the filter replayed over it exactly.
-    let (_, ts) = evaluate_agent(&agent, Observer::estimated(est), 21, 3);
+    let observer = Observer::estimated(est).with_filter(Some(Ekf::new(&n)));
+    let (report, ts) = evaluate_agent(&agent, observer, 21, 3);
+    assert_eq!(report.success_rate, 1.0, "{report:?}");
+    // Replayed over the learned estimates the loop recorded, the filter gives what it gave
+    // online, and its figures.
+    let (replayed, _) = noise::replay(&ts[0], &n);
+    assert_eq!(ts[0].observations[4..], replayed[4..]);
     let (filtered, nees) = noise::replay_figures(&ts, &n);
     let raw = estimator_report(&ts).rmse_pct.to_array();
     let f = filtered.rmse_pct();
@@ -99,16 +105,8 @@ fn the_shipped_filter_cuts_the_velocity_error_and_is_consistent() {
         f.iter().zip(&raw).all(|(a, b)| a < b),
         "EKF {f:?} vs estimator {raw:?}"
     );
+    eprintln!("EKF {f:?} vs estimator {raw:?}, mean NEES {nees}");
     assert!((2.5..7.0).contains(&nees), "mean NEES {nees}");
-    // Online in the loop, the same filter gives the same states as the replay.
-    let est = cartpole::cli::control_cmds::streaming_estimator(
-        &cartpole::estimator::bundle::shipped_dir(),
-    )
-    .unwrap();
-    let observer = Observer::estimated(est).with_filter(Some(Ekf::new(&n)));
-    let (_, online) = evaluate_agent(&agent, observer, 21, 1);
-    let (replayed, _) = noise::replay(&online[0], &n);
-    assert_eq!(online[0].observations[4..], replayed[4..]);
 }
 
 /// The shipped estimator gives the same states through burn's `Conv2d` and through the im2col

@@ -24,6 +24,12 @@ pub struct FitFilterArgs {
     /// Closed-loop episodes of the shipped estimated-state agent, added to the fit.
     #[arg(long, default_value_t = 20)]
     pub closed_loop_episodes: usize,
+    /// The agent that plays the closed-loop episodes (on the unfiltered estimate); default: the
+    /// shipped estimated-state agent. The shipped `filter.json` was fitted with the agent shipped
+    /// before 2026-12-15: `git show 926b8aa:models/dqn_estimated_state/model.bpk` (and
+    /// `model_config.json`) into a directory, and pass it here to refit it.
+    #[arg(long)]
+    pub agent: Option<std::path::PathBuf>,
     /// Held out from `evaluate-estimator` (seed 1) and `evaluate` (seed 0).
     #[arg(long, default_value_t = 2)]
     pub seed: u64,
@@ -44,7 +50,11 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
     let (_, targeted, observer) =
         random_action_episodes(observer, StartKind::Targeted, args.seed, args.episodes);
     ts.extend(targeted);
-    let policy = GreedyPolicy::load(&shipped_dir("estimated"))?;
+    let agent = args
+        .agent
+        .clone()
+        .unwrap_or_else(|| shipped_dir("estimated"));
+    let policy = GreedyPolicy::load(&agent)?;
     let (_, closed) = evaluate_agent(
         &policy,
         observer,
@@ -69,6 +79,7 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
     });
     fitted.fit = serde_json::json!({
         "command": format!("cartpole fit-filter --episodes {} --closed-loop-episodes {} --seed {}", args.episodes, args.closed_loop_episodes, args.seed),
+        "agent": agent.display().to_string(),
         "estimator": model.display().to_string(),
         "trajectories": ts.len(),
         "estimated_steps": steps,

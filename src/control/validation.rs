@@ -66,8 +66,8 @@ impl ValidationScore {
         self.worst_mae_ratio < other.worst_mae_ratio
     }
 
-    /// So much worse than `best` after a few episodes that playing the rest cannot make it the
-    /// best.
+    /// So much worse than `best` after a few episodes that the rest would hardly make it the best
+    /// (with a best that balanced every time, one fall already rules it out).
     fn clearly_worse_than(&self, best: &ValidationScore) -> bool {
         self.success_rate < best.success_rate || self.worst_mae_ratio > 2.0 * best.worst_mae_ratio
     }
