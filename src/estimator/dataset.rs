@@ -16,7 +16,7 @@ use std::io::{BufReader, BufWriter};
 use std::path::Path;
 
 use anyhow::{Context, Result, bail, ensure};
-use ndarray::{Array1, Array2, Array4};
+use ndarray::{Array1, Array2, Array4, ArrayView4};
 use ndarray_npy::{NpzReader, NpzWriter, ReadNpyExt, WriteNpyExt};
 use serde::{Deserialize, Serialize};
 
@@ -83,11 +83,15 @@ impl Dataset {
     pub fn save(&self, dir: &Path) -> Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         let f = self.frames.len() / FRAME_BYTES;
-        let frames = Array4::from_shape_vec((f, FRAME_SIDE, FRAME_SIDE, 3), self.frames.clone())?;
+        let frames = ArrayView4::from_shape((f, FRAME_SIDE, FRAME_SIDE, 3), &self.frames)?;
         let path = dir.join(FRAMES_FILE);
         let file =
             File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
-        let mut npz = NpzWriter::new_compressed(BufWriter::new(file));
+        // An entry over 4 GiB uncompressed needs ZIP64 (~330,000 windows of frames and up).
+        let options = zip::write::SimpleFileOptions::default()
+            .compression_method(zip::CompressionMethod::Deflated)
+            .large_file(self.frames.len() as u64 >= u64::from(u32::MAX));
+        let mut npz = NpzWriter::new_with_options(BufWriter::new(file), options);
         npz.add_array("frames", &frames)
             .with_context(|| format!("cannot write {}", path.display()))?;
         npz.finish()
