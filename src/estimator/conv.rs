@@ -22,13 +22,9 @@ pub fn conv3x3_s2_nhwc(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
     // read, so only the top and left are padded.
     let padded = x.pad([(1, 0), (1, 0), (0, 0)], PadMode::Constant(0.0));
     let (ph, pw) = (h + 1, w + 1);
-    let device = padded.device();
+    let index = patch_index(n, ph, pw, &padded.device());
     // One gather of pixel rows builds every patch: its gradient is one scatter-add.
     let rows = padded.reshape([n * ph * pw, c]);
-    let index = Tensor::<1, Int>::from_data(
-        TensorData::new(patch_rows(n, ph, pw, oh, ow), [n * oh * ow * 9]),
-        &device,
-    );
     // Columns ordered (ky, kx, c), matching the weight permuted to [ky, kx, C, O].
     let patches = rows.select(0, index).reshape([n * oh * ow, 9 * c]);
     let w_mat = weight.permute([2, 3, 1, 0]).reshape([9 * c, o]);
@@ -37,6 +33,39 @@ pub fn conv3x3_s2_nhwc(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
         out = out + b.val().unsqueeze_dim(0);
     }
     out.reshape([n, oh, ow, o])
+}
+
+/// Index tensors by (batch, padded height, padded width) and device, most recent last. The index
+/// depends on nothing else, and rebuilding it is a host loop and an upload on every call: per
+/// frame when streaming, 1.2 M entries per training step.
+type IndexCache = Vec<((usize, usize, usize), Device, Tensor<1, Int>)>;
+
+thread_local! {
+    static PATCH_INDEX: std::cell::RefCell<IndexCache> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// The gather index for a padded [N, PH, PW] grid (stride 2, 3x3 taps), built once per shape.
+fn patch_index(n: usize, ph: usize, pw: usize, device: &Device) -> Tensor<1, Int> {
+    const KEEP: usize = 8;
+    PATCH_INDEX.with_borrow_mut(|cache| {
+        let key = (n, ph, pw);
+        if let Some(i) = cache.iter().position(|(k, d, _)| *k == key && d == device) {
+            let hit = cache.remove(i);
+            let index = hit.2.clone();
+            cache.push(hit);
+            return index;
+        }
+        let (oh, ow) = ((ph - 1) / 2, (pw - 1) / 2);
+        let index = Tensor::<1, Int>::from_data(
+            TensorData::new(patch_rows(n, ph, pw, oh, ow), [n * oh * ow * 9]),
+            device,
+        );
+        if cache.len() == KEEP {
+            cache.remove(0);
+        }
+        cache.push((key, device.clone(), index.clone()));
+        index
+    })
 }
 
 /// For each output pixel (n, i, j) and tap (ky, kx), in that order, the row of the padded
@@ -81,6 +110,10 @@ mod tests {
             .max()
             .into_scalar::<f32>();
         assert!(diff < 1e-5, "forward differs by {diff}");
+        // A second call takes the cached index and gives the same result.
+        let again = conv3x3_s2_nhwc(&conv, x.clone().permute([0, 2, 3, 1])).permute([0, 3, 1, 2]);
+        let same = (again - ours.clone()).abs().max().into_scalar::<f32>();
+        assert_eq!(same, 0.0);
 
         // Same loss through both: the gradients of the input, weight and bias agree.
         let probe: Tensor<4> = Tensor::random(reference.dims(), Distribution::Default, &device);
