@@ -39,6 +39,7 @@ fn train_config(dataset: &Path, run: &Path, max_windows: usize) -> TrainConfig {
         patience: 10,
         seed: 1,
         resume: false,
+        init_from: None,
         quiet: true,
     }
 }
@@ -63,6 +64,33 @@ fn estimator_trains_checkpoints_resumes_and_reloads() {
     assert_eq!(second.history[1].windows, 128);
     assert!(run.join("loss.png").exists());
     load_estimator(&second.model_path, &device).unwrap();
+}
+
+#[test]
+fn a_second_stage_starts_from_the_given_weights() {
+    let dir = tempfile::tempdir().unwrap();
+    let (ds, run) = (dir.path().join("ds"), dir.path().join("run"));
+    tiny_dataset(&ds);
+    let device = Device::flex();
+    let first = train(&train_config(&ds, &run, 128), &device).unwrap();
+    let best = first.best.unwrap();
+    // At learning rate 0 Adam moves nothing: the second stage's first evaluation is the
+    // first stage's best model on the same validation windows.
+    let mut cfg = train_config(&ds, &dir.path().join("stage2"), 64);
+    cfg.init_from = Some(first.model_path.clone());
+    cfg.lr = 0.0;
+    let second = train(&cfg, &device).unwrap();
+    let got = second.history[0].val_loss;
+    assert!(
+        (got - best.val_loss).abs() <= 1e-6 * best.val_loss.max(1e-9),
+        "stage 2 started at val loss {got}, stage 1's best was {}",
+        best.val_loss
+    );
+    let err = {
+        cfg.init_from = Some(dir.path().join("missing"));
+        format!("{:#}", train(&cfg, &device).err().unwrap())
+    };
+    assert!(err.contains("not found"), "{err}");
 }
 
 #[test]

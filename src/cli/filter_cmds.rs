@@ -62,8 +62,9 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
         args.closed_loop_episodes,
     );
     let random_nees_of = |n: &FilterNoise| noise::replay_figures(&ts, n).1;
-    // R from every residual; Q for consistency where the filter is used: long closed-loop
-    // episodes (in the short random-action ones it hardly leaves its start-up transient).
+    // R's shape from every residual; the Q:R ratio and the joint scale where the filter is used:
+    // long closed-loop episodes (in the short random-action ones it hardly leaves its start-up
+    // transient).
     let mut all = ts.clone();
     all.extend(closed.iter().cloned());
     let steps: usize = all.iter().map(|t| t.estimate_error().count()).sum();
@@ -83,6 +84,8 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
         "estimator": model.display().to_string(),
         "trajectories": ts.len(),
         "estimated_steps": steps,
+        "selection": "the process scale (x measurement std) with the smallest mean squared closed-loop RMSE %, then Q and R scaled together to a closed-loop mean NEES of 4",
+        "measurement_residual_std": r,
         "process_scale_tried_vs_mean_nees": tried,
         "mean_nees": nees,
         "mean_nees_closed_loop": closed_nees,
@@ -123,7 +126,10 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
         "mean NEES {nees:.2} (4 when consistent): closed loop {closed_nees:.2}, random actions {random_nees:.2}; written to {}",
         out.display()
     );
-    println!("\nprocess noise scale (x measurement std) vs mean NEES and RMSE % in closed loop:");
+    println!(
+        "\nprocess noise scale (x measurement std) vs mean NEES and RMSE % in closed loop, before\n\
+         the joint scaling (the fit takes the smallest RMSE, then scales Q and R to NEES 4):"
+    );
     for (scale, nees, rmse) in &tried {
         println!(
             "  {scale:>9.2e}  NEES {nees:>9.2}  RMSE % {:.2} / {:.2} / {:.2} / {:.2}",

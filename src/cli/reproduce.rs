@@ -64,6 +64,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             patience: 10,
             seed: args.seed,
             resume: false,
+            init_from: None,
             quiet: q,
         },
         out: estimator_dir.clone(),

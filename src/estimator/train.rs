@@ -63,6 +63,11 @@ pub struct TrainConfig {
     /// Continue from the run directory's last checkpoint.
     #[arg(long)]
     pub resume: bool,
+    /// Start from these weights (a model directory or `.bpk`) with a fresh optimizer: a second
+    /// stage, e.g. on a dataset binned over the balancing region. Ignored on `--resume`.
+    #[arg(long)]
+    #[serde(default)]
+    pub init_from: Option<PathBuf>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -163,16 +168,26 @@ pub fn train(cfg: &TrainConfig, device: &Device) -> Result<TrainOutcome> {
     };
     std::fs::create_dir_all(&cfg.run_dir)
         .with_context(|| format!("cannot create {}", cfg.run_dir.display()))?;
-    let model_cfg = EstimatorConfig::new();
+    let train_device = device.clone().autodiff();
+    train_device.seed(cfg.seed);
+    // A second stage keeps the first stage's architecture, whatever it was.
+    let (model_cfg, initial) = match &cfg.init_from {
+        Some(path) if !cfg.resume => {
+            let (c, m) = crate::model_io::load_module(path, "estimator", |c: &EstimatorConfig| {
+                c.init(&train_device)
+            })?;
+            tracing::info!("starting from the weights in {}", path.display());
+            (c, Some(m))
+        }
+        _ => (EstimatorConfig::new(), None),
+    };
     model_cfg.save(cfg.run_dir.join("model_config.json"))?;
     std::fs::write(
         cfg.run_dir.join("train_config.json"),
         serde_json::to_string_pretty(cfg)?,
     )?;
 
-    let train_device = device.clone().autodiff();
-    train_device.seed(cfg.seed);
-    let mut model = model_cfg.init(&train_device);
+    let mut model = initial.unwrap_or_else(|| model_cfg.init(&train_device));
     let mut optim = AdamConfig::new().init();
     let mut state = RunState {
         windows: 0,

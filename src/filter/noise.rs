@@ -1,6 +1,9 @@
-//! The filter's noise model: measurement noise fitted per state from the estimator's residuals on
-//! held-out episodes, process noise scaled until the filter is consistent (mean NEES near 4),
-//! stored as `filter.json` beside the estimator.
+//! The filter's noise model, stored as `filter.json` beside the estimator. Fitted in two steps on
+//! held-out episodes: the ratio of process to measurement noise that gives the smallest error of
+//! the filtered state in closed loop, then one factor on both so the filter is consistent (mean
+//! NEES 4). Scaling Q and R together leaves the Kalman gain, and so the estimates, unchanged and
+//! scales the covariance: the estimates are the most accurate ones tried and the published
+//! covariance still says how far off they are.
 
 use std::path::{Path, PathBuf};
 
@@ -107,16 +110,20 @@ pub fn replay_figures(ts: &[Trajectory], noise: &FilterNoise) -> (RmseAccumulato
     (acc, nees.iter().sum::<f64>() / nees.len().max(1) as f64)
 }
 
-/// Process noise as a fraction `scale` of the measurement noise per state; picks the scale
-/// whose mean NEES is closest to 4 (in log terms) on `ts`.
-#[allow(clippy::type_complexity)]
-pub fn fit_process_noise(
-    ts: &[Trajectory],
-    measurement: [f64; 4],
-) -> (FilterNoise, Vec<(f64, f64, [f64; 4])>) {
+/// One row of the fit table: process-noise scale (x measurement std), mean NEES, RMSE % per state.
+pub type FitRow = (f64, f64, [f64; 4]);
+
+/// The error a scale is judged by: the mean square of the filtered RMSE % over the four states.
+fn closed_loop_error(rmse_pct: &[f64; 4]) -> f64 {
+    rmse_pct.iter().map(|e| e * e).sum::<f64>() / 4.0
+}
+
+/// Process noise as a fraction `scale` of the measurement noise per state, 1e-4 .. 1 in eighths
+/// of a decade, replayed over `ts`; picks the scale with the smallest error, then calibrates it
+/// (see [`calibrate`]). Returns the model and the table of every scale tried (before calibration).
+pub fn fit_process_noise(ts: &[Trajectory], measurement: [f64; 4]) -> (FilterNoise, Vec<FitRow>) {
     let mut tried = Vec::new();
     let mut best: Option<(f64, FilterNoise)> = None;
-    // 1e-4 .. 1 in eighths of a decade.
     for exp in -32..=0 {
         let scale = 10f64.powf(exp as f64 / 8.0);
         let noise = FilterNoise {
@@ -125,11 +132,112 @@ pub fn fit_process_noise(
             fit: serde_json::Value::Null,
         };
         let (acc, nees) = replay_figures(ts, &noise);
-        tried.push((scale, nees, acc.rmse_pct()));
-        let miss = (nees / 4.0).ln().abs();
-        if best.as_ref().is_none_or(|(m, _)| miss < *m) {
-            best = Some((miss, noise));
+        let rmse = acc.rmse_pct();
+        tried.push((scale, nees, rmse));
+        let err = closed_loop_error(&rmse);
+        if best.as_ref().is_none_or(|(e, _)| err < *e) {
+            best = Some((err, noise));
         }
     }
-    (best.expect("tried some").1, tried)
+    (calibrate(ts, best.expect("tried some").1), tried)
+}
+
+/// Scales both noise covariances by the same factor until the mean NEES over `ts` is 4. Without
+/// the measurement gate that is one factor (mean NEES / 4); the gate makes it a few fixed-point
+/// steps.
+pub fn calibrate(ts: &[Trajectory], mut noise: FilterNoise) -> FilterNoise {
+    for _ in 0..6 {
+        let (_, nees) = replay_figures(ts, &noise);
+        if !nees.is_finite() || nees <= 0.0 || (nees / 4.0 - 1.0).abs() < 0.01 {
+            break;
+        }
+        let std_factor = (nees / 4.0).sqrt();
+        noise.measurement_std = noise.measurement_std.map(|s| s * std_factor);
+        noise.process_std = noise.process_std.map(|s| s * std_factor);
+    }
+    noise
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{State, dynamics::step};
+    use rand::SeedableRng;
+    use rand_distr::{Distribution, Normal};
+
+    const MEASUREMENT_STD: [f64; 4] = [0.01, 0.05, 0.005, 0.09];
+
+    /// Balancing episodes of the exact dynamics, measured with white noise of `std`.
+    fn episodes(n: usize, std: [f64; 4]) -> Vec<Trajectory> {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        (0..n)
+            .map(|i| {
+                let mut s = State::new(0.0, 0.0, 0.01 * (i as f64 - 1.0), 0.0);
+                let mut t = Trajectory::new(i as u64, s);
+                t.estimates[0] = None;
+                for _ in 0..200 {
+                    let a = if s.theta + 0.3 * s.theta_dot > 0.0 {
+                        Action::PushRight
+                    } else {
+                        Action::PushLeft
+                    };
+                    s = step(s, a);
+                    let z = std::array::from_fn(|d| {
+                        s.to_array()[d] + Normal::new(0.0, std[d]).unwrap().sample(&mut rng)
+                    });
+                    t.states.push(s.to_array());
+                    t.estimates.push(Some(z));
+                    t.observations.push(Some(z));
+                    t.actions.push(a.index());
+                }
+                t
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_fit_takes_the_most_accurate_scale_and_makes_it_consistent() {
+        let ts = episodes(3, MEASUREMENT_STD);
+        let (fitted, tried) = fit_process_noise(&ts, MEASUREMENT_STD);
+        let best = tried
+            .iter()
+            .min_by(|a, b| closed_loop_error(&a.2).total_cmp(&closed_loop_error(&b.2)))
+            .unwrap();
+        // The dynamics are exact, so the smallest process noise tried filters best.
+        assert_eq!(best.0, 1e-4);
+        let ratio: Vec<f64> = (0..4)
+            .map(|d| fitted.process_std[d] / fitted.measurement_std[d])
+            .collect();
+        assert!(ratio.iter().all(|r| (r / best.0 - 1.0).abs() < 1e-9), "{ratio:?}");
+        let (acc, nees) = replay_figures(&ts, &fitted);
+        assert!((nees - 4.0).abs() < 0.1, "mean NEES {nees}");
+        // Calibrating leaves the estimates as accurate as the best uncalibrated ones.
+        let (a, b) = (closed_loop_error(&acc.rmse_pct()), closed_loop_error(&best.2));
+        assert!(a <= b * 1.05, "calibrated {a} vs uncalibrated {b}");
+    }
+
+    #[test]
+    fn calibration_undoes_a_wrongly_scaled_model() {
+        let ts = episodes(2, MEASUREMENT_STD);
+        let right = calibrate(
+            &ts,
+            FilterNoise {
+                measurement_std: MEASUREMENT_STD,
+                process_std: MEASUREMENT_STD.map(|m| m * 1e-2),
+                fit: serde_json::Value::Null,
+            },
+        );
+        let wrong = calibrate(
+            &ts,
+            FilterNoise {
+                measurement_std: MEASUREMENT_STD.map(|m| m * 5.0),
+                process_std: MEASUREMENT_STD.map(|m| m * 5e-2),
+                fit: serde_json::Value::Null,
+            },
+        );
+        for d in 0..4 {
+            let r = wrong.measurement_std[d] / right.measurement_std[d];
+            assert!((r - 1.0).abs() < 0.05, "state {d}: {r}");
+        }
+    }
 }
