@@ -75,19 +75,31 @@ fn estimate_tracks_a_gymnasium_rendered_episode() {
     assert!(pct.iter().all(|&v| v < 6.0), "RMSE % {pct:?}");
 }
 
-/// The shipped EKF noise model: the filtered closed-loop estimate beats the learned one several
-/// times on the velocities, and the filter stays consistent (mean NEES near 4).
+/// The shipped EKF noise model. Where it was calibrated (closed loop with the agent on the raw
+/// estimate, held-out episodes here) it is consistent, mean NEES near 4. In the loop it serves
+/// (the agent trained on the filtered estimate, acting on it) the filtered estimate beats the
+/// learned one on every state, several times on the velocities, and its covariance is within a
+/// factor of two of the errors' (that loop holds the pole tighter, where the estimator errs less
+/// than its fitted noise, so the filter is on the cautious side there).
 #[test]
 fn the_shipped_filter_cuts_the_velocity_error_and_is_consistent() {
     use cartpole::filter::{Ekf, noise};
     let n = noise::load(&noise::shipped_path()).expect("shipped filter.json");
-    // The loop the filter serves: the agent trained on the filtered estimate, acting on it.
+    let estimator = || {
+        cartpole::cli::control_cmds::streaming_estimator(
+            &cartpole::estimator::bundle::shipped_dir(),
+        )
+        .unwrap()
+    };
+
+    let raw_agent = GreedyPolicy::load(&shipped_dir("estimated")).unwrap();
+    let (_, calibration_loop) = evaluate_agent(&raw_agent, Observer::estimated(estimator()), 21, 5);
+    let (_, nees) = noise::replay_figures(&calibration_loop, &n);
+    eprintln!("mean NEES where the filter was calibrated: {nees}");
+    assert!((3.0..5.5).contains(&nees), "mean NEES {nees}");
+
     let agent = GreedyPolicy::load(&shipped_dir("filtered")).unwrap();
-    let est = cartpole::cli::control_cmds::streaming_estimator(
-        &cartpole::estimator::bundle::shipped_dir(),
-    )
-    .unwrap();
-    let observer = Observer::estimated(est).with_filter(Some(Ekf::new(&n)));
+    let observer = Observer::estimated(estimator()).with_filter(Some(Ekf::new(&n)));
     let (report, ts) = evaluate_agent(&agent, observer, 21, 3);
     assert_eq!(report.success_rate, 1.0, "{report:?}");
     // Replayed over the learned estimates the loop recorded, the filter gives what it gave
@@ -106,7 +118,7 @@ fn the_shipped_filter_cuts_the_velocity_error_and_is_consistent() {
         "EKF {f:?} vs estimator {raw:?}"
     );
     eprintln!("EKF {f:?} vs estimator {raw:?}, mean NEES {nees}");
-    assert!((2.5..7.0).contains(&nees), "mean NEES {nees}");
+    assert!((2.0..8.0).contains(&nees), "mean NEES {nees}");
 }
 
 /// The shipped estimator gives the same states through burn's `Conv2d` and through the im2col

@@ -112,6 +112,7 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
             v[0], v[1], v[2], v[3]
         )
     };
+    row("estimator residual std (SI)", r, 2);
     row("measurement std (SI)", fitted.measurement_std, 2);
     row("process std per step (SI)", fitted.process_std, 2);
     let pct = |name: &str, v: [f64; 4]| {

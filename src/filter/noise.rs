@@ -208,11 +208,17 @@ mod tests {
         let ratio: Vec<f64> = (0..4)
             .map(|d| fitted.process_std[d] / fitted.measurement_std[d])
             .collect();
-        assert!(ratio.iter().all(|r| (r / best.0 - 1.0).abs() < 1e-9), "{ratio:?}");
+        assert!(
+            ratio.iter().all(|r| (r / best.0 - 1.0).abs() < 1e-9),
+            "{ratio:?}"
+        );
         let (acc, nees) = replay_figures(&ts, &fitted);
         assert!((nees - 4.0).abs() < 0.1, "mean NEES {nees}");
         // Calibrating leaves the estimates as accurate as the best uncalibrated ones.
-        let (a, b) = (closed_loop_error(&acc.rmse_pct()), closed_loop_error(&best.2));
+        let (a, b) = (
+            closed_loop_error(&acc.rmse_pct()),
+            closed_loop_error(&best.2),
+        );
         assert!(a <= b * 1.05, "calibrated {a} vs uncalibrated {b}");
     }
 
