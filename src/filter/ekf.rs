@@ -223,12 +223,7 @@ mod tests {
         let mut s = State::new(0.0, 0.0, 0.02, 0.0);
         let (mut raw, mut filt, mut steps) = ([0.0; 4], [0.0; 4], 0.0);
         for k in 0..200 {
-            // A simple stabilising law keeps the pole up.
-            let a = if s.theta + 0.3 * s.theta_dot > 0.0 {
-                Action::PushRight
-            } else {
-                Action::PushLeft
-            };
+            let a = crate::filter::stabilising_action(&s);
             s = step(s, a);
             let truth = s.to_array();
             let z: [f64; 4] = std::array::from_fn(|i| {

@@ -28,3 +28,13 @@ pub enum FilterKind {
     /// Extended Kalman filter with the CartPole dynamics.
     Ekf,
 }
+
+/// A simple stabilising law that keeps the pole up for the filters' tests.
+#[cfg(test)]
+pub(crate) fn stabilising_action(s: &crate::sim::State) -> crate::sim::Action {
+    if s.theta + 0.3 * s.theta_dot > 0.0 {
+        crate::sim::Action::PushRight
+    } else {
+        crate::sim::Action::PushLeft
+    }
+}

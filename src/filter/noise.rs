@@ -176,11 +176,7 @@ mod tests {
                 let mut t = Trajectory::new(i as u64, s);
                 t.estimates[0] = None;
                 for _ in 0..200 {
-                    let a = if s.theta + 0.3 * s.theta_dot > 0.0 {
-                        Action::PushRight
-                    } else {
-                        Action::PushLeft
-                    };
+                    let a = crate::filter::stabilising_action(&s);
                     s = step(s, a);
                     let z = std::array::from_fn(|d| {
                         s.to_array()[d] + Normal::new(0.0, std[d]).unwrap().sample(&mut rng)
