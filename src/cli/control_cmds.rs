@@ -199,6 +199,10 @@ pub struct EvaluateArgs {
     /// Write the report as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Write every step of every episode here as CSV (true state, observation, estimate,
+    /// action; one `agent` column per agent).
+    #[arg(long)]
+    pub trajectories: Option<PathBuf>,
     /// Directory for trajectory PNGs.
     #[arg(long, default_value = "runs/evaluate")]
     pub plots: PathBuf,
@@ -321,6 +325,14 @@ pub fn evaluate(args: &EvaluateArgs) -> Result<EvaluationReport> {
             "Estimated-state agent, episode 0 (true vs estimate)",
         )?;
         println!("trajectory plots in {}", args.plots.display());
+    }
+    if let Some(path) = &args.trajectories {
+        let mut runs: Vec<(&str, &[crate::eval::rollout::Trajectory])> =
+            vec![("full_state", &full_ts), ("estimated_state", &est_ts)];
+        if let Some((_, ts)) = &filtered {
+            runs.push(("filtered_state", ts));
+        }
+        crate::eval::export::write_trajectories_csv(path, &runs)?;
     }
     if let Some(path) = &args.json {
         std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")

@@ -95,6 +95,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         estimated_state_agent: Some(agents[1].clone()),
         estimator: Some(estimator_dir),
         json: Some(args.out.join("evaluation.json")),
+        trajectories: Some(args.out.join("trajectories.csv")),
         plots: args.out.join("plots"),
         filter: crate::filter::FilterKind::None,
         filter_noise: None,

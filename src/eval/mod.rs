@@ -2,6 +2,7 @@
 
 pub mod corruption;
 pub mod estimator_eval;
+pub mod export;
 pub mod metrics;
 pub mod report;
 pub mod rollout;
