@@ -86,6 +86,12 @@ fn a_second_stage_starts_from_the_given_weights() {
         "stage 2 started at val loss {got}, stage 1's best was {}",
         best.val_loss
     );
+    // `--resume` on a run with no checkpoint yet starts it from the given weights too.
+    cfg.run_dir = dir.path().join("stage2_resumed");
+    cfg.resume = true;
+    let resumed = train(&cfg, &device).unwrap();
+    assert_eq!(resumed.history[0].val_loss, got);
+    cfg.resume = false;
     let err = {
         cfg.init_from = Some(dir.path().join("missing"));
         format!("{:#}", train(&cfg, &device).err().unwrap())

@@ -21,13 +21,11 @@ pub struct FitFilterArgs {
     /// Held-out random-action episodes per kind of start (gymnasium's and targeted).
     #[arg(long, default_value_t = 100)]
     pub episodes: usize,
-    /// Closed-loop episodes of the shipped estimated-state agent, added to the fit.
+    /// Closed-loop episodes of `--agent`, added to the fit.
     #[arg(long, default_value_t = 20)]
     pub closed_loop_episodes: usize,
     /// The agent that plays the closed-loop episodes (on the unfiltered estimate); default: the
-    /// shipped estimated-state agent. The shipped `filter.json` was fitted with the agent shipped
-    /// before 2026-12-15: `git show 926b8aa:models/dqn_estimated_state/model.bpk` (and
-    /// `model_config.json`) into a directory, and pass it here to refit it.
+    /// shipped estimated-state agent, the one the shipped `filter.json` was fitted with.
     #[arg(long)]
     pub agent: Option<std::path::PathBuf>,
     /// Held out from `evaluate-estimator` (seed 1) and `evaluate` (seed 0).

@@ -64,7 +64,8 @@ pub struct TrainConfig {
     #[arg(long)]
     pub resume: bool,
     /// Start from these weights (a model directory or `.bpk`) with a fresh optimizer: a second
-    /// stage, e.g. on a dataset binned over the balancing region. Ignored on `--resume`.
+    /// stage, e.g. on a dataset binned over the balancing region. Once the run has a checkpoint,
+    /// `--resume` continues from that instead.
     #[arg(long)]
     #[serde(default)]
     pub init_from: Option<PathBuf>,
@@ -170,18 +171,26 @@ pub fn train(cfg: &TrainConfig, device: &Device) -> Result<TrainOutcome> {
         .with_context(|| format!("cannot create {}", cfg.run_dir.display()))?;
     let train_device = device.clone().autodiff();
     train_device.seed(cfg.seed);
-    // A second stage keeps the first stage's architecture, whatever it was.
+    // `--resume` without a checkpoint starts the run afresh (from `--init-from` if given).
+    let resuming = cfg.resume && cfg.run_dir.join(STATE).exists();
+    let config_path = cfg.run_dir.join("model_config.json");
+    // A resumed run and a second stage keep the architecture they continue, whatever it was.
     let (model_cfg, initial) = match &cfg.init_from {
-        Some(path) if !cfg.resume => {
+        _ if resuming => (
+            EstimatorConfig::load(&config_path)
+                .map_err(|e| anyhow::anyhow!("cannot resume: {}: {e}", config_path.display()))?,
+            None,
+        ),
+        Some(path) => {
             let (c, m) = crate::model_io::load_module(path, "estimator", |c: &EstimatorConfig| {
                 c.init(&train_device)
             })?;
             tracing::info!("starting from the weights in {}", path.display());
             (c, Some(m))
         }
-        _ => (EstimatorConfig::new(), None),
+        None => (EstimatorConfig::new(), None),
     };
-    model_cfg.save(cfg.run_dir.join("model_config.json"))?;
+    model_cfg.save(&config_path)?;
     std::fs::write(
         cfg.run_dir.join("train_config.json"),
         serde_json::to_string_pretty(cfg)?,
@@ -196,7 +205,7 @@ pub fn train(cfg: &TrainConfig, device: &Device) -> Result<TrainOutcome> {
         history: Vec::new(),
         train_seconds: 0.0,
     };
-    if cfg.resume && cfg.run_dir.join(STATE).exists() {
+    if resuming {
         state = serde_json::from_str(&std::fs::read_to_string(cfg.run_dir.join(STATE))?)?;
         model = model
             .try_load_file(cfg.run_dir.join(CHECKPOINT))
