@@ -31,6 +31,11 @@ pub struct FitFilterArgs {
     /// Held out from `evaluate-estimator` (seed 1) and `evaluate` (seed 0).
     #[arg(long, default_value_t = 2)]
     pub seed: u64,
+    /// Fit the correlation of the estimator's errors across the states too (a full R) instead
+    /// of treating them as uncorrelated. It helped our full-state agent act on the filtered
+    /// estimate, not the agents trained with the shipped filter (the estimator's model card).
+    #[arg(long)]
+    pub correlated: bool,
     /// Where to write the noise model; default: `filter.json` in the model directory.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -67,7 +72,12 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
     all.extend(closed.iter().cloned());
     let steps: usize = all.iter().map(|t| t.estimate_error().count()).sum();
     let r = noise::measurement_std(&all);
-    let (mut fitted, tried) = noise::fit_process_noise(&closed, r);
+    let correlation = if args.correlated {
+        noise::measurement_correlation(&all)
+    } else {
+        FilterNoise::default().measurement_correlation
+    };
+    let (mut fitted, tried) = noise::fit_process_noise(&closed, r, correlation);
     let random_nees = random_nees_of(&fitted);
     let ts = all;
     let (filtered, nees) = noise::replay_figures(&ts, &fitted);
@@ -77,7 +87,7 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
         a
     });
     fitted.fit = serde_json::json!({
-        "command": format!("cartpole fit-filter --episodes {} --closed-loop-episodes {} --seed {}", args.episodes, args.closed_loop_episodes, args.seed),
+        "command": format!("cartpole fit-filter --episodes {} --closed-loop-episodes {} --seed {}{}", args.episodes, args.closed_loop_episodes, args.seed, if args.correlated { " --correlated" } else { "" }),
         "agent": agent.display().to_string(),
         "estimator": model.display().to_string(),
         "trajectories": ts.len(),
@@ -113,6 +123,17 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
     row("estimator residual std (SI)", r, 2);
     row("measurement std (SI)", fitted.measurement_std, 2);
     row("process std per step (SI)", fitted.process_std, 2);
+    for (i, name) in ["x", "x_dot", "theta", "theta_dot"].iter().enumerate() {
+        let c = fitted.measurement_correlation[i];
+        println!(
+            "{:<28} {:>10.2} {:>10.2} {:>10.2} {:>10.2}",
+            format!("error correlation, {name}"),
+            c[0],
+            c[1],
+            c[2],
+            c[3]
+        );
+    }
     let pct = |name: &str, v: [f64; 4]| {
         println!(
             "{name:<28} {:>10.2} {:>10.2} {:>10.2} {:>10.2}",

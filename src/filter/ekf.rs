@@ -2,7 +2,8 @@
 //! measurement of the whole state (H = I).
 //!
 //! Predict: x <- f(x, a) (gymnasium's Euler step with the applied action), P <- F P F' + Q with
-//! F = df/dx at the prior state. Update: the CNN-GRU estimate z, K = P (P + R)^-1, Joseph form
+//! F = df/dx at the prior state. Update: the CNN-GRU estimate z, K = P (P + R)^-1 (R may be a
+//! full covariance: see `FilterNoise::measurement_correlation`), Joseph form
 //! for P. Measurements whose normalised innovation is implausible (chi-square, 4 dof, 99.9 %) are
 //! skipped; after `MAX_GATED` skips in a row the filter restarts from the measurement, so a bad
 //! prior cannot lock it out.
@@ -66,7 +67,7 @@ impl Ekf {
             x: Vector4::zeros(),
             p: Matrix4::identity(),
             q: diag(noise.process_std),
-            r: diag(noise.measurement_std),
+            r: noise.measurement_covariance(),
             ready: false,
             gated_in_row: 0,
             gated: 0,

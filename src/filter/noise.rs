@@ -4,10 +4,17 @@
 //! NEES 4). Scaling Q and R together leaves the Kalman gain, and so the estimates, unchanged and
 //! scales the covariance: the estimates are the most accurate ones tried and the published
 //! covariance still says how far off they are.
+//!
+//! R is a full covariance: the per-state standard deviations and their correlation matrix. The
+//! estimator's errors on the four states are strongly correlated (one CNN reads them all from
+//! the same pixels: theta with theta_dot ~0.9, x_dot with theta_dot ~-0.5); `fit-filter
+//! --correlated` fits that correlation, the default leaves it out (the identity), which is what
+//! the shipped agent on the filtered estimate was trained with.
 
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
+use nalgebra::Matrix4;
 use serde::{Deserialize, Serialize};
 
 use super::ekf::Ekf;
@@ -19,6 +26,10 @@ use crate::sim::Action;
 pub struct FilterNoise {
     /// Standard deviation of the estimator's error per state [m, m/s, rad, rad/s].
     pub measurement_std: [f64; 4],
+    /// Correlation matrix of the estimator's error across the states (symmetric, unit
+    /// diagonal, positive definite); the identity where a model file has none.
+    #[serde(default = "identity")]
+    pub measurement_correlation: [[f64; 4]; 4],
     /// Standard deviation of the per-step process noise per state.
     pub process_std: [f64; 4],
     /// How it was fitted and what it measured.
@@ -26,10 +37,37 @@ pub struct FilterNoise {
     pub fit: serde_json::Value,
 }
 
+fn identity() -> [[f64; 4]; 4] {
+    std::array::from_fn(|i| std::array::from_fn(|j| if i == j { 1.0 } else { 0.0 }))
+}
+
+impl FilterNoise {
+    /// R = D C D with D the measurement standard deviations and C their correlation.
+    pub fn measurement_covariance(&self) -> Matrix4<f64> {
+        let (d, c) = (self.measurement_std, self.measurement_correlation);
+        Matrix4::from_fn(|i, j| d[i] * c[i][j] * d[j])
+    }
+
+    /// Why the correlation matrix cannot be a correlation matrix, if it cannot.
+    fn correlation_problem(&self) -> Option<String> {
+        let c = Matrix4::from_fn(|i, j| self.measurement_correlation[i][j]);
+        if let Some(i) = (0..4).find(|&i| c[(i, i)] != 1.0) {
+            return Some(format!("diagonal entry {i} is {}, not 1", c[(i, i)]));
+        }
+        if !c.iter().all(|v| v.is_finite()) || (c - c.transpose()).amax() > 1e-9 {
+            return Some("it is not symmetric or not finite".to_string());
+        }
+        c.cholesky()
+            .is_none()
+            .then(|| "it is not positive definite".to_string())
+    }
+}
+
 impl Default for FilterNoise {
     fn default() -> Self {
         Self {
             measurement_std: [0.01; 4],
+            measurement_correlation: identity(),
             process_std: [1e-4; 4],
             fit: serde_json::Value::Null,
         }
@@ -54,6 +92,12 @@ pub fn load(path: &Path) -> Result<FilterNoise> {
     if !ok(&n.measurement_std) || !ok(&n.process_std) {
         anyhow::bail!(
             "{}: noise standard deviations must be finite and positive",
+            path.display()
+        );
+    }
+    if let Some(problem) = n.correlation_problem() {
+        anyhow::bail!(
+            "{}: measurement_correlation is not a correlation matrix: {problem}",
             path.display()
         );
     }
@@ -93,6 +137,33 @@ pub fn measurement_std(ts: &[Trajectory]) -> [f64; 4] {
     all.rmse()
 }
 
+/// Correlation of the estimator's error across the states where it observed (second moments
+/// about zero, like [`measurement_std`], so R is the error's mean outer product).
+pub fn measurement_correlation(ts: &[Trajectory]) -> [[f64; 4]; 4] {
+    let mut m = [[0.0; 4]; 4];
+    for t in ts {
+        for (s, z) in t.states.iter().zip(&t.estimates) {
+            if let Some(z) = z {
+                let e: [f64; 4] = std::array::from_fn(|i| z[i] - s[i]);
+                for i in 0..4 {
+                    for j in 0..4 {
+                        m[i][j] += e[i] * e[j];
+                    }
+                }
+            }
+        }
+    }
+    std::array::from_fn(|i| {
+        std::array::from_fn(|j| {
+            if i == j {
+                1.0
+            } else {
+                m[i][j] / (m[i][i] * m[j][j]).sqrt()
+            }
+        })
+    })
+}
+
 /// The filter with `noise` replayed over `ts`: the error of the filtered states and the mean
 /// NEES.
 pub fn replay_figures(ts: &[Trajectory], noise: &FilterNoise) -> (RmseAccumulator, f64) {
@@ -121,13 +192,18 @@ fn closed_loop_error(rmse_pct: &[f64; 4]) -> f64 {
 /// Process noise as a fraction `scale` of the measurement noise per state, 1e-4 .. 1 in eighths
 /// of a decade, replayed over `ts`; picks the scale with the smallest error, then calibrates it
 /// (see [`calibrate`]). Returns the model and the table of every scale tried (before calibration).
-pub fn fit_process_noise(ts: &[Trajectory], measurement: [f64; 4]) -> (FilterNoise, Vec<FitRow>) {
+pub fn fit_process_noise(
+    ts: &[Trajectory],
+    measurement: [f64; 4],
+    correlation: [[f64; 4]; 4],
+) -> (FilterNoise, Vec<FitRow>) {
     let mut tried = Vec::new();
     let mut best: Option<(f64, FilterNoise)> = None;
     for exp in -32..=0 {
         let scale = 10f64.powf(exp as f64 / 8.0);
         let noise = FilterNoise {
             measurement_std: measurement,
+            measurement_correlation: correlation,
             process_std: measurement.map(|m| m * scale),
             fit: serde_json::Value::Null,
         };
@@ -169,7 +245,20 @@ mod tests {
 
     /// Balancing episodes of the exact dynamics, measured with white noise of `std`.
     fn episodes(n: usize, std: [f64; 4]) -> Vec<Trajectory> {
+        correlated_episodes(n, std, identity())
+    }
+
+    /// The same with noise whose correlation across the states is `corr`.
+    fn correlated_episodes(n: usize, std: [f64; 4], corr: [[f64; 4]; 4]) -> Vec<Trajectory> {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let cov = FilterNoise {
+            measurement_std: std,
+            measurement_correlation: corr,
+            ..FilterNoise::default()
+        }
+        .measurement_covariance();
+        let l = cov.cholesky().expect("positive definite").l();
+        let unit = Normal::new(0.0, 1.0).unwrap();
         (0..n)
             .map(|i| {
                 let mut s = State::new(0.0, 0.0, 0.01 * (i as f64 - 1.0), 0.0);
@@ -178,9 +267,9 @@ mod tests {
                 for _ in 0..200 {
                     let a = crate::filter::stabilising_action(&s);
                     s = step(s, a);
-                    let z = std::array::from_fn(|d| {
-                        s.to_array()[d] + Normal::new(0.0, std[d]).unwrap().sample(&mut rng)
-                    });
+                    let w = nalgebra::Vector4::from_fn(|_, _| unit.sample(&mut rng));
+                    let v = l * w;
+                    let z = std::array::from_fn(|d| s.to_array()[d] + v[d]);
                     t.states.push(s.to_array());
                     t.estimates.push(Some(z));
                     t.observations.push(Some(z));
@@ -191,10 +280,61 @@ mod tests {
             .collect()
     }
 
+    /// Errors correlated like the shipped estimator's.
+    #[rustfmt::skip]
+    const CORRELATION: [[f64; 4]; 4] = [
+        [ 1.0,   0.75, -0.5,  -0.5 ],
+        [ 0.75,  1.0,  -0.55, -0.65],
+        [-0.5,  -0.55,  1.0,   0.85],
+        [-0.5,  -0.65,  0.85,  1.0 ],
+    ];
+
+    #[test]
+    fn the_error_correlation_is_recovered_and_makes_the_filter_more_accurate() {
+        let ts = correlated_episodes(8, MEASUREMENT_STD, CORRELATION);
+        let c = measurement_correlation(&ts);
+        for i in 0..4 {
+            for j in 0..4 {
+                assert!((c[i][j] - CORRELATION[i][j]).abs() < 0.05, "{c:?}");
+            }
+        }
+        let std = measurement_std(&ts);
+        let (full, _) = fit_process_noise(&ts, std, c);
+        let (diagonal, _) = fit_process_noise(&ts, std, identity());
+        let theta = |n: &FilterNoise| replay_figures(&ts, n).0.rmse_pct()[2];
+        let (with, without) = (theta(&full), theta(&diagonal));
+        assert!(with < 0.8 * without, "theta RMSE % {with} vs {without}");
+    }
+
+    #[test]
+    fn a_model_whose_correlation_is_not_one_is_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("filter.json");
+        let mut n = FilterNoise::default();
+        save(&n, &path).unwrap();
+        assert_eq!(load(&path).unwrap(), n);
+        n.measurement_correlation[0][1] = 0.99;
+        n.measurement_correlation[1][0] = 0.99;
+        n.measurement_correlation[0][2] = -0.99;
+        n.measurement_correlation[2][0] = -0.99;
+        n.measurement_correlation[1][2] = 0.99;
+        n.measurement_correlation[2][1] = 0.99;
+        save(&n, &path).unwrap();
+        let err = load(&path).unwrap_err().to_string();
+        assert!(err.contains("not positive definite"), "{err}");
+        // A model file from before the correlation was fitted still loads, uncorrelated.
+        std::fs::write(
+            &path,
+            r#"{"measurement_std": [0.01, 0.05, 0.005, 0.09], "process_std": [1e-4, 1e-4, 1e-4, 1e-4]}"#,
+        )
+        .unwrap();
+        assert_eq!(load(&path).unwrap().measurement_correlation, identity());
+    }
+
     #[test]
     fn the_fit_takes_the_most_accurate_scale_and_makes_it_consistent() {
         let ts = episodes(3, MEASUREMENT_STD);
-        let (fitted, tried) = fit_process_noise(&ts, MEASUREMENT_STD);
+        let (fitted, tried) = fit_process_noise(&ts, MEASUREMENT_STD, identity());
         let best = tried
             .iter()
             .min_by(|a, b| closed_loop_error(&a.2).total_cmp(&closed_loop_error(&b.2)))
@@ -215,7 +355,10 @@ mod tests {
             closed_loop_error(&acc.rmse_pct()),
             closed_loop_error(&best.2),
         );
-        assert!(a <= b * 1.05, "calibrated {a} vs uncalibrated {b}");
+        assert!(
+            a.exp() <= b.exp() * 1.05,
+            "calibrated {a} vs uncalibrated {b}"
+        );
     }
 
     #[test]
@@ -226,7 +369,7 @@ mod tests {
             FilterNoise {
                 measurement_std: MEASUREMENT_STD,
                 process_std: MEASUREMENT_STD.map(|m| m * 1e-2),
-                fit: serde_json::Value::Null,
+                ..FilterNoise::default()
             },
         );
         let wrong = calibrate(
@@ -234,7 +377,7 @@ mod tests {
             FilterNoise {
                 measurement_std: MEASUREMENT_STD.map(|m| m * 5.0),
                 process_std: MEASUREMENT_STD.map(|m| m * 5e-2),
-                fit: serde_json::Value::Null,
+                ..FilterNoise::default()
             },
         );
         for d in 0..4 {
