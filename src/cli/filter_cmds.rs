@@ -123,23 +123,18 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
     row("estimator residual std (SI)", r, 2);
     row("measurement std (SI)", fitted.measurement_std, 2);
     row("process std per step (SI)", fitted.process_std, 2);
-    for (i, name) in ["x", "x_dot", "theta", "theta_dot"].iter().enumerate() {
-        let c = fitted.measurement_correlation[i];
-        println!(
-            "{:<28} {:>10.2} {:>10.2} {:>10.2} {:>10.2}",
-            format!("error correlation, {name}"),
-            c[0],
-            c[1],
-            c[2],
-            c[3]
-        );
-    }
     let pct = |name: &str, v: [f64; 4]| {
         println!(
             "{name:<28} {:>10.2} {:>10.2} {:>10.2} {:>10.2}",
             v[0], v[1], v[2], v[3]
         )
     };
+    for (name, c) in ["x", "x_dot", "theta", "theta_dot"]
+        .iter()
+        .zip(fitted.measurement_correlation)
+    {
+        pct(&format!("error correlation, {name}"), c);
+    }
     pct("RMSE %, estimator", raw.rmse_pct());
     pct("RMSE %, EKF", filtered.rmse_pct());
     println!(

@@ -307,7 +307,7 @@ mod tests {
     }
 
     #[test]
-    fn a_model_whose_correlation_is_not_one_is_refused() {
+    fn a_correlation_that_is_not_positive_definite_is_refused_and_old_files_load() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("filter.json");
         let mut n = FilterNoise::default();
@@ -355,10 +355,7 @@ mod tests {
             closed_loop_error(&acc.rmse_pct()),
             closed_loop_error(&best.2),
         );
-        assert!(
-            a.exp() <= b.exp() * 1.05,
-            "calibrated {a} vs uncalibrated {b}"
-        );
+        assert!(a <= b * 1.05, "calibrated {a} vs uncalibrated {b}");
     }
 
     #[test]
