@@ -6,11 +6,14 @@
 # episodes (seed 0) are not touched: evaluate the chosen one once, after the choice.
 # Usage: scripts/train_filtered_agents.sh OUT_DIR SEED [SEED ...]   (needs a release build)
 # Extra train-dqn flags: TRAIN_FLAGS="--total-steps 100000" scripts/train_filtered_agents.sh ...
+# A candidate estimator (with its filter.json beside it) for training and validation alike:
+# ESTIMATOR=runs/candidate scripts/train_filtered_agents.sh ...
 set -euo pipefail
 out="${1:?usage: $0 OUT_DIR SEED [SEED ...]}"
 shift
 [ "$#" -ge 1 ] || { echo "usage: $0 OUT_DIR SEED [SEED ...]" >&2; exit 2; }
 bin="${CARTPOLE_BIN:-$(dirname "$0")/../target/release/cartpole}"
+estimator=(--estimator "${ESTIMATOR:-models/estimator}")
 mkdir -p "$out"
 
 train() {
@@ -18,7 +21,7 @@ train() {
   # shellcheck disable=SC2086
   RAYON_NUM_THREADS=1 "$bin" --log warn train-dqn --observation estimated --filter ekf \
     --seed "$seed" --total-steps 300000 --eval-every 5000 --run-dir "$out/ekf_s$seed" --quiet \
-    ${TRAIN_FLAGS:-} >"$out/ekf_s$seed.log" 2>&1
+    "${estimator[@]}" ${TRAIN_FLAGS:-} >"$out/ekf_s$seed.log" 2>&1
   echo "trained seed $seed"
 }
 
@@ -34,7 +37,7 @@ wait
 
 for seed in "${seeds[@]}"; do
   "$bin" --log warn evaluate --episodes 30 --seed 1000 --filter ekf --no-filtered-agent \
-    --estimated-state-agent "$out/ekf_s$seed/model" --plots "$out/validation_plots_s$seed" \
+    --estimated-state-agent "$out/ekf_s$seed/model" "${estimator[@]}" --plots "$out/validation_plots_s$seed" \
     --json "$out/validation_s$seed.json" >/dev/null
 done
 

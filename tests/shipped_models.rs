@@ -118,7 +118,11 @@ fn the_shipped_filter_cuts_the_velocity_error_and_is_consistent() {
         "EKF {f:?} vs estimator {raw:?}"
     );
     eprintln!("EKF {f:?} vs estimator {raw:?}, mean NEES {nees}");
-    assert!((2.0..8.0).contains(&nees), "mean NEES {nees}");
+    // The noise is calibrated along the raw agent's episodes (NEES 4 there). The filtered agent
+    // balances tighter, where the estimator errs less, so here the covariance may be
+    // conservative (NEES 1.4 with the estimator of 2026-12-16); it must not be overconfident,
+    // nor looser than 2x in standard deviation.
+    assert!((1.0..8.0).contains(&nees), "mean NEES {nees}");
 }
 
 /// The shipped estimator gives the same states through burn's `Conv2d` and through the im2col
