@@ -3,8 +3,8 @@
 //!
 //! gymnasium's renderer truncates every polygon vertex to whole pixels of its 600x400 canvas, and
 //! the pole's top corners sit 120 px from the axle, so the frame only changes every few mrad of
-//! theta whichever way it is made (rendered at 64x64 or resized from 600x400). No estimator
-//! reading these frames can resolve theta below that; the estimator's model card has the figures.
+//! theta whichever way it is made (rendered at 64x64 or resized from 600x400). No single frame
+//! resolves theta below that step; the estimator's model card has the figures.
 //!
 //! `cargo run --release --example theta_resolution`
 
