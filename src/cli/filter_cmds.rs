@@ -72,8 +72,10 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
     all.extend(closed.iter().cloned());
     let steps: usize = all.iter().map(|t| t.estimate_error().count()).sum();
     let r = noise::measurement_std(&all);
+    // Measured either way (it is printed); the fit uses it only with `--correlated`.
+    let measured_correlation = noise::measurement_correlation(&all);
     let correlation = if args.correlated {
-        noise::measurement_correlation(&all)
+        measured_correlation
     } else {
         FilterNoise::default().measurement_correlation
     };
@@ -131,9 +133,12 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
     };
     for (name, c) in ["x", "x_dot", "theta", "theta_dot"]
         .iter()
-        .zip(fitted.measurement_correlation)
+        .zip(measured_correlation)
     {
         pct(&format!("error correlation, {name}"), c);
+    }
+    if !args.correlated {
+        println!("(the fit leaves that correlation out: R is diagonal; --correlated uses it)");
     }
     pct("RMSE %, estimator", raw.rmse_pct());
     pct("RMSE %, EKF", filtered.rmse_pct());
