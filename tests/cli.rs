@@ -171,6 +171,46 @@ fn collect_is_deterministic_and_respects_the_bin_cap() {
     assert!(a.join("state_histogram.png").exists());
 }
 
+#[test]
+fn train_estimator_installs_its_model_in_its_own_run_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let (ds, run) = (dir.path().join("ds"), dir.path().join("run"));
+    let p = |p: &std::path::Path| p.to_str().unwrap().to_string();
+    let collect = cartpole(&["collect", "--samples", "200", "--quiet", "--out", &p(&ds)]);
+    assert!(
+        collect.status.success(),
+        "{}",
+        String::from_utf8_lossy(&collect.stderr)
+    );
+    let train = cartpole(&[
+        "--log",
+        "warn",
+        "train-estimator",
+        "--dataset",
+        &p(&ds),
+        "--run-dir",
+        &p(&run),
+        "--max-windows",
+        "64",
+        "--eval-every",
+        "32",
+        "--val-windows",
+        "16",
+        "--quiet",
+    ]);
+    assert!(
+        train.status.success(),
+        "{}",
+        String::from_utf8_lossy(&train.stderr)
+    );
+    // Without --out the model goes under --run-dir, not into a fixed default shared by all runs.
+    let model = run.join("model");
+    let dev = burn::prelude::Device::flex();
+    cartpole::estimator::bundle::load_estimator(&model, &dev).expect("a loadable model");
+    assert!(model.join("training_report.json").exists());
+    assert!(String::from_utf8_lossy(&train.stdout).contains(&p(&model)));
+}
+
 /// A copy of a shipped model directory (weights and config only).
 fn model_copy(dir: &std::path::Path, shipped: &str, name: &str) -> std::path::PathBuf {
     let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))

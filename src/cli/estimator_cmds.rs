@@ -14,20 +14,26 @@ use crate::estimator::train::{TrainConfig, train};
 pub struct TrainEstimatorArgs {
     #[command(flatten)]
     pub train: TrainConfig,
-    /// Where the trained model directory goes (model.bpk + model_config.json + report).
-    #[arg(long, default_value = "runs/estimator/model")]
-    pub out: PathBuf,
+    /// Where the trained model directory goes (model.bpk + model_config.json + report); default:
+    /// `model/` in the run directory, so runs with different `--run-dir`s never overwrite each
+    /// other's model.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     #[arg(long, value_enum, default_value = "flex")]
     pub device: DeviceKind,
 }
 
 pub fn train_estimator(args: &TrainEstimatorArgs) -> Result<()> {
     let dev = device(args.device)?;
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| args.train.run_dir.join("model"));
     let outcome = train(&args.train, &dev)?;
-    std::fs::create_dir_all(&args.out)?;
+    std::fs::create_dir_all(&out)?;
     // The best checkpoint, with the run directory's model_config.json beside it.
     let model = crate::estimator::bundle::load_estimator(&outcome.model_path, &dev)?;
-    crate::estimator::bundle::save_estimator(&model, &EstimatorConfig::new(), &args.out)?;
+    crate::estimator::bundle::save_estimator(&model, &EstimatorConfig::new(), &out)?;
     let report = serde_json::json!({
         "train_config": args.train,
         "best": outcome.best,
@@ -37,7 +43,7 @@ pub fn train_estimator(args: &TrainEstimatorArgs) -> Result<()> {
         "config": CONFIG_FILE,
     });
     std::fs::write(
-        args.out.join("training_report.json"),
+        out.join("training_report.json"),
         serde_json::to_string_pretty(&report)? + "\n",
     )?;
     if let Some(b) = &outcome.best {
@@ -48,7 +54,7 @@ pub fn train_estimator(args: &TrainEstimatorArgs) -> Result<()> {
             b.val_rmse_pct[1],
             b.val_rmse_pct[2],
             b.val_rmse_pct[3],
-            args.out.display()
+            out.display()
         );
     }
     Ok(())

@@ -67,7 +67,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             init_from: None,
             quiet: q,
         },
-        out: estimator_dir.clone(),
+        out: Some(estimator_dir.clone()),
         device: args.device,
     })?;
     let dqn = DqnConfig {
