@@ -17,8 +17,8 @@ use std::path::Path;
 use cartpole::control::closed_loop::{ClosedLoop, Observer};
 use cartpole::control::policy::GreedyPolicy;
 use cartpole::estimator::collect::{FrameMaker, RenderPath};
-use cartpole::estimator::model::STATE_RANGES;
 use cartpole::estimator::stream::StreamingEstimator;
+use cartpole::eval::metrics::RmseAccumulator;
 use cartpole::eval::rollout::episode_seed;
 use cartpole::sim::dynamics::{GRAVITY, HALF_POLE_LENGTH, MASS_POLE, TOTAL_MASS};
 use cartpole::sim::{Action, CartPoleEnv, State};
@@ -55,11 +55,9 @@ impl MirroredEstimator {
 type Errors = Vec<[f64; 4]>;
 
 fn rms_pct(errors: &[Errors]) -> [f64; 4] {
-    let n = errors.iter().map(Vec::len).sum::<usize>() as f64;
-    std::array::from_fn(|d| {
-        let sq: f64 = errors.iter().flatten().map(|e| e[d] * e[d]).sum();
-        100.0 * (sq / n).sqrt() / STATE_RANGES[d]
-    })
+    let mut acc = RmseAccumulator::default();
+    errors.iter().flatten().for_each(|e| acc.add(&[0.0; 4], e));
+    acc.rmse_pct()
 }
 
 fn correlation(a: &[Errors], b: &[Errors], d: usize) -> f64 {
