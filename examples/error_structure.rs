@@ -6,11 +6,12 @@
 //!   at the same scene. Averaging the two estimates (test-time mirroring) could only help if
 //!   their errors differed; they are ~0.97 correlated. (The pole's pixel steps fall at the same
 //!   angles either way, so this does not test the ~6 mrad steps of `theta_resolution`.)
-//! - The EKF averages the white part of the error away, but a bias that persists over an
-//!   episode ends up amplified on the pole's unstable mode (theta_dot = omega theta): the filter
-//!   must keep pulling that mode back against its growth.
+//! - The estimate's theta error is fast; the EKF averages the fast part away and keeps the slow
+//!   part. A bias that persists over an episode ends up amplified on the pole's unstable mode
+//!   (theta_dot = omega theta): the filter must keep pulling that mode back against its growth.
 //!
-//! `cargo run --release --example error_structure [EPISODES]` (default 20, episodes of seed 1000)
+//! `cargo run --release --example error_structure [EPISODES [ESTIMATOR_DIR]]` (default 20 episodes
+//! of seed 1000; a second estimator, if given, is compared with the shipped one like the mirror)
 
 use std::path::Path;
 
@@ -24,18 +25,36 @@ use cartpole::sim::dynamics::{GRAVITY, HALF_POLE_LENGTH, MASS_POLE, TOTAL_MASS};
 use cartpole::sim::{Action, CartPoleEnv, State};
 use cartpole::vision::{FRAME_BYTES, FRAME_SIDE};
 
-/// The estimate of the mirrored scene, mirrored back.
-struct MirroredEstimator {
+/// A second estimate of the same scene: another estimator on the same frames, or the same one
+/// on the mirrored scene (its estimate mirrored back).
+struct SecondLook {
+    name: String,
+    mirror: bool,
     estimator: StreamingEstimator,
     frames: FrameMaker,
     frame: Vec<u8>,
     mirrored: Vec<u8>,
 }
 
-impl MirroredEstimator {
+impl SecondLook {
+    fn new(name: &str, dir: &Path, mirror: bool) -> anyhow::Result<Self> {
+        Ok(Self {
+            name: name.to_string(),
+            mirror,
+            estimator: cartpole::cli::control_cmds::streaming_estimator(dir)?,
+            frames: FrameMaker::new(RenderPath::Direct64),
+            frame: vec![0; FRAME_BYTES],
+            mirrored: vec![0; FRAME_BYTES],
+        })
+    }
+
     /// Frame of `s` and the action applied after it, as the closed loop feeds its estimator.
     fn push(&mut self, s: &State, a: Action) -> Option<[f64; 4]> {
         self.frames.make_into(s, &mut self.frame);
+        if !self.mirror {
+            let frame: &[u8; FRAME_BYTES] = self.frame.as_slice().try_into().expect("64x64x3");
+            return self.estimator.push(frame, a);
+        }
         let row = FRAME_SIDE * 3;
         for (dst, src) in self.mirrored.chunks_mut(row).zip(self.frame.chunks(row)) {
             for (d, p) in dst.chunks_mut(3).zip(src.chunks(3).rev()) {
@@ -48,6 +67,13 @@ impl MirroredEstimator {
         };
         let frame: &[u8; FRAME_BYTES] = self.mirrored.as_slice().try_into().expect("64x64x3");
         self.estimator.push(frame, swapped).map(|e| e.map(|v| -v))
+    }
+}
+
+/// Feeds every second look; each keeps its latest estimate (none until its first window).
+fn push_all(looks: &mut [SecondLook], latest: &mut [Option<[f64; 4]>], s: &State, a: Action) {
+    for (look, estimate) in looks.iter_mut().zip(latest.iter_mut()) {
+        *estimate = look.push(s, a).or(*estimate);
     }
 }
 
@@ -81,53 +107,62 @@ fn slope(x: &[f64], y: &[f64]) -> f64 {
 }
 
 fn main() -> anyhow::Result<()> {
-    let episodes: usize = std::env::args().nth(1).map_or(Ok(20), |s| s.parse())?;
+    let mut args = std::env::args().skip(1);
+    let episodes: usize = args.next().map_or(Ok(20), |s| s.parse())?;
     let estimator_dir = Path::new("models/estimator");
     let policy = GreedyPolicy::load(Path::new("models/dqn_full_state"))?;
     let noise = cartpole::filter::noise::load(&estimator_dir.join("filter.json"))?;
     let estimator = cartpole::cli::control_cmds::streaming_estimator(estimator_dir)?;
     let mut observer =
         Observer::estimated(estimator).with_filter(Some(cartpole::filter::Ekf::new(&noise)));
-    let mut mirror = MirroredEstimator {
-        estimator: cartpole::cli::control_cmds::streaming_estimator(estimator_dir)?,
-        frames: FrameMaker::new(RenderPath::Direct64),
-        frame: vec![0; FRAME_BYTES],
-        mirrored: vec![0; FRAME_BYTES],
-    };
+    let mut looks = vec![SecondLook::new("mirrored frames", estimator_dir, true)?];
+    if let Some(other) = args.next() {
+        looks.push(SecondLook::new(&other, Path::new(&other), false)?);
+    }
     // The first steps after the warm-up are the filter's start-up transient.
     const SKIP: usize = 20;
-    let (mut raw, mut mirrored, mut filtered) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut raw, mut filtered) = (Vec::new(), Vec::new());
+    let mut second: Vec<Vec<Errors>> = looks.iter().map(|_| Vec::new()).collect();
     for ep in 0..episodes {
         let mut lp = ClosedLoop::new(CartPoleEnv::new(episode_seed(1000, ep)), observer);
         let start = lp.env.reset();
-        mirror.estimator.reset();
-        let (mut s, mut m) = (start, None);
+        looks.iter_mut().for_each(|l| l.estimator.reset());
+        let mut s = start;
+        let mut latest: Vec<Option<[f64; 4]>> = looks.iter().map(|_| None).collect();
         for (a, step) in lp.begin_episode(start) {
-            m = mirror.push(&s, a);
+            push_all(&mut looks, &mut latest, &s, a);
             s = step.state;
         }
-        let (mut r, mut mi, mut f) = (Errors::new(), Errors::new(), Errors::new());
+        let (mut r, mut f) = (Errors::new(), Errors::new());
+        let mut sec: Vec<Errors> = looks.iter().map(|_| Errors::new()).collect();
         for k in 0..500 {
             let a = policy.act(&s.to_array());
-            m = mirror.push(&s, a).or(m);
+            push_all(&mut looks, &mut latest, &s, a);
             let step = lp.step(a);
             s = step.state;
             let t = s.to_array();
             let err = |e: [f64; 4]| std::array::from_fn(|d| e[d] - t[d]);
-            if let (true, Some(e), Some(o), Some(mm)) =
-                (k >= SKIP, step.estimate, step.observation, m)
-            {
+            if let (true, Some(e), Some(o), true) = (
+                k >= SKIP,
+                step.estimate,
+                step.observation,
+                latest.iter().all(Option::is_some),
+            ) {
                 r.push(err(e));
                 f.push(err(o));
-                mi.push(err(mm));
+                for (errors, m) in sec.iter_mut().zip(&latest) {
+                    errors.push(err(m.expect("checked")));
+                }
             }
             if step.terminated || step.truncated {
                 break;
             }
         }
         raw.push(r);
-        mirrored.push(mi);
         filtered.push(f);
+        for (all, ep_errors) in second.iter_mut().zip(sec) {
+            all.push(ep_errors);
+        }
         observer = lp.observer;
     }
     let steps: usize = raw.iter().map(Vec::len).sum();
@@ -136,17 +171,30 @@ fn main() -> anyhow::Result<()> {
     );
     let row = |name: &str, v: [f64; 4]| {
         let cells: String = v.iter().map(|x| format!("{x:>10.2}")).collect();
-        println!("{name:<36}{cells}");
+        println!("{name:<44}{cells}");
     };
     let header: String = ["x", "x_dot", "theta", "theta_dot"]
         .iter()
         .map(|h| format!("{h:>10}"))
         .collect();
-    println!("{:<36}{header}", "");
+    println!("{:<44}{header}", "");
     row("RMSE %, estimate", rms_pct(&raw));
-    row("RMSE %, estimate of mirrored frames", rms_pct(&mirrored));
-    let corr = std::array::from_fn(|d| correlation(&raw, &mirrored, d));
-    row("correlation of the two errors", corr);
+    for (look, errors) in looks.iter().zip(&second) {
+        row(&format!("RMSE %, {}", look.name), rms_pct(errors));
+        let corr = std::array::from_fn(|d| correlation(&raw, errors, d));
+        row("  correlation of its error with the estimate's", corr);
+        let mean: Vec<Errors> = raw
+            .iter()
+            .zip(errors)
+            .map(|(a, b)| {
+                a.iter()
+                    .zip(b)
+                    .map(|(x, y)| std::array::from_fn(|d| 0.5 * (x[d] + y[d])))
+                    .collect()
+            })
+            .collect();
+        row("  RMSE %, the two averaged", rms_pct(&mean));
+    }
     row("RMSE %, EKF", rms_pct(&filtered));
     let (raw_means, ekf_means) = (episode_means(&raw), episode_means(&filtered));
     let rms_mrad = |m: &[[f64; 4]], d: usize| {
@@ -161,6 +209,41 @@ fn main() -> anyhow::Result<()> {
         rms_mrad(&ekf_means, 2),
         slope(&theta(&raw_means), &theta(&ekf_means))
     );
+    // How much of the error's mean square the per-episode means carry (each episode weighted
+    // by its steps, as in the RMSE).
+    let bias_share = |errors: &[Errors], means: &[[f64; 4]], d: usize| {
+        let total: f64 = errors.iter().flatten().map(|e| e[d] * e[d]).sum();
+        let of_means: f64 = errors
+            .iter()
+            .zip(means)
+            .map(|(e, m)| e.len() as f64 * m[d] * m[d])
+            .sum();
+        of_means / total
+    };
+    println!(
+        "share of the theta error's mean square in the per-episode means: estimate {:.0} %, \
+         EKF {:.0} %",
+        100.0 * bias_share(&raw, &raw_means, 2),
+        100.0 * bias_share(&filtered, &ekf_means, 2)
+    );
+    // The theta error's correlation with itself `lag` steps later, within episodes.
+    let autocorrelation = |errors: &[Errors], lag: usize| {
+        let (mut ab, mut aa) = (0.0, 0.0);
+        for e in errors {
+            for (now, later) in e.iter().zip(e.iter().skip(lag)) {
+                ab += now[2] * later[2];
+                aa += now[2] * now[2];
+            }
+        }
+        ab / aa
+    };
+    for (name, errors) in [("estimate", &raw), ("EKF", &filtered)] {
+        let lags: String = [1, 3, 10, 30, 100]
+            .iter()
+            .map(|&lag| format!(" {lag}: {:.2}", autocorrelation(errors, lag)))
+            .collect();
+        println!("theta error's autocorrelation, {name}, at lags (steps){lags}");
+    }
     let omega = (GRAVITY / (HALF_POLE_LENGTH * (4.0 / 3.0 - MASS_POLE / TOTAL_MASS))).sqrt();
     println!(
         "EKF's per-episode mean errors: theta_dot / theta = {:.2} /s; the pole's unstable mode \
