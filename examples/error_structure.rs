@@ -21,7 +21,7 @@ use cartpole::estimator::collect::{FrameMaker, RenderPath};
 use cartpole::estimator::stream::StreamingEstimator;
 use cartpole::eval::metrics::RmseAccumulator;
 use cartpole::eval::rollout::episode_seed;
-use cartpole::sim::dynamics::{GRAVITY, HALF_POLE_LENGTH, MASS_POLE, TOTAL_MASS};
+use cartpole::sim::dynamics;
 use cartpole::sim::{Action, CartPoleEnv, State};
 use cartpole::vision::{FRAME_BYTES, FRAME_SIDE};
 
@@ -244,7 +244,7 @@ fn main() -> anyhow::Result<()> {
             .collect();
         println!("theta error's autocorrelation, {name}, at lags (steps){lags}");
     }
-    let omega = (GRAVITY / (HALF_POLE_LENGTH * (4.0 / 3.0 - MASS_POLE / TOTAL_MASS))).sqrt();
+    let omega = dynamics::upright_growth_rate();
     println!(
         "EKF's per-episode mean errors: theta_dot / theta = {:.2} /s; the pole's unstable mode \
          has theta_dot / theta = omega = {omega:.2} /s",

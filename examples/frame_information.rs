@@ -21,7 +21,7 @@ use cartpole::control::policy::GreedyPolicy;
 use cartpole::estimator::collect::{FrameMaker, RenderPath};
 use cartpole::estimator::model::STATE_RANGES;
 use cartpole::eval::rollout::episode_seed;
-use cartpole::sim::dynamics::{self, GRAVITY, HALF_POLE_LENGTH, MASS_POLE, TOTAL_MASS};
+use cartpole::sim::dynamics;
 use cartpole::sim::{Action, CartPoleEnv, State};
 use cartpole::vision::FRAME_BYTES;
 use rand::{Rng, SeedableRng};
@@ -29,7 +29,7 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
 const WINDOWS: [usize; 5] = [1, 2, 4, 8, 16];
-const MAX_WINDOW: usize = 16;
+const MAX_WINDOW: usize = WINDOWS[WINDOWS.len() - 1];
 /// Velocities are unconstrained by a single frame: the walk stays within this box around the
 /// true end state [m, m/s, rad, rad/s].
 const BOX: [f64; 4] = [0.05, 0.5, 0.05, 1.0];
@@ -186,7 +186,7 @@ fn main() -> anyhow::Result<()> {
             }
         }
     }
-    let omega = (GRAVITY / (HALF_POLE_LENGTH * (4.0 / 3.0 - MASS_POLE / TOTAL_MASS))).sqrt();
+    let omega = dynamics::upright_growth_rate();
     println!(
         "{} window ends (full-state agent, seed 1000, {episodes} episodes), 64x64 frames, \
          {steps} walk steps each",

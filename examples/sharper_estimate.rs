@@ -12,11 +12,9 @@ use std::path::Path;
 use cartpole::control::closed_loop::{ClosedLoop, LoopStep, Observer};
 use cartpole::control::policy::GreedyPolicy;
 use cartpole::eval::metrics::{MaeAccumulator, RmseAccumulator};
-use cartpole::eval::rollout::episode_seed;
+use cartpole::eval::rollout::{Trajectory, episode_seed};
 use cartpole::filter::Ekf;
-use cartpole::sim::{Action, CartPoleEnv};
-
-const MAX_STEPS: usize = 500;
+use cartpole::sim::{Action, CartPoleEnv, MAX_EPISODE_STEPS};
 
 fn main() -> anyhow::Result<()> {
     let mut args = std::env::args().skip(1);
@@ -47,37 +45,39 @@ fn main() -> anyhow::Result<()> {
         let (mut mae, mut seen_error, mut balanced) =
             (MaeAccumulator::default(), RmseAccumulator::default(), 0);
         for ep in 0..episodes {
-            let mut lp = ClosedLoop::new(CartPoleEnv::new(episode_seed(1000, ep)), observer);
+            let seed = episode_seed(1000, ep);
+            let mut lp = ClosedLoop::new(CartPoleEnv::new(seed), observer);
             let start = lp.env.reset();
+            let mut t = Trajectory::new(seed, start);
             ekf.reset();
-            // The sharper measurement of the state after each action, filtered.
-            let filtered = |ekf: &mut Ekf, a: Action, step: &LoopStep| {
+            // What the agent sees after each action: the EKF over the sharper measurement.
+            let mut record = |t: &mut Trajectory, a: Action, step: LoopStep| {
                 let truth = step.state.to_array();
                 let z = step
                     .estimate
                     .map(|e| std::array::from_fn(|d| truth[d] + k * (e[d] - truth[d])));
-                ekf.step(a, z)
+                let seen = LoopStep {
+                    observation: ekf.step(a, z),
+                    ..step
+                };
+                t.record(a, &seen);
+                seen
             };
-            let (mut seen, mut done) = (None, true);
+            let mut last = None;
             for (a, step) in lp.begin_episode(start) {
-                seen = filtered(&mut ekf, a, &step);
-                mae.add(&step.state.to_array());
-                done = step.terminated || step.truncated;
+                last = Some(record(&mut t, a, step));
             }
-            let mut length = lp.env.steps() as usize;
-            while !done && length < MAX_STEPS {
-                let a = policy.act(&seen.expect("the filter starts in the warm-up"));
+            // As `run_episode` plays it, with the observation replaced.
+            while let Some(s) = last.filter(|s| {
+                !(s.terminated || s.truncated) && t.length() < MAX_EPISODE_STEPS as usize
+            }) {
+                let a = policy.act(&s.observation.expect("the filter starts in the warm-up"));
                 let next = lp.step(a);
-                seen = filtered(&mut ekf, a, &next);
-                let truth = next.state.to_array();
-                mae.add(&truth);
-                if let Some(o) = seen {
-                    seen_error.add(&truth, &o);
-                }
-                length += 1;
-                done = next.terminated || next.truncated;
+                last = Some(record(&mut t, a, next));
             }
-            balanced += usize::from(length >= MAX_STEPS);
+            mae.merge(&t.mae());
+            seen_error.merge(&t.observation_error());
+            balanced += usize::from(t.length() >= MAX_EPISODE_STEPS as usize);
             observer = lp.observer;
         }
         let cells = |v: [f64; 4]| v.iter().map(|x| format!("{x:>9.2}")).collect::<String>();

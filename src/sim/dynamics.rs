@@ -107,6 +107,12 @@ impl Action {
     }
 }
 
+/// Growth rate [1/s] of the upright pole's unstable mode (theta_dot = omega theta) in the
+/// linearised dynamics: d thetaacc / d theta at upright, whatever the force.
+pub fn upright_growth_rate() -> f64 {
+    (GRAVITY / (HALF_POLE_LENGTH * (4.0 / 3.0 - MASS_POLE / TOTAL_MASS))).sqrt()
+}
+
 /// One explicit-Euler step of `TAU` seconds: gymnasium's `step` without the bookkeeping.
 pub fn step(s: State, action: Action) -> State {
     let force = action.force();
@@ -127,6 +133,21 @@ pub fn step(s: State, action: Action) -> State {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_upright_pole_grows_at_the_linearised_rate_whichever_way_it_is_pushed() {
+        let omega = upright_growth_rate();
+        let tilt = 1e-6;
+        for a in Action::ALL {
+            let tilted = step(State::new(0.0, 0.0, tilt, 0.0), a).theta_dot;
+            let upright = step(State::new(0.0, 0.0, 0.0, 0.0), a).theta_dot;
+            let rate_sq = (tilted - upright) / (TAU * tilt);
+            assert!(
+                (rate_sq / (omega * omega) - 1.0).abs() < 1e-4,
+                "{rate_sq} vs {omega}^2"
+            );
+        }
+    }
 
     #[test]
     fn threshold_is_twelve_degrees() {
