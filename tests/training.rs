@@ -26,6 +26,7 @@ fn tiny_dataset(dir: &Path) {
 fn train_config(dataset: &Path, run: &Path, max_windows: usize) -> TrainConfig {
     TrainConfig {
         dataset: dataset.to_path_buf(),
+        extra_dataset: Vec::new(),
         run_dir: run.to_path_buf(),
         epochs: 1,
         max_windows,

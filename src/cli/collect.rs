@@ -6,6 +6,7 @@ use std::time::Instant;
 use anyhow::Result;
 use clap::Args;
 
+use crate::estimator::collect::AgentBehaviour;
 use crate::estimator::{Binning, CollectConfig, RenderPath, collect};
 use crate::sim::ResetRanges;
 
@@ -40,6 +41,13 @@ pub struct CollectArgs {
     /// How 64x64 frames are made.
     #[arg(long, value_enum, default_value = "direct64")]
     pub render: RenderPath,
+    /// Play the episodes with this DQN agent (a model directory) on the true state instead of
+    /// random actions: windows from where a balancing controller keeps the pole.
+    #[arg(long)]
+    pub policy: Option<PathBuf>,
+    /// With --policy: probability that an action is uniformly random instead of the agent's.
+    #[arg(long, default_value_t = 0.2, requires = "policy")]
+    pub epsilon: f64,
     /// Output directory.
     #[arg(long)]
     pub out: PathBuf,
@@ -96,6 +104,10 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         targeted_fraction: args.targeted_fraction,
         targeted_ranges: args.targeted_ranges,
         render: args.render,
+        agent: args.policy.as_ref().map(|policy| AgentBehaviour {
+            policy: policy.clone(),
+            epsilon: args.epsilon,
+        }),
     };
     let t0 = Instant::now();
     let ds = collect(&cfg, !args.quiet)?;

@@ -44,6 +44,8 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         targeted_fraction: 0.4,
         targeted_ranges: ResetRanges::TARGETED,
         render: crate::estimator::RenderPath::Direct64,
+        policy: None,
+        epsilon: 0.0,
         out: data.clone(),
         quiet: q,
     })?;
@@ -51,6 +53,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     super::estimator_cmds::train_estimator(&TrainEstimatorArgs {
         train: TrainConfig {
             dataset: data,
+            extra_dataset: Vec::new(),
             run_dir: args.out.join("estimator_run"),
             epochs: 10,
             max_windows: if q { 4_800 } else { 500_000 },

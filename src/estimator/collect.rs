@@ -1,9 +1,15 @@
 //! Collection of the state-space-balanced dataset, as the paper: random actions, 40 % of
 //! episodes from targeted resets, every 4-frame window whose target state's cell still has room.
 //!
+//! Episodes can instead be played by a trained agent on the true state, each action replaced by
+//! a random one with probability epsilon ([`AgentBehaviour`]): windows from where a balancing
+//! controller keeps the pole, which random actions reach only for a few steps after a reset.
+//!
 //! Collection runs in two passes so that it is both deterministic and parallel: the physics
 //! (cheap) decides every window in episode order from one seed; then the frames those windows
 //! need are rendered in parallel, each a pure function of its state.
+
+use std::path::PathBuf;
 
 use anyhow::Result;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -14,6 +20,7 @@ use serde::{Deserialize, Serialize};
 
 use super::binning::Binning;
 use super::dataset::{DATASET_FORMAT_VERSION, Dataset, Manifest, WINDOW};
+use crate::control::policy::GreedyPolicy;
 use crate::sim::{Action, CartPoleEnv, Renderer, ResetRanges, State};
 use crate::vision::{FRAME_BYTES, FRAME_SIDE, Preprocessor};
 
@@ -71,6 +78,47 @@ impl FrameMaker {
     }
 }
 
+/// Who chooses the actions of an agent-played collection.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentBehaviour {
+    /// A saved DQN agent directory; it acts greedily on the true state.
+    pub policy: PathBuf,
+    /// Probability that an action is uniformly random instead.
+    pub epsilon: f64,
+}
+
+/// Chooses each episode's actions: uniformly random (the paper) or an epsilon-greedy agent.
+enum ActionSource {
+    Random,
+    Agent { policy: GreedyPolicy, epsilon: f64 },
+}
+
+impl ActionSource {
+    fn new(agent: Option<&AgentBehaviour>) -> Result<Self> {
+        let Some(agent) = agent else {
+            return Ok(Self::Random);
+        };
+        anyhow::ensure!(
+            (0.0..=1.0).contains(&agent.epsilon),
+            "the agent's epsilon must be in [0, 1], got {}",
+            agent.epsilon
+        );
+        Ok(Self::Agent {
+            policy: GreedyPolicy::load(&agent.policy)?,
+            epsilon: agent.epsilon,
+        })
+    }
+
+    fn act(&self, state: &State, rng: &mut impl Rng) -> u8 {
+        match self {
+            Self::Agent { policy, epsilon } if rng.random::<f64>() >= *epsilon => {
+                policy.act(&state.to_array()).index()
+            }
+            _ => rng.random_range(0..2),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct CollectConfig {
     pub samples: usize,
@@ -80,6 +128,8 @@ pub struct CollectConfig {
     pub targeted_fraction: f64,
     pub targeted_ranges: ResetRanges,
     pub render: RenderPath,
+    /// Episodes played by this agent instead of random actions.
+    pub agent: Option<AgentBehaviour>,
 }
 
 impl Default for CollectConfig {
@@ -91,6 +141,7 @@ impl Default for CollectConfig {
             targeted_fraction: 0.4,
             targeted_ranges: ResetRanges::TARGETED,
             render: RenderPath::Direct64,
+            agent: None,
         }
     }
 }
@@ -114,6 +165,7 @@ pub fn collect(cfg: &CollectConfig, progress: bool) -> Result<Dataset> {
         (0.0..=1.0).contains(&cfg.targeted_fraction),
         "the targeted fraction must be in [0, 1]"
     );
+    let source = ActionSource::new(cfg.agent.as_ref())?;
     let bar = progress_bar(progress, cfg.samples as u64, "planning windows");
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut counts = vec![0usize; cfg.binning.cells()];
@@ -130,7 +182,7 @@ pub fn collect(cfg: &CollectConfig, progress: bool) -> Result<Dataset> {
         let mut states = vec![start];
         let mut actions = Vec::new();
         loop {
-            let a: u8 = env.rng().random_range(0..2);
+            let a = source.act(states.last().expect("the reset state"), env.rng());
             let out = env.step(Action::from_index(a).expect("0 or 1"));
             states.push(out.state);
             actions.push(a);
@@ -230,6 +282,7 @@ pub fn collect(cfg: &CollectConfig, progress: bool) -> Result<Dataset> {
             targeted_ranges: cfg.targeted_ranges,
             render: cfg.render.name().to_string(),
             bin_counts: counts,
+            agent: cfg.agent.clone(),
             crate_version: env!("CARGO_PKG_VERSION").to_string(),
         },
         frames,
@@ -322,6 +375,92 @@ mod tests {
         }
         assert!(ds.manifest.bin_counts.iter().all(|&c| c <= 40));
         assert_eq!(ds.manifest.bin_counts.iter().sum::<usize>(), 600);
+    }
+
+    #[test]
+    fn an_agent_played_collection_stays_near_upright_and_records_its_agent() {
+        let agent = AgentBehaviour {
+            policy: crate::control::policy::shipped_dir("full"),
+            epsilon: 0.1,
+        };
+        let cfg = CollectConfig {
+            samples: 2_000,
+            targeted_fraction: 0.0,
+            agent: Some(agent.clone()),
+            ..small(4)
+        };
+        let ds = collect(
+            &CollectConfig {
+                binning: Binning {
+                    cap: 2_000,
+                    ..Binning::default()
+                },
+                ..cfg
+            },
+            false,
+        )
+        .unwrap();
+        assert_eq!(ds.manifest.agent.as_ref(), Some(&agent));
+        // Random actions end an episode after ~20 steps; the agent balances to the time limit.
+        assert!(
+            ds.manifest.episodes <= 5,
+            "{} episodes for 2,000 windows",
+            ds.manifest.episodes
+        );
+        let upright = |d: &Dataset| d.targets.iter().filter(|t| t[2].abs() < 0.02).count();
+        assert!(
+            upright(&ds) * 4 > ds.len() * 3,
+            "{} of {} upright",
+            upright(&ds),
+            ds.len()
+        );
+        let random = collect(&small(4), false).unwrap();
+        assert_eq!(random.manifest.agent, None);
+        assert!(random.manifest.episodes > 20);
+        assert!(
+            upright(&random) * 4 < random.len(),
+            "{} upright",
+            upright(&random)
+        );
+    }
+
+    #[test]
+    fn an_out_of_range_epsilon_is_refused() {
+        let cfg = CollectConfig {
+            agent: Some(AgentBehaviour {
+                policy: crate::control::policy::shipped_dir("full"),
+                epsilon: 1.5,
+            }),
+            ..small(4)
+        };
+        let err = collect(&cfg, false).unwrap_err().to_string();
+        assert!(err.contains("epsilon"), "{err}");
+    }
+
+    #[test]
+    fn appended_windows_keep_their_frames_actions_and_targets() {
+        let (a, b) = (
+            collect(&small(7), false).unwrap(),
+            collect(&small(8), false).unwrap(),
+        );
+        let mut joined = a.clone();
+        assert_eq!(joined.append(b.clone()), a.len());
+        assert_eq!(joined.len(), a.len() + b.len());
+        assert_eq!(
+            joined.manifest.episodes,
+            a.manifest.episodes + b.manifest.episodes
+        );
+        for w in (0..b.len()).step_by(13) {
+            let j = a.len() + w;
+            assert!(joined.window_frames(j).eq(b.window_frames(w)), "window {w}");
+            assert_eq!(joined.actions[j], b.actions[w]);
+            assert_eq!(joined.targets[j], b.targets[w]);
+            assert_eq!(
+                joined.episodes[j],
+                b.episodes[w] + a.manifest.episodes as u32
+            );
+        }
+        assert!(joined.window_frames(5).eq(a.window_frames(5)));
     }
 
     #[test]

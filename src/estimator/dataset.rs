@@ -44,6 +44,9 @@ pub struct Manifest {
     pub render: String,
     /// Windows per cell, row-major over the 4 dimensions.
     pub bin_counts: Vec<usize>,
+    /// The agent that played the episodes; absent: random actions (the paper).
+    #[serde(default)]
+    pub agent: Option<super::collect::AgentBehaviour>,
     pub crate_version: String,
 }
 
@@ -78,6 +81,25 @@ impl Dataset {
     pub fn window_frames(&self, w: usize) -> impl Iterator<Item = &[u8]> {
         let s = self.window_start[w] as usize;
         (s..s + WINDOW).map(|i| self.frame(i))
+    }
+
+    /// Appends `other`'s windows after this dataset's and returns the index of its first window.
+    /// The manifest keeps describing how the first part was collected; only its counts grow.
+    pub fn append(&mut self, other: Dataset) -> usize {
+        let (first_window, frame_offset) = (self.len(), self.frame_states.len() as u32);
+        let episode_offset = self.manifest.episodes as u32;
+        self.frames.extend_from_slice(&other.frames);
+        self.frame_states.extend_from_slice(&other.frame_states);
+        self.window_start
+            .extend(other.window_start.iter().map(|s| s + frame_offset));
+        self.actions.extend_from_slice(&other.actions);
+        self.targets.extend_from_slice(&other.targets);
+        self.episodes
+            .extend(other.episodes.iter().map(|e| e + episode_offset));
+        self.manifest.samples += other.manifest.samples;
+        self.manifest.frames += other.manifest.frames;
+        self.manifest.episodes += other.manifest.episodes;
+        first_window
     }
 
     pub fn save(&self, dir: &Path) -> Result<()> {

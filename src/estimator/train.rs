@@ -26,6 +26,12 @@ pub struct TrainConfig {
     /// Dataset directory (from `cartpole collect`).
     #[arg(long, default_value = "data/estimator")]
     pub dataset: PathBuf,
+    /// Further datasets trained on together with --dataset (repeat the flag), e.g. windows from
+    /// a balancing agent's episodes (`collect --policy`). Each is split 80:20 on its own, so
+    /// --dataset's split is the one it has alone.
+    #[arg(long)]
+    #[serde(default)]
+    pub extra_dataset: Vec<PathBuf>,
     /// Run directory: checkpoints, logs, plots, the final model.
     #[arg(long, default_value = "runs/estimator")]
     pub run_dir: PathBuf,
@@ -116,6 +122,19 @@ pub fn split(n: usize, val_fraction: f64, seed: u64) -> (Vec<usize>, Vec<usize>)
     (idx, val)
 }
 
+/// The validation windows used at each evaluation: all (`limit` 0) or the first `limit` of the
+/// parts' validation splits, each part contributing in proportion to its size.
+fn validation_subset(parts: &[Vec<usize>], limit: usize) -> Vec<usize> {
+    let total: usize = parts.iter().map(Vec::len).sum();
+    if limit == 0 || limit >= total {
+        return parts.concat();
+    }
+    parts
+        .iter()
+        .flat_map(|p| p.iter().copied().take(limit * p.len() / total))
+        .collect()
+}
+
 fn cosine_lr(cfg: &TrainConfig, windows: usize, total: usize) -> f64 {
     let t = (windows as f64 / total.max(1) as f64).min(1.0);
     let lo = cfg.lr * cfg.lr_final_fraction;
@@ -151,17 +170,23 @@ pub fn train(cfg: &TrainConfig, device: &Device) -> Result<TrainOutcome> {
         cfg.batch > 0 && cfg.eval_every > 0,
         "batch and eval-every must be positive"
     );
-    let ds = Dataset::load(&cfg.dataset)?;
-    let (train_idx, val_all) = split(ds.len(), cfg.val_fraction, cfg.seed);
-    anyhow::ensure!(
-        !train_idx.is_empty() && !val_all.is_empty(),
-        "the dataset is too small to split"
-    );
-    let val_idx: Vec<usize> = if cfg.val_windows == 0 {
-        val_all.clone()
-    } else {
-        val_all.iter().copied().take(cfg.val_windows).collect()
-    };
+    let mut ds = Dataset::load(&cfg.dataset)?;
+    let (mut train_idx, mut val_parts) = (Vec::new(), Vec::new());
+    for extra in std::iter::once(None).chain(cfg.extra_dataset.iter().map(Some)) {
+        let offset = match extra {
+            None => 0,
+            Some(dir) => ds.append(Dataset::load(dir)?),
+        };
+        let (train, val) = split(ds.len() - offset, cfg.val_fraction, cfg.seed);
+        anyhow::ensure!(
+            !train.is_empty() && !val.is_empty(),
+            "{} is too small to split",
+            extra.unwrap_or(&cfg.dataset).display()
+        );
+        train_idx.extend(train.into_iter().map(|i| i + offset));
+        val_parts.push(val.into_iter().map(|i| i + offset).collect::<Vec<_>>());
+    }
+    let val_idx = validation_subset(&val_parts, cfg.val_windows);
     let total = if cfg.max_windows > 0 {
         cfg.max_windows
     } else {
@@ -400,4 +425,26 @@ pub fn plot_history(path: &Path, history: &[EvalPoint]) -> Result<()> {
         );
     }
     panels_png(path, "Estimator training", &[loss, rmse], 2, (600, 420))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_part_splits_as_it_always_did_and_parts_share_validation_by_size() {
+        let (train, val) = split(1_000, 0.2, 3);
+        assert_eq!((train.len(), val.len()), (800, 200));
+        assert_eq!(validation_subset(std::slice::from_ref(&val), 50), val[..50]);
+        assert_eq!(validation_subset(std::slice::from_ref(&val), 0), val);
+        let other: Vec<usize> = (1_000..1_100).collect();
+        let both = validation_subset(&[val.clone(), other.clone()], 60);
+        assert_eq!(both.len(), 60);
+        assert_eq!(both[..40], val[..40]);
+        assert_eq!(both[40..], other[..20]);
+        assert_eq!(
+            validation_subset(&[val.clone(), other.clone()], 10_000).len(),
+            300
+        );
+    }
 }
