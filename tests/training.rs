@@ -27,6 +27,7 @@ fn train_config(dataset: &Path, run: &Path, max_windows: usize) -> TrainConfig {
     TrainConfig {
         dataset: dataset.to_path_buf(),
         extra_dataset: Vec::new(),
+        sizes: cartpole::estimator::train::paper_sizes(),
         run_dir: run.to_path_buf(),
         epochs: 1,
         max_windows,

@@ -32,8 +32,11 @@ pub fn train_estimator(args: &TrainEstimatorArgs) -> Result<()> {
     let outcome = train(&args.train, &dev)?;
     std::fs::create_dir_all(&out)?;
     // The best checkpoint, with the run directory's model_config.json beside it.
-    let model = crate::estimator::bundle::load_estimator(&outcome.model_path, &dev)?;
-    crate::estimator::bundle::save_estimator(&model, &EstimatorConfig::new(), &out)?;
+    let (config, model) =
+        crate::model_io::load_module(&outcome.model_path, "estimator", |c: &EstimatorConfig| {
+            c.init(&dev)
+        })?;
+    crate::estimator::bundle::save_estimator(&model, &config, &out)?;
     let report = serde_json::json!({
         "train_config": args.train,
         "best": outcome.best,

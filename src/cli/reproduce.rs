@@ -54,6 +54,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         train: TrainConfig {
             dataset: data,
             extra_dataset: Vec::new(),
+            sizes: crate::estimator::train::paper_sizes(),
             run_dir: args.out.join("estimator_run"),
             epochs: 10,
             max_windows: if q { 4_800 } else { 500_000 },

@@ -28,6 +28,9 @@ pub const STATE_RANGES: [f64; 4] = [4.8, 4.0, 0.418, 6.0];
 
 #[derive(Config, Debug)]
 pub struct EstimatorConfig {
+    /// Output channels of the two convolutions; absent: the paper's 16 and 32 (model
+    /// directories written before the sizes were configurable have no such field).
+    pub conv_channels: Option<[usize; 2]>,
     /// CNN feature size per frame.
     #[config(default = 128)]
     pub features: usize,
@@ -50,6 +53,13 @@ pub struct Estimator {
 }
 
 impl EstimatorConfig {
+    /// The paper's convolution widths.
+    pub const PAPER_CONV_CHANNELS: [usize; 2] = [16, 32];
+
+    pub fn conv_channels(&self) -> [usize; 2] {
+        self.conv_channels.unwrap_or(Self::PAPER_CONV_CHANNELS)
+    }
+
     pub fn init(&self, device: &Device) -> Estimator {
         let conv = |c_in, c_out| {
             Conv2dConfig::new([c_in, c_out], [3, 3])
@@ -57,10 +67,11 @@ impl EstimatorConfig {
                 .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
                 .init(device)
         };
+        let [c1, c2] = self.conv_channels();
         Estimator {
-            conv1: conv(3, 16),
-            conv2: conv(16, 32),
-            fc: LinearConfig::new(32 * 16 * 16, self.features).init(device),
+            conv1: conv(3, c1),
+            conv2: conv(c1, c2),
+            fc: LinearConfig::new(c2 * 16 * 16, self.features).init(device),
             gru: GruConfig::new(self.features + 1, self.hidden, true)
                 .with_reset_after(false)
                 .init(device),

@@ -75,9 +75,41 @@ pub struct TrainConfig {
     #[arg(long)]
     #[serde(default)]
     pub init_from: Option<PathBuf>,
+    /// Layer sizes of a fresh model as CONV1,CONV2,FEATURES,HIDDEN (the paper: 16,32,128,128).
+    /// A resumed run or a second stage keeps the sizes of the weights it continues.
+    #[arg(long, value_parser = parse_sizes, default_value = "16,32,128,128")]
+    #[serde(default = "paper_sizes")]
+    pub sizes: [usize; 4],
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+}
+
+pub fn paper_sizes() -> [usize; 4] {
+    [16, 32, 128, 128]
+}
+
+fn parse_sizes(s: &str) -> Result<[usize; 4], String> {
+    let v: Vec<usize> = s
+        .split(',')
+        .map(|p| p.trim().parse::<usize>().map_err(|e| format!("{p:?}: {e}")))
+        .collect::<Result<_, _>>()?;
+    match <[usize; 4]>::try_from(v) {
+        Ok(sizes) if sizes.iter().all(|&n| n > 0) => Ok(sizes),
+        _ => Err("expected four positive sizes CONV1,CONV2,FEATURES,HIDDEN".into()),
+    }
+}
+
+impl TrainConfig {
+    /// The architecture of a fresh model.
+    pub fn fresh_model(&self) -> EstimatorConfig {
+        let [conv1, conv2, features, hidden] = self.sizes;
+        let convs = [conv1, conv2];
+        EstimatorConfig::new()
+            .with_conv_channels((convs != EstimatorConfig::PAPER_CONV_CHANNELS).then_some(convs))
+            .with_features(features)
+            .with_hidden(hidden)
+    }
 }
 
 /// What one evaluation measured.
@@ -213,7 +245,7 @@ pub fn train(cfg: &TrainConfig, device: &Device) -> Result<TrainOutcome> {
             tracing::info!("starting from the weights in {}", path.display());
             (c, Some(m))
         }
-        None => (EstimatorConfig::new(), None),
+        None => (cfg.fresh_model(), None),
     };
     model_cfg.save(&config_path)?;
     std::fs::write(
@@ -446,5 +478,32 @@ mod tests {
             validation_subset(&[val.clone(), other.clone()], 10_000).len(),
             300
         );
+    }
+
+    #[test]
+    fn sizes_parse_and_the_papers_keep_the_old_config_shape() {
+        assert_eq!(parse_sizes("32, 64,128,256"), Ok([32, 64, 128, 256]));
+        for bad in ["16,32,128", "16,32,0,128", "a,32,128,128"] {
+            assert!(parse_sizes(bad).is_err(), "{bad}");
+        }
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            train: TrainConfig,
+        }
+        let cfg = |sizes| TrainConfig {
+            sizes,
+            ..<Cli as clap::Parser>::parse_from(["train-estimator"]).train
+        };
+        assert_eq!(cfg(paper_sizes()).fresh_model().conv_channels, None);
+        let wide = cfg([32, 64, 256, 128]).fresh_model();
+        assert_eq!(
+            (wide.conv_channels(), wide.features, wide.hidden),
+            ([32, 64], 256, 128)
+        );
+        // A model directory from before the sizes were configurable is the paper's network.
+        let old: EstimatorConfig =
+            serde_json::from_str(r#"{"features": 128, "hidden": 128, "head_hidden": 64}"#).unwrap();
+        assert_eq!(old.conv_channels(), EstimatorConfig::PAPER_CONV_CHANNELS);
     }
 }
