@@ -10,7 +10,10 @@
 //! it reaches in theta. Its standard deviation is the RMS error of the ideal estimator with a
 //! flat prior over the set; a walk that mixes poorly sees less of the set, so the figures are, if
 //! anything, too small. The pole's unstable mode (theta + theta_dot / omega) is reported too: it
-//! is where the EKF's leftover error sits (`examples/error_structure.rs`).
+//! is where the EKF's leftover error sits (`examples/error_structure.rs`). So is theta one step
+//! after the last frame, under the action applied next: the estimator's target is the state after
+//! the 4th action, one step beyond its newest frame, so that column is the one to hold its error
+//! against.
 //!
 //! `cargo run --release --example frame_information [EPISODES [STEPS]]` (default 4 episodes of
 //! seed 1000, windows ending every 40 steps from step 60, 20,000 walk steps per window end)
@@ -61,6 +64,8 @@ fn step_back(next: State, action: Action) -> State {
 struct WindowEnd {
     states: Vec<State>,
     actions: Vec<Action>,
+    /// The action applied after the last state.
+    next: Action,
 }
 
 /// Renders states and compares them with a window end's true frames.
@@ -114,18 +119,22 @@ impl<'a> FrameCheck<'a> {
 struct Spread {
     theta: f64,
     unstable: f64,
+    /// Theta one step after the last frame, under `WindowEnd::next`.
+    theta_next: f64,
     accepted: f64,
 }
 
 fn walk(window: &WindowEnd, n: usize, steps: usize, seed: u64, omega: f64) -> Spread {
     let mut check = FrameCheck::new(window);
     let truth = window.states.last().expect("non-empty window").to_array();
+    let theta_next = |s: [f64; 4]| dynamics::step(State::from_array(s), window.next).theta;
+    let truth_next = theta_next(truth);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     // Proposal scale per state, tuned in the first quarter towards ~30 % acceptance, then fixed
     // so that the rest samples the set uniformly.
     let mut scale = [2e-3, 0.02, 1e-3, 0.03];
     let mut now = truth;
-    let (mut sum, mut sum_sq, mut accepted) = ([0.0f64; 2], [0.0f64; 2], 0usize);
+    let (mut sum, mut sum_sq, mut accepted) = ([0.0f64; 3], [0.0f64; 3], 0usize);
     let burn_in = steps / 4;
     for i in 0..steps {
         let proposal: [f64; 4] =
@@ -144,8 +153,9 @@ fn walk(window: &WindowEnd, n: usize, steps: usize, seed: u64, omega: f64) -> Sp
         let coords = [
             now[2] - truth[2],
             (now[2] - truth[2]) + (now[3] - truth[3]) / omega,
+            theta_next(now) - truth_next,
         ];
-        for j in 0..2 {
+        for j in 0..3 {
             sum[j] += coords[j];
             sum_sq[j] += coords[j] * coords[j];
         }
@@ -155,6 +165,7 @@ fn walk(window: &WindowEnd, n: usize, steps: usize, seed: u64, omega: f64) -> Sp
     Spread {
         theta: std(0),
         unstable: std(1),
+        theta_next: std(2),
         accepted: accepted as f64 / kept,
     }
 }
@@ -182,6 +193,7 @@ fn main() -> anyhow::Result<()> {
                 ends.push(WindowEnd {
                     states: states[t + 1 - MAX_WINDOW..=t].to_vec(),
                     actions: actions[t + 1 - MAX_WINDOW..=t].to_vec(),
+                    next: policy.act(&s.to_array()),
                 });
             }
         }
@@ -193,8 +205,12 @@ fn main() -> anyhow::Result<()> {
         ends.len()
     );
     println!(
-        "{:>8} {:>22} {:>26} {:>11}",
-        "frames", "theta, RMS of the std", "unstable mode, same", "acceptance"
+        "{:>8} {:>22} {:>26} {:>22} {:>11}",
+        "frames",
+        "theta, RMS of the std",
+        "unstable mode, same",
+        "theta a step on, same",
+        "acceptance"
     );
     let pct = |rad: f64| 100.0 * rad / STATE_RANGES[2];
     for n in WINDOWS {
@@ -207,13 +223,16 @@ fn main() -> anyhow::Result<()> {
             (spreads.iter().map(|s| f(s).powi(2)).sum::<f64>() / spreads.len() as f64).sqrt()
         };
         let (theta, unstable) = (rms(&|s| s.theta), rms(&|s| s.unstable));
+        let theta_next = rms(&|s| s.theta_next);
         let accepted = spreads.iter().map(|s| s.accepted).sum::<f64>() / spreads.len() as f64;
         println!(
-            "{n:>8} {:>13.2} mrad ({:.2} %) {:>17.2} mrad ({:.2} %) {:>10.0} %",
+            "{n:>8} {:>13.2} mrad ({:.2} %) {:>17.2} mrad ({:.2} %) {:>13.2} mrad ({:.2} %) {:>10.0} %",
             1e3 * theta,
             pct(theta),
             1e3 * unstable,
             pct(unstable),
+            1e3 * theta_next,
+            pct(theta_next),
             100.0 * accepted
         );
     }
