@@ -2,7 +2,8 @@
 //! estimator's own errors, scaled by k, fed to the EKF (its noise model scaled by k too, so its
 //! gain stays the one the agent was trained with), the shipped filtered agent acting on the
 //! result in closed loop. k = 1 is the shipped pipeline (`cartpole evaluate --filter ekf`); k =
-//! 0.5 is about where the frames' own limit on theta lies (`examples/frame_information.rs`).
+//! 0.7 is about an ideal estimator of the same target, the state one step past the newest frame
+//! (0.90 % against our 1.30 % on theta, `examples/frame_information.rs`).
 //!
 //! `cargo run --release --example sharper_estimate [EPISODES [K...]]` (default 30 validation
 //! episodes of seed 1000, k = 1, 0.75, 0.5)

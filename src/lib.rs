@@ -4,6 +4,7 @@
 //! The core is middleware-free and deterministic; the ROS 2 nodes in [`ros`] are thin adapters.
 
 pub mod cli;
+pub mod comma_list;
 pub mod control;
 pub mod estimator;
 pub mod eval;

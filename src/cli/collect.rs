@@ -56,27 +56,13 @@ pub struct CollectArgs {
     pub quiet: bool,
 }
 
-fn numbers(s: &str, n: usize) -> Result<Vec<f64>, String> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|p| p.trim().parse::<f64>().map_err(|e| format!("{p:?}: {e}")))
-        .collect::<Result<_, _>>()?;
-    if v.len() != n {
-        return Err(format!(
-            "expected {n} comma-separated numbers, got {}",
-            v.len()
-        ));
-    }
-    Ok(v)
-}
-
 fn parse_range(s: &str) -> Result<(f64, f64), String> {
-    let v = numbers(s, 2)?;
-    Ok((v[0], v[1]))
+    let [lo, hi] = crate::comma_list::parse::<f64, 2>(s)?;
+    Ok((lo, hi))
 }
 
 fn parse_reset(s: &str) -> Result<ResetRanges, String> {
-    let v = numbers(s, 8)?;
+    let v = crate::comma_list::parse::<f64, 8>(s)?;
     Ok(ResetRanges {
         x: (v[0], v[1]),
         x_dot: (v[2], v[3]),

@@ -7,7 +7,6 @@ use clap::Args;
 
 use super::device::{DeviceKind, device};
 use crate::estimator::bundle::{CONFIG_FILE, WEIGHTS_FILE};
-use crate::estimator::model::EstimatorConfig;
 use crate::estimator::train::{TrainConfig, train};
 
 #[derive(Args, Debug)]
@@ -33,9 +32,7 @@ pub fn train_estimator(args: &TrainEstimatorArgs) -> Result<()> {
     std::fs::create_dir_all(&out)?;
     // The best checkpoint, with the run directory's model_config.json beside it.
     let (config, model) =
-        crate::model_io::load_module(&outcome.model_path, "estimator", |c: &EstimatorConfig| {
-            c.init(&dev)
-        })?;
+        crate::estimator::bundle::load_estimator_and_config(&outcome.model_path, &dev)?;
     crate::estimator::bundle::save_estimator(&model, &config, &out)?;
     let report = serde_json::json!({
         "train_config": args.train,

@@ -16,7 +16,15 @@ pub fn shipped_dir() -> PathBuf {
 }
 
 pub fn load_estimator(path: &Path, device: &Device) -> Result<Estimator> {
-    model_io::load_module(path, "estimator", |c: &EstimatorConfig| c.init(device)).map(|(_, m)| m)
+    load_estimator_and_config(path, device).map(|(_, m)| m)
+}
+
+/// The estimator and the architecture it was saved with.
+pub fn load_estimator_and_config(
+    path: &Path,
+    device: &Device,
+) -> Result<(EstimatorConfig, Estimator)> {
+    model_io::load_module(path, "estimator", |c: &EstimatorConfig| c.init(device))
 }
 
 pub fn save_estimator(model: &Estimator, config: &EstimatorConfig, dir: &Path) -> Result<()> {

@@ -385,21 +385,15 @@ mod tests {
         };
         let cfg = CollectConfig {
             samples: 2_000,
+            binning: Binning {
+                cap: 2_000,
+                ..Binning::default()
+            },
             targeted_fraction: 0.0,
             agent: Some(agent.clone()),
             ..small(4)
         };
-        let ds = collect(
-            &CollectConfig {
-                binning: Binning {
-                    cap: 2_000,
-                    ..Binning::default()
-                },
-                ..cfg
-            },
-            false,
-        )
-        .unwrap();
+        let ds = collect(&cfg, false).unwrap();
         assert_eq!(ds.manifest.agent.as_ref(), Some(&agent));
         // Random actions end an episode after ~20 steps; the agent balances to the time limit.
         assert!(

@@ -85,19 +85,20 @@ pub struct TrainConfig {
     pub quiet: bool,
 }
 
+/// The paper's layer sizes, as `--sizes` takes them.
 pub fn paper_sizes() -> [usize; 4] {
-    [16, 32, 128, 128]
+    let [conv1, conv2] = EstimatorConfig::PAPER_CONV_CHANNELS;
+    let paper = EstimatorConfig::new();
+    [conv1, conv2, paper.features, paper.hidden]
 }
 
 fn parse_sizes(s: &str) -> Result<[usize; 4], String> {
-    let v: Vec<usize> = s
-        .split(',')
-        .map(|p| p.trim().parse::<usize>().map_err(|e| format!("{p:?}: {e}")))
-        .collect::<Result<_, _>>()?;
-    match <[usize; 4]>::try_from(v) {
-        Ok(sizes) if sizes.iter().all(|&n| n > 0) => Ok(sizes),
-        _ => Err("expected four positive sizes CONV1,CONV2,FEATURES,HIDDEN".into()),
+    let sizes = crate::comma_list::parse::<usize, 4>(s)
+        .map_err(|e| format!("sizes are CONV1,CONV2,FEATURES,HIDDEN: {e}"))?;
+    if sizes.contains(&0) {
+        return Err(format!("every size must be positive, got {s:?}"));
     }
+    Ok(sizes)
 }
 
 impl TrainConfig {
@@ -495,6 +496,12 @@ mod tests {
             sizes,
             ..<Cli as clap::Parser>::parse_from(["train-estimator"]).train
         };
+        let defaults = <Cli as clap::Parser>::parse_from(["train-estimator"]).train;
+        assert_eq!(
+            defaults.sizes,
+            paper_sizes(),
+            "--sizes defaults to the paper's"
+        );
         assert_eq!(cfg(paper_sizes()).fresh_model().conv_channels, None);
         let wide = cfg([32, 64, 256, 128]).fresh_model();
         assert_eq!(
