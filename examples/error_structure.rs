@@ -18,6 +18,7 @@ use std::path::Path;
 use cartpole::control::closed_loop::{ClosedLoop, Observer};
 use cartpole::control::policy::GreedyPolicy;
 use cartpole::estimator::collect::{FrameMaker, RenderPath};
+use cartpole::estimator::model::EstimateTarget;
 use cartpole::estimator::stream::StreamingEstimator;
 use cartpole::eval::metrics::RmseAccumulator;
 use cartpole::eval::rollout::episode_seed;
@@ -48,12 +49,11 @@ impl SecondLook {
         })
     }
 
-    /// Frame of `s` and the action applied after it, as the closed loop feeds its estimator.
-    fn push(&mut self, s: &State, a: Action) -> Option<[f64; 4]> {
+    /// The frame of `s` as this look sees it (mirrored or not).
+    fn view(&mut self, s: &State) -> [u8; FRAME_BYTES] {
         self.frames.make_into(s, &mut self.frame);
         if !self.mirror {
-            let frame: &[u8; FRAME_BYTES] = self.frame.as_slice().try_into().expect("64x64x3");
-            return self.estimator.push(frame, a);
+            return self.frame.as_slice().try_into().expect("64x64x3");
         }
         let row = FRAME_SIDE * 3;
         for (dst, src) in self.mirrored.chunks_mut(row).zip(self.frame.chunks(row)) {
@@ -61,19 +61,42 @@ impl SecondLook {
                 d.copy_from_slice(p);
             }
         }
-        let swapped = match a {
-            Action::PushLeft => Action::PushRight,
-            Action::PushRight => Action::PushLeft,
+        self.mirrored.as_slice().try_into().expect("64x64x3")
+    }
+
+    /// The step from `s` under `a` to `next`, fed as the closed loop feeds its estimator; the
+    /// estimate of `next`.
+    fn push(&mut self, s: &State, a: Action, next: &State) -> Option<[f64; 4]> {
+        let a = match (self.mirror, a) {
+            (false, a) => a,
+            (true, Action::PushLeft) => Action::PushRight,
+            (true, Action::PushRight) => Action::PushLeft,
         };
-        let frame: &[u8; FRAME_BYTES] = self.mirrored.as_slice().try_into().expect("64x64x3");
-        self.estimator.push(frame, swapped).map(|e| e.map(|v| -v))
+        let frame = self.view(s);
+        let estimate = match self.estimator.target() {
+            EstimateTarget::Next => self.estimator.push(&frame, a),
+            EstimateTarget::Current => {
+                let features = self.estimator.encode(&frame);
+                self.estimator.push_encoded(features, a);
+                let newest = self.view(next);
+                let features = self.estimator.encode(&newest);
+                self.estimator.estimate_current(&features)
+            }
+        };
+        estimate.map(|e| if self.mirror { e.map(|v| -v) } else { e })
     }
 }
 
 /// Feeds every second look; each keeps its latest estimate (none until its first window).
-fn push_all(looks: &mut [SecondLook], latest: &mut [Option<[f64; 4]>], s: &State, a: Action) {
+fn push_all(
+    looks: &mut [SecondLook],
+    latest: &mut [Option<[f64; 4]>],
+    s: &State,
+    a: Action,
+    next: &State,
+) {
     for (look, estimate) in looks.iter_mut().zip(latest.iter_mut()) {
-        *estimate = look.push(s, a).or(*estimate);
+        *estimate = look.push(s, a, next).or(*estimate);
     }
 }
 
@@ -130,15 +153,15 @@ fn main() -> anyhow::Result<()> {
         let mut s = start;
         let mut latest: Vec<Option<[f64; 4]>> = looks.iter().map(|_| None).collect();
         for (a, step) in lp.begin_episode(start) {
-            push_all(&mut looks, &mut latest, &s, a);
+            push_all(&mut looks, &mut latest, &s, a, &step.state);
             s = step.state;
         }
         let (mut r, mut f) = (Errors::new(), Errors::new());
         let mut sec: Vec<Errors> = looks.iter().map(|_| Errors::new()).collect();
         for k in 0..500 {
             let a = policy.act(&s.to_array());
-            push_all(&mut looks, &mut latest, &s, a);
             let step = lp.step(a);
+            push_all(&mut looks, &mut latest, &s, a, &step.state);
             s = step.state;
             let t = s.to_array();
             let err = |e: [f64; 4]| std::array::from_fn(|d| e[d] - t[d]);

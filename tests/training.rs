@@ -42,6 +42,7 @@ fn train_config(dataset: &Path, run: &Path, max_windows: usize) -> TrainConfig {
         seed: 1,
         resume: false,
         init_from: None,
+        target: None,
         quiet: true,
     }
 }

@@ -10,7 +10,7 @@ use crate::control::closed_loop::Observer;
 use crate::control::dqn::{DqnConfig, plot_returns, train_dqn};
 use crate::control::policy::{GreedyPolicy, save_agent, shipped_dir};
 use crate::control::validation::{ValidationScore, Validator};
-use crate::estimator::bundle::{load_estimator, shipped_dir as estimator_dir};
+use crate::estimator::bundle::shipped_dir as estimator_dir;
 use crate::estimator::stream::StreamingEstimator;
 use crate::eval::report::{
     Agents, EvaluationReport, estimator_report, evaluate_agent, paper_json, plot_trajectory, table,
@@ -36,7 +36,7 @@ impl ObservationKind {
 /// The streaming estimator on the CPU inference device.
 pub fn streaming_estimator(path: &std::path::Path) -> Result<StreamingEstimator> {
     let dev = burn::prelude::Device::flex();
-    Ok(StreamingEstimator::new(load_estimator(path, &dev)?, dev))
+    crate::estimator::bundle::load_streaming(path, &dev)
 }
 
 #[derive(Args, Debug)]

@@ -69,6 +69,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             seed: args.seed,
             resume: false,
             init_from: None,
+            target: None,
             quiet: q,
         },
         out: Some(estimator_dir.clone()),

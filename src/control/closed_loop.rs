@@ -2,12 +2,18 @@
 //! (the true state, or the streaming estimate from rendered frames), and the paper's 4 random
 //! warm-up actions at the start of every episode.
 //!
-//! Timing follows the paper: frame k (of state s_k) and the action a_k applied after it give
-//! the estimate of s_{k+1}, which is what the agent acts on at step k+1.
+//! Timing depends on the estimator's target. The paper's (`next`): frame k (of state s_k) and the
+//! action a_k applied after it give the estimate of s_{k+1}, which is what the agent acts on at
+//! step k+1. `current`: after a_k the frame of s_{k+1} is taken and, with the 3 pairs before it,
+//! gives the estimate of s_{k+1} itself. Either way the agent at step k+1 acts on an estimate of
+//! s_{k+1}, and a filter predicts with a_k and takes that estimate as its measurement.
 
 use rand::Rng;
 
+use burn::prelude::Tensor;
+
 use crate::estimator::collect::{FrameMaker, RenderPath};
+use crate::estimator::model::EstimateTarget;
 use crate::estimator::stream::StreamingEstimator;
 use crate::eval::corruption::FrameCorruption;
 use crate::filter::Ekf;
@@ -32,6 +38,8 @@ pub enum Observer {
         /// The last thing observed: what an unfiltered agent keeps acting on while a broken
         /// window refills.
         held: Option<[f64; 4]>,
+        /// Current target: the newest frame's features, waiting for the action taken on them.
+        pending: Option<Tensor<2>>,
     },
 }
 
@@ -48,6 +56,7 @@ impl Observer {
             filter: None,
             corruption: None,
             held: None,
+            pending: None,
         }
     }
 
@@ -73,6 +82,7 @@ impl Observer {
             estimator,
             filter,
             held,
+            pending,
             ..
         } = self
         {
@@ -81,7 +91,95 @@ impl Observer {
                 f.reset();
             }
             *held = None;
+            *pending = None;
         }
+    }
+
+    /// Whether the estimate comes from the frame taken after the action (the current target).
+    fn estimates_after_step(&self) -> bool {
+        matches!(self, Observer::Estimated { estimator, .. }
+            if estimator.target() == EstimateTarget::Current)
+    }
+
+    /// The camera's frame of `state` into `buf`; false when the corruption dropped it.
+    fn capture(&mut self, state: &State, buf: &mut [u8]) -> bool {
+        let Observer::Estimated {
+            frames, corruption, ..
+        } = self
+        else {
+            return false;
+        };
+        frames.make_into(state, buf);
+        corruption.as_mut().is_none_or(|c| c.apply(buf))
+    }
+
+    /// The learned estimate before the physics step: for the paper's target, frame k and a_k
+    /// give s_{k+1}; for the current target, the pending frame k is paired with a_k.
+    fn estimate_before_step(
+        &mut self,
+        state: &State,
+        action: Action,
+        buf: &mut [u8],
+    ) -> Option<[f64; 4]> {
+        if self.estimates_after_step() {
+            if let Observer::Estimated {
+                estimator, pending, ..
+            } = self
+                && let Some(features) = pending.take()
+            {
+                estimator.push_encoded(features, action);
+            }
+            return None;
+        }
+        let kept = self.capture(state, buf);
+        let Observer::Estimated { estimator, .. } = self else {
+            return None;
+        };
+        if kept {
+            let frame: &[u8; FRAME_BYTES] = (&*buf).try_into().expect("64x64x3");
+            estimator.push(frame, action)
+        } else {
+            // A lost frame breaks the window: like the node, start a new one.
+            estimator.reset();
+            None
+        }
+    }
+
+    /// For the current target: the frame of `state` (just reached) and its estimate.
+    fn estimate_after_step(&mut self, state: &State, buf: &mut [u8]) -> Option<[f64; 4]> {
+        if !self.estimates_after_step() {
+            return None;
+        }
+        let kept = self.capture(state, buf);
+        let Observer::Estimated {
+            estimator, pending, ..
+        } = self
+        else {
+            return None;
+        };
+        if !kept {
+            estimator.reset();
+            *pending = None;
+            return None;
+        }
+        let frame: &[u8; FRAME_BYTES] = (&*buf).try_into().expect("64x64x3");
+        let features = estimator.encode(frame);
+        let estimate = estimator.estimate_current(&features);
+        *pending = Some(features);
+        estimate
+    }
+
+    /// What the agent observes given the learned estimate (filtered, or held over a gap).
+    fn observe(&mut self, action: Action, estimate: Option<[f64; 4]>) -> Option<[f64; 4]> {
+        let Observer::Estimated { filter, held, .. } = self else {
+            return None;
+        };
+        let seen = match filter {
+            Some(f) => f.step(action, estimate),
+            None => estimate.or(*held),
+        };
+        *held = seen;
+        seen
     }
 
     pub fn name(&self) -> &'static str {
@@ -123,58 +221,38 @@ impl ClosedLoop {
 
     /// Applies `action` to the current state; returns what the agent sees next.
     pub fn step(&mut self, action: Action) -> LoopStep {
-        let mut raw = None;
-        let observation = match &mut self.observer {
-            Observer::TrueState => None,
-            Observer::Estimated {
-                estimator,
-                frames,
-                filter,
-                corruption,
-                held,
-            } => {
-                frames.make_into(&self.env.state(), &mut self.frame);
-                let kept = corruption.as_mut().is_none_or(|c| c.apply(&mut self.frame));
-                let estimate = if kept {
-                    let frame: &[u8; FRAME_BYTES] =
-                        self.frame.as_slice().try_into().expect("64x64x3");
-                    estimator.push(frame, action)
-                } else {
-                    // A lost frame breaks the window: like the node, start a new one.
-                    estimator.reset();
-                    None
-                };
-                raw = estimate;
-                let seen = match filter {
-                    Some(f) => f.step(action, estimate),
-                    None => estimate.or(*held),
-                };
-                *held = seen;
-                seen
-            }
-        };
+        let before = self.env.state();
+        let early = self
+            .observer
+            .estimate_before_step(&before, action, &mut self.frame);
         let out = self.env.step(action);
+        let late = self.observer.estimate_after_step(&out.state, &mut self.frame);
+        let raw = early.or(late);
+        let observation = self.observer.observe(action, raw);
+        let truth = Some(out.state.to_array());
+        let is_true = matches!(self.observer, Observer::TrueState);
         LoopStep {
-            observation: match self.observer {
-                Observer::TrueState => Some(out.state.to_array()),
-                Observer::Estimated { .. } => observation,
-            },
-            estimate: match self.observer {
-                Observer::TrueState => Some(out.state.to_array()),
-                Observer::Estimated { .. } => raw,
-            },
+            observation: if is_true { truth } else { observation },
+            estimate: if is_true { truth } else { raw },
             state: out.state,
             terminated: out.terminated,
             truncated: out.truncated,
         }
     }
 
+    /// Starts an episode from `start` without stepping: the observer forgets the last one, and
+    /// an estimator of the current target takes the first frame.
+    pub fn start(&mut self, start: State) {
+        self.env.reset_to(start);
+        self.observer.reset();
+        let _ = self.observer.estimate_after_step(&start, &mut self.frame);
+    }
+
     /// Starts an episode from `start` and plays the random warm-up. Returns the steps taken (the
     /// last one carries the first observation the agent acts on); the episode may already have
     /// ended, in which case the caller starts another.
     pub fn begin_episode(&mut self, start: State) -> Vec<(Action, LoopStep)> {
-        self.env.reset_to(start);
-        self.observer.reset();
+        self.start(start);
         let mut steps = Vec::with_capacity(WARMUP_STEPS);
         for _ in 0..WARMUP_STEPS {
             let a = Action::from_index(self.env.rng().random_range(0..2)).expect("0 or 1");

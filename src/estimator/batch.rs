@@ -1,10 +1,10 @@
 //! Turning dataset windows into network inputs: u8 HWC frames to f32 CHW in [0, 1], actions as
-//! floats, targets normalised by the state ranges.
+//! floats, targets normalised by the state ranges, for the estimate target the network learns.
 
 use burn::prelude::*;
 
 use super::dataset::{Dataset, WINDOW};
-use super::model::normalise;
+use super::model::{EstimateTarget, UNKNOWN_ACTION, normalise};
 use crate::vision::{FRAME_BYTES, FRAME_SIDE, to_chw_f32};
 
 /// A batch on the host, ready to become tensors.
@@ -15,8 +15,25 @@ pub struct HostBatch {
     pub targets: Vec<f32>,
 }
 
+/// Window `w`'s action inputs and the state they should give, for a network estimating `target`.
+pub fn window_example(
+    ds: &Dataset,
+    w: usize,
+    target: EstimateTarget,
+) -> ([f32; WINDOW], [f64; 4]) {
+    let mut actions = ds.actions[w].map(f32::from);
+    match target {
+        EstimateTarget::Next => (actions, ds.targets[w]),
+        EstimateTarget::Current => {
+            actions[WINDOW - 1] = UNKNOWN_ACTION;
+            let newest = ds.window_start[w] as usize + WINDOW - 1;
+            (actions, ds.frame_states[newest])
+        }
+    }
+}
+
 impl HostBatch {
-    pub fn from_windows(ds: &Dataset, windows: &[usize]) -> Self {
+    pub fn from_windows(ds: &Dataset, windows: &[usize], target: EstimateTarget) -> Self {
         let mut frames = Vec::with_capacity(windows.len() * WINDOW * FRAME_BYTES);
         let mut actions = Vec::with_capacity(windows.len() * WINDOW);
         let mut targets = Vec::with_capacity(windows.len() * 4);
@@ -24,8 +41,9 @@ impl HostBatch {
             for f in ds.window_frames(w) {
                 to_chw_f32(f, &mut frames);
             }
-            actions.extend(ds.actions[w].iter().map(|&a| a as f32));
-            targets.extend(normalise(&ds.targets[w]));
+            let (acts, state) = window_example(ds, w, target);
+            actions.extend(acts);
+            targets.extend(normalise(&state));
         }
         Self {
             len: windows.len(),

@@ -6,6 +6,7 @@ use anyhow::Result;
 use burn::prelude::Device;
 
 use super::model::{Estimator, EstimatorConfig};
+use super::stream::StreamingEstimator;
 use crate::model_io;
 
 pub use model_io::{CONFIG_FILE, WEIGHTS_FILE};
@@ -25,6 +26,12 @@ pub fn load_estimator_and_config(
     device: &Device,
 ) -> Result<(EstimatorConfig, Estimator)> {
     model_io::load_module(path, "estimator", |c: &EstimatorConfig| c.init(device))
+}
+
+/// The estimator ready to stream, fed the way its trained target needs.
+pub fn load_streaming(path: &Path, device: &Device) -> Result<StreamingEstimator> {
+    let (config, model) = load_estimator_and_config(path, device)?;
+    Ok(StreamingEstimator::new(model, device.clone()).with_target(config.target()))
 }
 
 pub fn save_estimator(model: &Estimator, config: &EstimatorConfig, dir: &Path) -> Result<()> {

@@ -26,6 +26,26 @@ use burn::tensor::activation::relu;
 /// The paper's normalisation: widths of [-2.4, 2.4], [-2, 2], [-0.209, 0.209], [-3, 3].
 pub const STATE_RANGES: [f64; 4] = [4.8, 4.0, 0.418, 6.0];
 
+/// Which state a window of frames k-3..k (each with the action applied after it) is trained
+/// to give.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum EstimateTarget {
+    /// The paper's: s_{k+1}, the state the action applied after frame k leads to. In closed
+    /// loop the agent acts at step k+1 on what frames up to k showed.
+    #[default]
+    Next,
+    /// s_k, the state the newest frame shows. The action after frame k is not known yet (it is
+    /// what the agent is about to pick) and goes in as [`UNKNOWN_ACTION`]; the agent acts at
+    /// step k on frame k itself, one frame fresher than the paper's timing.
+    Current,
+}
+
+/// The action input of a step whose action is not known yet (the two actions are 0 and 1).
+pub const UNKNOWN_ACTION: f32 = 0.5;
+
 #[derive(Config, Debug)]
 pub struct EstimatorConfig {
     /// Output channels of the two convolutions; absent: the paper's 16 and 32 (model
@@ -40,6 +60,9 @@ pub struct EstimatorConfig {
     /// Hidden width of the FCNN head.
     #[config(default = 64)]
     pub head_hidden: usize,
+    /// What the network estimates; absent: the paper's [`EstimateTarget::Next`] (model
+    /// directories written before the target was configurable have no such field).
+    pub target: Option<EstimateTarget>,
 }
 
 #[derive(Module, Debug)]
@@ -58,6 +81,10 @@ impl EstimatorConfig {
 
     pub fn conv_channels(&self) -> [usize; 2] {
         self.conv_channels.unwrap_or(Self::PAPER_CONV_CHANNELS)
+    }
+
+    pub fn target(&self) -> EstimateTarget {
+        self.target.unwrap_or_default()
     }
 
     pub fn init(&self, device: &Device) -> Estimator {

@@ -1,31 +1,51 @@
-//! Streaming inference: a ring of the last 4 (CNN features, applied action). Each new frame goes
-//! through the CNN once; its features are reused by the next three windows.
+//! Streaming inference: a ring of the last (CNN features, applied action) pairs. Each new frame
+//! goes through the CNN once; its features are reused by the next three windows.
+//!
+//! How the ring is fed depends on what the network estimates ([`EstimateTarget`]):
+//! - `next` (the paper's): frame k and the action applied after it complete a window, which
+//!   gives s_{k+1} ([`StreamingEstimator::push`]);
+//! - `current`: the 3 pairs before frame k and frame k itself give s_k at once, before the
+//!   action after it is picked ([`StreamingEstimator::estimate_current`]); the pair goes in
+//!   when that action is known ([`StreamingEstimator::push_encoded`]).
 
 use std::collections::VecDeque;
 
 use burn::prelude::*;
 
 use super::dataset::WINDOW;
-use super::model::{Estimator, denormalise};
+use super::model::{EstimateTarget, Estimator, UNKNOWN_ACTION, denormalise};
 use crate::sim::Action;
 use crate::vision::{FRAME_BYTES, FRAME_SIDE, Frame64, to_chw_f32};
 
 pub struct StreamingEstimator {
     model: Estimator,
     device: Device,
+    target: EstimateTarget,
     ring: VecDeque<(Tensor<2>, f32)>,
     scratch: Vec<f32>,
 }
 
 impl StreamingEstimator {
-    /// `model` must live on `device` (an inference device, without autodiff).
+    /// `model` must live on `device` (an inference device, without autodiff). It estimates the
+    /// paper's target unless [`Self::with_target`] says otherwise.
     pub fn new(model: Estimator, device: Device) -> Self {
         Self {
             model,
             device,
+            target: EstimateTarget::Next,
             ring: VecDeque::with_capacity(WINDOW + 1),
             scratch: Vec::with_capacity(FRAME_BYTES),
         }
+    }
+
+    /// The target the model was trained on (from its config).
+    pub fn with_target(mut self, target: EstimateTarget) -> Self {
+        self.target = target;
+        self
+    }
+
+    pub fn target(&self) -> EstimateTarget {
+        self.target
     }
 
     /// Forgets the ring (a new episode).
@@ -33,7 +53,7 @@ impl StreamingEstimator {
         self.ring.clear();
     }
 
-    /// Entries in the ring (at most 4).
+    /// Pairs in the ring (at most 4; at most 3 for the current target).
     pub fn len(&self) -> usize {
         self.ring.len()
     }
@@ -42,8 +62,17 @@ impl StreamingEstimator {
         self.ring.is_empty()
     }
 
-    /// Adds frame k with the action applied right after it; once the ring holds 4 entries,
-    /// returns the estimate of the state that action leads to, s_{k+1}, in SI units.
+    /// Pairs a window needs besides the frame being estimated.
+    fn pairs_needed(&self) -> usize {
+        match self.target {
+            EstimateTarget::Next => WINDOW,
+            EstimateTarget::Current => WINDOW - 1,
+        }
+    }
+
+    /// Adds frame k with the action applied right after it; for the next target, once the ring
+    /// holds 4 pairs, returns the estimate of the state that action leads to, s_{k+1}, in SI
+    /// units (the current target returns None: see [`Self::estimate_current`]).
     pub fn push(&mut self, frame: &Frame64, action: Action) -> Option<[f64; 4]> {
         let features = self.encode(frame);
         self.push_encoded(features, action)
@@ -63,20 +92,37 @@ impl StreamingEstimator {
 
     /// `push` with the frame's features from `encode`.
     pub fn push_encoded(&mut self, features: Tensor<2>, action: Action) -> Option<[f64; 4]> {
-        if self.ring.len() == WINDOW {
+        if self.ring.len() == self.pairs_needed() {
             self.ring.pop_front();
         }
         self.ring.push_back((features, action.index() as f32));
-        if self.ring.len() < WINDOW {
-            return None;
+        match self.target {
+            EstimateTarget::Next if self.ring.len() == WINDOW => Some(self.run(None)),
+            _ => None,
         }
-        let feats: Vec<Tensor<2>> = self.ring.iter().map(|(f, _)| f.clone()).collect();
+    }
+
+    /// For the current target: the estimate of the state frame k shows, from its features and
+    /// the 3 pairs before it (None until the ring holds them, and always for the next target).
+    pub fn estimate_current(&mut self, features: &Tensor<2>) -> Option<[f64; 4]> {
+        (self.target == EstimateTarget::Current && self.ring.len() == WINDOW - 1)
+            .then(|| self.run(Some(features)))
+    }
+
+    /// The network over the ring, and `newest` with its action unknown if given.
+    fn run(&self, newest: Option<&Tensor<2>>) -> [f64; 4] {
+        let mut feats: Vec<Tensor<2>> = self.ring.iter().map(|(f, _)| f.clone()).collect();
+        let mut actions: Vec<f32> = self.ring.iter().map(|(_, a)| *a).collect();
+        if let Some(f) = newest {
+            feats.push(f.clone());
+            actions.push(UNKNOWN_ACTION);
+        }
+        let steps = actions.len();
         let feats = Tensor::stack::<3>(feats, 1);
-        let actions: Vec<f32> = self.ring.iter().map(|(_, a)| *a).collect();
-        let actions = Tensor::<2>::from_data(TensorData::new(actions, [1, WINDOW]), &self.device);
+        let actions = Tensor::<2>::from_data(TensorData::new(actions, [1, steps]), &self.device);
         let out = self.model.from_features(feats, actions).into_data();
         let v = out.as_slice::<f32>().expect("f32 output");
-        Some(denormalise([v[0], v[1], v[2], v[3]]))
+        denormalise([v[0], v[1], v[2], v[3]])
     }
 }
 
@@ -84,7 +130,7 @@ impl StreamingEstimator {
 mod tests {
     use super::*;
     use crate::estimator::collect::{FrameMaker, RenderPath};
-    use crate::estimator::model::EstimatorConfig;
+    use crate::estimator::model::{EstimateTarget, EstimatorConfig};
     use crate::sim::{State, dynamics};
 
     #[test]
@@ -133,5 +179,57 @@ mod tests {
         stream.reset();
         assert!(stream.is_empty());
         assert!(stream.push(&frames[0], Action::PushLeft).is_none());
+    }
+
+    #[test]
+    fn the_current_target_estimates_each_frame_from_the_three_pairs_before_it() {
+        let device = Device::flex();
+        device.seed(4);
+        let model = EstimatorConfig::new().init(&device);
+        let mut maker = FrameMaker::new(RenderPath::Direct64);
+        let actions = [0u8, 1, 1, 0, 1, 0];
+        let mut s = State::new(-0.2, 0.3, -0.04, 0.1);
+        let mut frames = Vec::new();
+        for &a in &actions {
+            let mut f = [0u8; FRAME_BYTES];
+            maker.make_into(&s, &mut f);
+            frames.push(f);
+            s = dynamics::step(s, Action::from_index(a).unwrap());
+        }
+        let mut stream = StreamingEstimator::new(model.clone(), device.clone())
+            .with_target(EstimateTarget::Current);
+        for (k, (f, &a)) in frames.iter().zip(&actions).enumerate() {
+            let features = stream.encode(f);
+            let got = stream.estimate_current(&features);
+            assert_eq!(got.is_some(), k >= 3, "frame {k}");
+            if let Some(got) = got {
+                let mut x = Vec::new();
+                frames[k - 3..=k].iter().for_each(|f| to_chw_f32(f, &mut x));
+                let mut acts: Vec<f32> = actions[k - 3..k].iter().map(|&a| a as f32).collect();
+                acts.push(UNKNOWN_ACTION);
+                let out = model.forward(
+                    Tensor::from_data(
+                        TensorData::new(x, [1, WINDOW, 3, FRAME_SIDE, FRAME_SIDE]),
+                        &device,
+                    ),
+                    Tensor::from_data(TensorData::new(acts, [1, WINDOW]), &device),
+                );
+                let v = out.into_data().try_to_vec::<f32>().unwrap();
+                let batch = denormalise([v[0], v[1], v[2], v[3]]);
+                for d in 0..4 {
+                    assert!(
+                        (got[d] - batch[d]).abs() <= 1e-5 * (1.0 + batch[d].abs()),
+                        "frame {k} dim {d}: {got:?} vs {batch:?}"
+                    );
+                }
+            }
+            // Pairing the frame with its action never estimates by itself.
+            assert!(
+                stream
+                    .push_encoded(features, Action::from_index(a).unwrap())
+                    .is_none()
+            );
+            assert!(stream.len() <= WINDOW - 1);
+        }
     }
 }

@@ -16,9 +16,9 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::batch::{HostBatch, rows4};
+use super::batch::{HostBatch, rows4, window_example};
 use super::dataset::Dataset;
-use super::model::{Estimator, EstimatorConfig, STATE_RANGES, denormalise};
+use super::model::{EstimateTarget, Estimator, EstimatorConfig, STATE_RANGES, denormalise};
 use crate::estimator::collect::progress_bar;
 
 #[derive(Debug, Clone, Serialize, Deserialize, clap::Args)]
@@ -80,6 +80,13 @@ pub struct TrainConfig {
     #[arg(long, value_parser = parse_sizes, default_value = "16,32,128,128")]
     #[serde(default = "paper_sizes")]
     pub sizes: [usize; 4],
+    /// What the network learns to estimate from frames k-3..k: `next` (the paper's s_{k+1},
+    /// after the action that follows frame k) or `current` (s_k, the newest frame's own state).
+    /// Default: the paper's for a fresh model, the one `--init-from`'s weights learnt for a
+    /// second stage; a resumed run keeps its own.
+    #[arg(long, value_enum)]
+    #[serde(default)]
+    pub target: Option<EstimateTarget>,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
@@ -110,6 +117,7 @@ impl TrainConfig {
             .with_conv_channels((convs != EstimatorConfig::PAPER_CONV_CHANNELS).then_some(convs))
             .with_features(features)
             .with_hidden(hidden)
+            .with_target(self.target.filter(|t| *t != EstimateTarget::Next))
     }
 }
 
@@ -174,21 +182,24 @@ fn cosine_lr(cfg: &TrainConfig, windows: usize, total: usize) -> f64 {
     lo + 0.5 * (cfg.lr - lo) * (1.0 + (std::f64::consts::PI * t).cos())
 }
 
-/// Validation loss (normalised MSE) and RMSE % of range per state.
+/// Validation loss (normalised MSE) and RMSE % of range per state, of a network estimating
+/// `target`.
 pub fn evaluate(
     model: &Estimator,
     ds: &Dataset,
     windows: &[usize],
+    target: EstimateTarget,
     device: &Device,
 ) -> (f64, [f64; 4]) {
     let mut sq = [0f64; 4];
     for chunk in windows.chunks(128) {
-        let (frames, actions, _) = HostBatch::from_windows(ds, chunk).to_tensors(device);
+        let (frames, actions, _) = HostBatch::from_windows(ds, chunk, target).to_tensors(device);
         let pred = rows4(model.forward(frames, actions));
         for (p, &w) in pred.iter().zip(chunk) {
             let p = denormalise(*p);
+            let (_, truth) = window_example(ds, w, target);
             for d in 0..4 {
-                let e = (p[d] - ds.targets[w][d]) / STATE_RANGES[d];
+                let e = (p[d] - truth[d]) / STATE_RANGES[d];
                 sq[d] += e * e;
             }
         }
@@ -244,11 +255,16 @@ pub fn train(cfg: &TrainConfig, device: &Device) -> Result<TrainOutcome> {
                 c.init(&train_device)
             })?;
             tracing::info!("starting from the weights in {}", path.display());
+            // A second stage may retarget the weights (they learn the new target from there).
+            let target = cfg.target.unwrap_or(c.target());
+            let c = c.with_target((target != EstimateTarget::Next).then_some(target));
             (c, Some(m))
         }
         None => (cfg.fresh_model(), None),
     };
     model_cfg.save(&config_path)?;
+    let target = model_cfg.target();
+    tracing::info!("estimate target: {target:?}");
     std::fs::write(
         cfg.run_dir.join("train_config.json"),
         serde_json::to_string_pretty(cfg)?,
@@ -300,7 +316,7 @@ pub fn train(cfg: &TrainConfig, device: &Device) -> Result<TrainOutcome> {
                 let mut off = pos % per_epoch;
                 while off + batch <= per_epoch {
                     if tx
-                        .send(HostBatch::from_windows(&ds, &order[off..off + batch]))
+                        .send(HostBatch::from_windows(&ds, &order[off..off + batch], target))
                         .is_err()
                     {
                         return;
@@ -348,7 +364,7 @@ pub fn train(cfg: &TrainConfig, device: &Device) -> Result<TrainOutcome> {
             cfg.max_minutes > 0.0 && t0.elapsed().as_secs_f64() > cfg.max_minutes * 60.0;
         if interval_windows >= cfg.eval_every || state.windows >= total || out_of_time {
             let secs = t_interval.elapsed().as_secs_f64();
-            let (val_loss, rmse) = evaluate(&model.valid(), &ds, &val_idx, device);
+            let (val_loss, rmse) = evaluate(&model.valid(), &ds, &val_idx, target, device);
             let point = EvalPoint {
                 windows: state.windows,
                 train_loss: interval_loss / interval_batches as f64,

@@ -44,8 +44,7 @@ pub fn random_action_episodes(
             StartKind::Default => lp.env.reset(),
             StartKind::Targeted => lp.env.reset_in(&ResetRanges::TARGETED),
         };
-        lp.env.reset_to(start_state);
-        lp.observer.reset();
+        lp.start(start_state);
         let mut rng = ChaCha8Rng::seed_from_u64(s);
         let mut t = Trajectory::new(s, start_state);
         loop {

@@ -1,6 +1,13 @@
-//! The estimator node: pairs each image with the action applied after it, keeps the ring of 4
-//! (CNN features cached, the newest frame encoded on arrival), and publishes the estimate of the
-//! next step's state on `/cartpole/estimated_state` as soon as frame k and action k are in.
+//! The estimator node: pairs each image with the action applied after it, keeps the ring of
+//! (CNN features, action) pairs (the newest frame encoded on arrival), and publishes on
+//! `/cartpole/estimated_state`, for a model of the paper's target the estimate of s_{k+1} as soon
+//! as frame k and action k are in, for one of the current target the estimate of s_k as soon as
+//! frame k and the 3 pairs before it are in (it does not wait for the action taken on it).
+//!
+//! With the current target the frame after the last pair stands for the next step. When an
+//! episode ends that frame is the next episode's first (the sim does not publish the terminal
+//! frame), so the one state published for the step after an episode's last is not meaningful;
+//! the sim discards the command that answers it, as it discards any command for an ended episode.
 //!
 //! It takes any supported encoding and size (`--crop` picks the region a real camera sees the
 //! cart in), rejects bad images and actions with a counted, rate-limited warning, and restarts
@@ -14,14 +21,16 @@ use std::time::Instant;
 use anyhow::Result;
 use burn::prelude::Tensor;
 use futures::StreamExt;
+use ros2_client::Publisher;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 
 use super::context::{RosNode, topics};
-use super::msgs::{CartPoleAction, CartPoleState, Header, Image, type_names};
+use super::msgs::{CartPoleAction, CartPoleState, Header, Image, Time, type_names};
 use super::pairing::{Pairer, PairingCounts};
 use super::qos::{self, ReliabilityKind};
 use super::stats::{Latencies, LatencySummary, Rejections};
+use crate::estimator::model::EstimateTarget;
 use crate::estimator::stream::StreamingEstimator;
 use crate::sim::Action;
 use crate::vision::{Crop, FRAME_BYTES, Preprocessor, decode};
@@ -94,6 +103,8 @@ impl RingPosition {
     }
 }
 
+const NODE: &str = "estimator";
+
 pub async fn run(
     cfg: EstimatorNodeConfig,
     estimator: StreamingEstimator,
@@ -101,7 +112,6 @@ pub async fn run(
     mut shutdown: watch::Receiver<bool>,
     ready: Option<oneshot::Sender<()>>,
 ) -> Result<EstimatorNodeReport> {
-    const NODE: &str = "estimator";
     let mut estimator = estimator;
     let mut filter = filter;
     let mut ros = RosNode::open(NODE)?;
@@ -131,6 +141,9 @@ pub async fn run(
     let mut report = EstimatorNodeReport::default();
     let mut rejections = Rejections::default();
     let mut latencies = Latencies::default();
+    // The current target: the action of the last pair, and the step last estimated.
+    let mut last_action: Option<Action> = None;
+    let mut estimated_for: Option<(u32, u64)> = None;
     let mut matched = Box::pin(async {
         futures::join!(
             image_sub.wait_for_publisher(&ros.node),
@@ -192,62 +205,43 @@ pub async fn run(
             }
             _ = shutdown.changed() => break,
         };
+        let current = estimator.target() == EstimateTarget::Current;
         for (stamp, features, applied) in pairs {
             let received = Instant::now();
-            match position.advance(applied.episode, applied.step) {
-                Continuity::Next => {}
-                Continuity::NewEpisode => {
-                    report.episodes_seen += 1;
-                    estimator.reset();
-                    if let Some(f) = &mut filter {
-                        f.reset();
-                    }
-                }
-                Continuity::Gap => {
-                    report.step_gaps += 1;
-                    rejections.reject(
-                        NODE,
-                        "step gap",
-                        &format_args!(
-                            "episode {} jumped to step {}; ring restarts",
-                            applied.episode, applied.step
-                        ),
-                    );
-                    estimator.reset();
-                    if let Some(f) = &mut filter {
-                        f.reset();
-                    }
-                }
+            let continuity = position.advance(applied.episode, applied.step);
+            if continuity != Continuity::Next {
+                let ring = (&mut estimator, &mut filter);
+                restart_ring(continuity, &applied, ring, &mut report, &mut rejections);
             }
             let action = Action::from_index(applied.action).expect("checked on arrival");
-            let mut estimate = estimator.push_encoded(features, action);
-            if let Some(e) = estimate
-                && !e.iter().all(|v| v.is_finite())
-            {
-                rejections.reject(NODE, "non-finite estimate", &format_args!("{e:?}"));
-                estimator.reset();
-                estimate = None;
-            }
-            // With the EKF, publish the filtered state and its covariance (it predicts through
-            // a window that is refilling); without, the estimate alone.
-            let (state, covariance) = match &mut filter {
-                Some(f) => (f.step(action, estimate), f.covariance()),
-                None => (estimate, [0.0; 16]),
-            };
-            let Some(state) = state else {
+            last_action = Some(action);
+            let estimate = estimator.push_encoded(features, action);
+            if current {
+                // The pair only completes the ring; the estimate waits for the next frame.
                 continue;
-            };
-            let mut msg =
-                CartPoleState::new(Header::new(stamp), applied.step + 1, applied.episode, state);
-            msg.covariance = covariance;
-            if report.frames_before_first_estimate.is_none() {
-                report.frames_before_first_estimate = Some(report.frames_received);
             }
-            match state_pub.async_publish(msg).await {
-                Ok(()) => report.states_published += 1,
-                Err(e) => tracing::warn!(node = NODE, "estimate not sent: {e:?}"),
-            }
-            latencies.add(received.elapsed());
+            let estimate = checked(estimate, &mut estimator, &mut rejections);
+            let (e, step) = (applied.episode, applied.step + 1);
+            let published =
+                publish(&state_pub, &mut filter, action, estimate, stamp, e, step).await;
+            count_published(&mut report, &mut latencies, received, published);
+        }
+        // The current target: the frame after the last pair, with the 3 pairs before it, gives
+        // the estimate of its own state as soon as both are in.
+        if current
+            && let Some(&(episode, last_step)) = position.last.as_ref()
+            && estimated_for != Some((episode, last_step + 1))
+            && let Some((stamp, features)) = pairer.next_unpaired_frame()
+        {
+            let received = Instant::now();
+            let (stamp, step) = (*stamp, last_step + 1);
+            estimated_for = Some((episode, step));
+            let estimate = estimator.estimate_current(features);
+            let estimate = checked(estimate, &mut estimator, &mut rejections);
+            let action = last_action.expect("a pair was taken");
+            let published =
+                publish(&state_pub, &mut filter, action, estimate, stamp, episode, step).await;
+            count_published(&mut report, &mut latencies, received, published);
         }
     }
     drop(matched);
@@ -261,6 +255,91 @@ pub async fn run(
     report.rejected = rejections.counts();
     report.action_to_state = latencies.summary();
     Ok(report)
+}
+
+/// Restarts the ring and the filter: a new episode, or a step missing inside one.
+fn restart_ring(
+    continuity: Continuity,
+    applied: &CartPoleAction,
+    (estimator, filter): (&mut StreamingEstimator, &mut Option<crate::filter::Ekf>),
+    report: &mut EstimatorNodeReport,
+    rejections: &mut Rejections,
+) {
+    if continuity == Continuity::Gap {
+        report.step_gaps += 1;
+        rejections.reject(
+            NODE,
+            "step gap",
+            &format_args!(
+                "episode {} jumped to step {}; ring restarts",
+                applied.episode, applied.step
+            ),
+        );
+    } else {
+        report.episodes_seen += 1;
+    }
+    estimator.reset();
+    if let Some(f) = filter {
+        f.reset();
+    }
+}
+
+/// The estimate, unless it is not finite (then the ring restarts: its window is suspect).
+fn checked(
+    estimate: Option<[f64; 4]>,
+    estimator: &mut StreamingEstimator,
+    rejections: &mut Rejections,
+) -> Option<[f64; 4]> {
+    let e = estimate?;
+    if e.iter().all(|v| v.is_finite()) {
+        return Some(e);
+    }
+    rejections.reject(NODE, "non-finite estimate", &format_args!("{e:?}"));
+    estimator.reset();
+    None
+}
+
+/// Publishes the state for (`episode`, `step`): with the EKF the filtered state and its
+/// covariance (it predicts with `action` through a window that is refilling), without it the
+/// estimate alone. None when there is nothing to publish, else whether it went out.
+async fn publish(
+    state_pub: &Publisher<CartPoleState>,
+    filter: &mut Option<crate::filter::Ekf>,
+    action: Action,
+    estimate: Option<[f64; 4]>,
+    stamp: Time,
+    episode: u32,
+    step: u64,
+) -> Option<bool> {
+    let (state, covariance) = match filter {
+        Some(f) => (f.step(action, estimate), f.covariance()),
+        None => (estimate, [0.0; 16]),
+    };
+    let mut msg = CartPoleState::new(Header::new(stamp), step, episode, state?);
+    msg.covariance = covariance;
+    match state_pub.async_publish(msg).await {
+        Ok(()) => Some(true),
+        Err(e) => {
+            tracing::warn!(node = NODE, "estimate not sent: {e:?}");
+            Some(false)
+        }
+    }
+}
+
+fn count_published(
+    report: &mut EstimatorNodeReport,
+    latencies: &mut Latencies,
+    received: Instant,
+    published: Option<bool>,
+) {
+    let Some(sent) = published else {
+        return;
+    };
+    if report.frames_before_first_estimate.is_none() {
+        report.frames_before_first_estimate = Some(report.frames_received);
+    }
+    report.states_published += u64::from(sent);
+    latencies.add(received.elapsed());
 }
 
 #[cfg(test)]

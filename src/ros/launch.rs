@@ -16,7 +16,7 @@ use super::monitor::{self, Snapshot};
 use super::qos::ReliabilityKind;
 use super::stats::LatencySummary;
 use crate::control::policy::{GreedyPolicy, shipped_dir};
-use crate::estimator::bundle::{load_estimator, shipped_dir as estimator_dir};
+use crate::estimator::bundle::shipped_dir as estimator_dir;
 use crate::estimator::stream::StreamingEstimator;
 use crate::eval::metrics::MaeAccumulator;
 use crate::sim::MAX_EPISODE_STEPS;
@@ -94,7 +94,7 @@ pub struct LaunchReport {
 fn load_models(args: &LaunchArgs) -> Result<(StreamingEstimator, GreedyPolicy)> {
     let dev = burn::prelude::Device::flex();
     let est_path = args.estimator.clone().unwrap_or_else(estimator_dir);
-    let estimator = StreamingEstimator::new(load_estimator(&est_path, &dev)?, dev);
+    let estimator = crate::estimator::bundle::load_streaming(&est_path, &dev)?;
     let policy = GreedyPolicy::load(
         &args
             .agent

@@ -75,6 +75,16 @@ impl<F> Pairer<F> {
         self.drain()
     }
 
+    /// The oldest frame no action has named yet, i.e. the one after the last pair; None while an
+    /// action waits for its frame (the stream has moved past the frames that are here).
+    pub fn next_unpaired_frame(&self) -> Option<&(Time, F)> {
+        if self.actions.is_empty() {
+            self.frames.front()
+        } else {
+            None
+        }
+    }
+
     /// Forgets everything pending (a new episode, or a restart of the source).
     pub fn clear(&mut self) {
         self.counts.frames_unpaired += self.frames.len() as u64;
@@ -190,6 +200,20 @@ mod tests {
         p.push_frame(t(0), 0);
         assert_eq!(p.counts.frames_stale, 2);
         assert_eq!(p.counts.pairs, 1);
+    }
+
+    #[test]
+    fn the_next_unpaired_frame_follows_the_last_pair() {
+        let mut p = Pairer::default();
+        p.push_frame(t(0), 0);
+        assert_eq!(p.next_unpaired_frame().map(|f| f.1), Some(0));
+        p.push_action(act(0, 0));
+        assert!(p.next_unpaired_frame().is_none());
+        p.push_frame(t(33), 1);
+        assert_eq!(p.next_unpaired_frame().map(|f| f.1), Some(1));
+        // An action waiting for a frame that is not here: the stream has moved on.
+        p.push_action(act(66, 2));
+        assert!(p.next_unpaired_frame().is_none());
     }
 
     #[test]
