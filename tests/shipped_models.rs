@@ -61,14 +61,14 @@ fn estimate_tracks_a_gymnasium_rendered_episode() {
         .collect();
     assert_eq!(lines.len(), ep.frames.len() - 3, "one line per full window");
     for l in &lines {
-        let k = l["window_end"].as_u64().unwrap() as usize;
+        let step = l["step"].as_u64().unwrap() as usize;
         let s: Vec<f64> = l["state"]
             .as_array()
             .unwrap()
             .iter()
             .map(|v| v.as_f64().unwrap())
             .collect();
-        rmse.add(&ep.states[k + 1], &[s[0], s[1], s[2], s[3]]);
+        rmse.add(&ep.states[step], &[s[0], s[1], s[2], s[3]]);
     }
     let pct = rmse.rmse_pct();
     eprintln!("RMSE % on gymnasium's frames: {pct:?}");

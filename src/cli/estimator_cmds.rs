@@ -7,6 +7,7 @@ use clap::Args;
 
 use super::device::{DeviceKind, device};
 use crate::estimator::bundle::{CONFIG_FILE, WEIGHTS_FILE};
+use crate::estimator::model::EstimateTarget;
 use crate::estimator::train::{TrainConfig, train};
 
 #[derive(Args, Debug)]
@@ -62,7 +63,8 @@ pub fn train_estimator(args: &TrainEstimatorArgs) -> Result<()> {
 
 #[derive(Args, Debug)]
 pub struct EstimateArgs {
-    /// The action applied after each frame, comma separated (as many as frames).
+    /// The action applied after each frame, comma separated (as many as frames; a model of the
+    /// current target does not use the last).
     #[arg(long, value_parser = crate::cli::sim_cmds::parse_actions)]
     pub actions: std::vec::Vec<crate::sim::Action>,
     /// Estimator model directory; default: the shipped one.
@@ -82,7 +84,9 @@ pub struct EstimateArgs {
     pub frames: Vec<PathBuf>,
 }
 
-/// One JSON line per full window: the estimate of the state after action k.
+/// One JSON line per full window ending at frame k: the estimate of the state of step `step`,
+/// k + 1 (after action k) for a model of the paper's target, k (frame k's own) for one of the
+/// current target, which does not use the action after the newest frame.
 pub fn estimate(args: &EstimateArgs) -> Result<()> {
     use std::io::Write;
     anyhow::ensure!(
@@ -106,12 +110,24 @@ pub fn estimate(args: &EstimateArgs) -> Result<()> {
         let frame = pre
             .to_frame64(&img)
             .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        let state = est.push(&frame, a);
-        let line = match &mut filter {
-            Some(f) => f.step(a, state).map(|x| {
-                serde_json::json!({"window_end": k, "state": state, "filtered": x, "covariance": f.covariance()})
+        // The state estimated, its step, and the action that led to it (for the filter).
+        let (state, step, led_by) = match est.target() {
+            EstimateTarget::Next => (est.push(&frame, a), k + 1, Some(a)),
+            EstimateTarget::Current => {
+                let features = est.encode(&frame);
+                let state = est.estimate_current(&features);
+                est.push_encoded(features, a);
+                (state, k, k.checked_sub(1).map(|j| args.actions[j]))
+            }
+        };
+        let line = match (&mut filter, led_by) {
+            (Some(f), Some(led_by)) => f.step(led_by, state).map(|x| {
+                serde_json::json!({"window_end": k, "step": step, "state": state, "filtered": x, "covariance": f.covariance()})
             }),
-            None => state.map(|s| serde_json::json!({"window_end": k, "state": s})),
+            (Some(_), None) => None,
+            (None, _) => {
+                state.map(|s| serde_json::json!({"window_end": k, "step": step, "state": s}))
+            }
         };
         if let Some(line) = line {
             writeln!(out, "{line}")?;

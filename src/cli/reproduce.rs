@@ -11,6 +11,7 @@ use super::control_cmds::{EvaluateArgs, ObservationKind, TrainDqnArgs};
 use super::device::DeviceKind;
 use super::estimator_cmds::TrainEstimatorArgs;
 use crate::control::dqn::DqnConfig;
+use crate::estimator::model::EstimateTarget;
 use crate::estimator::train::TrainConfig;
 use crate::sim::ResetRanges;
 
@@ -26,6 +27,10 @@ pub struct ReproduceArgs {
     pub seed: u64,
     #[arg(long, value_enum, default_value = "flex")]
     pub device: DeviceKind,
+    /// What the estimator learns: `current` (the newest frame's own state, as shipped) or
+    /// `next` (the paper's timing, one step past the newest frame).
+    #[arg(long, value_enum, default_value = "current")]
+    pub target: EstimateTarget,
 }
 
 pub fn run(args: &ReproduceArgs) -> Result<()> {
@@ -69,7 +74,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             seed: args.seed,
             resume: false,
             init_from: None,
-            target: None,
+            target: Some(args.target),
             quiet: q,
         },
         out: Some(estimator_dir.clone()),

@@ -226,7 +226,9 @@ impl ClosedLoop {
             .observer
             .estimate_before_step(&before, action, &mut self.frame);
         let out = self.env.step(action);
-        let late = self.observer.estimate_after_step(&out.state, &mut self.frame);
+        let late = self
+            .observer
+            .estimate_after_step(&out.state, &mut self.frame);
         let raw = early.or(late);
         let observation = self.observer.observe(action, raw);
         let truth = Some(out.state.to_array());
@@ -269,4 +271,64 @@ impl ClosedLoop {
 /// f64 observation to the network's f32 input.
 pub fn to_f32(obs: &[f64; 4]) -> [f32; 4] {
     obs.map(|v| v as f32)
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::prelude::Device;
+
+    use super::*;
+    use crate::estimator::model::EstimatorConfig;
+
+    /// Two streams over the same random weights: the loop's, and one fed by hand.
+    fn estimators(target: EstimateTarget) -> (StreamingEstimator, StreamingEstimator) {
+        let device = Device::flex();
+        let model = EstimatorConfig::new().init(&device);
+        let make = |m| StreamingEstimator::new(m, device.clone()).with_target(target);
+        (make(model.clone()), make(model))
+    }
+
+    /// After a_k the current target's estimate comes from the frames of s_{k-2}..s_{k+1}, the
+    /// last one taken after the physics step, and is the estimate of s_{k+1}.
+    #[test]
+    fn the_current_target_estimates_the_state_just_reached() {
+        let (looped, mut reference) = estimators(EstimateTarget::Current);
+        let mut lp = ClosedLoop::new(CartPoleEnv::new(3), Observer::estimated(looped));
+        let mut maker = FrameMaker::new(RenderPath::Direct64);
+        let mut frame = [0u8; FRAME_BYTES];
+        let start = State::new(0.1, 0.0, 0.02, -0.1);
+        lp.start(start);
+        maker.make_into(&start, &mut frame);
+        let mut pending = reference.encode(&frame);
+        for (k, a) in [1u8, 0, 0, 1, 1, 0].into_iter().enumerate() {
+            let a = Action::from_index(a).unwrap();
+            let step = lp.step(a);
+            reference.push_encoded(pending, a);
+            maker.make_into(&step.state, &mut frame);
+            pending = reference.encode(&frame);
+            let want = reference.estimate_current(&pending);
+            assert_eq!(step.estimate.is_some(), k >= 2, "step {k}");
+            assert_eq!(step.estimate, want, "step {k}");
+        }
+    }
+
+    /// The paper's target: frame k goes in with a_k, before the physics step.
+    #[test]
+    fn the_next_target_estimates_from_the_frame_before_the_action() {
+        let (looped, mut reference) = estimators(EstimateTarget::Next);
+        let mut lp = ClosedLoop::new(CartPoleEnv::new(3), Observer::estimated(looped));
+        let mut maker = FrameMaker::new(RenderPath::Direct64);
+        let mut frame = [0u8; FRAME_BYTES];
+        let mut s = State::new(0.1, 0.0, 0.02, -0.1);
+        lp.start(s);
+        for (k, a) in [1u8, 0, 0, 1, 1, 0].into_iter().enumerate() {
+            let a = Action::from_index(a).unwrap();
+            maker.make_into(&s, &mut frame);
+            let want = reference.push(&frame, a);
+            let step = lp.step(a);
+            assert_eq!(step.estimate.is_some(), k >= 3, "step {k}");
+            assert_eq!(step.estimate, want, "step {k}");
+            s = step.state;
+        }
+    }
 }

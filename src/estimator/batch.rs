@@ -16,11 +16,7 @@ pub struct HostBatch {
 }
 
 /// Window `w`'s action inputs and the state they should give, for a network estimating `target`.
-pub fn window_example(
-    ds: &Dataset,
-    w: usize,
-    target: EstimateTarget,
-) -> ([f32; WINDOW], [f64; 4]) {
+pub fn window_example(ds: &Dataset, w: usize, target: EstimateTarget) -> ([f32; WINDOW], [f64; 4]) {
     let mut actions = ds.actions[w].map(f32::from);
     match target {
         EstimateTarget::Next => (actions, ds.targets[w]),

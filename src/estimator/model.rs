@@ -29,7 +29,15 @@ pub const STATE_RANGES: [f64; 4] = [4.8, 4.0, 0.418, 6.0];
 /// Which state a window of frames k-3..k (each with the action applied after it) is trained
 /// to give.
 #[derive(
-    Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    serde::Serialize,
+    serde::Deserialize,
+    clap::ValueEnum,
 )]
 #[serde(rename_all = "kebab-case")]
 pub enum EstimateTarget {

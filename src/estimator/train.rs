@@ -316,7 +316,11 @@ pub fn train(cfg: &TrainConfig, device: &Device) -> Result<TrainOutcome> {
                 let mut off = pos % per_epoch;
                 while off + batch <= per_epoch {
                     if tx
-                        .send(HostBatch::from_windows(&ds, &order[off..off + batch], target))
+                        .send(HostBatch::from_windows(
+                            &ds,
+                            &order[off..off + batch],
+                            target,
+                        ))
                         .is_err()
                     {
                         return;

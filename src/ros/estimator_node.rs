@@ -239,8 +239,16 @@ pub async fn run(
             let estimate = estimator.estimate_current(features);
             let estimate = checked(estimate, &mut estimator, &mut rejections);
             let action = last_action.expect("a pair was taken");
-            let published =
-                publish(&state_pub, &mut filter, action, estimate, stamp, episode, step).await;
+            let published = publish(
+                &state_pub,
+                &mut filter,
+                action,
+                estimate,
+                stamp,
+                episode,
+                step,
+            )
+            .await;
             count_published(&mut report, &mut latencies, received, published);
         }
     }
