@@ -39,7 +39,7 @@ pub enum Observer {
         /// window refills.
         held: Option<[f64; 4]>,
         /// Current target: the newest frame's features, waiting for the action taken on them.
-        pending: Option<Tensor<2>>,
+        pending: Option<Box<Tensor<2>>>,
     },
 }
 
@@ -127,7 +127,7 @@ impl Observer {
             } = self
                 && let Some(features) = pending.take()
             {
-                estimator.push_encoded(features, action);
+                estimator.push_encoded(*features, action);
             }
             return None;
         }
@@ -165,7 +165,7 @@ impl Observer {
         let frame: &[u8; FRAME_BYTES] = (&*buf).try_into().expect("64x64x3");
         let features = estimator.encode(frame);
         let estimate = estimator.estimate_current(&features);
-        *pending = Some(features);
+        *pending = Some(Box::new(features));
         estimate
     }
 

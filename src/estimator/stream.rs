@@ -229,7 +229,7 @@ mod tests {
                     .push_encoded(features, Action::from_index(a).unwrap())
                     .is_none()
             );
-            assert!(stream.len() <= WINDOW - 1);
+            assert!(stream.len() < WINDOW);
         }
     }
 }

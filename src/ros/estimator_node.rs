@@ -72,7 +72,8 @@ pub struct EstimatorNodeReport {
     /// Ring restarts: a step missing inside an episode (its frame or action was lost or bad).
     pub step_gaps: u64,
     pub rejected: BTreeMap<String, u64>,
-    /// From receiving the action that completes a window to publishing the estimate.
+    /// From receiving the message that completes a window (the paper's target: the action after
+    /// the newest frame; the current target: that frame or the action before it) to publishing.
     pub action_to_state: LatencySummary,
     /// Frames taken before the first estimate went out (4 when the first window was whole).
     pub frames_before_first_estimate: Option<u64>,
