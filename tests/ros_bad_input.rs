@@ -204,9 +204,20 @@ fn bad_input_is_rejected_counted_and_never_published_from() {
         (estimates, commands)
     });
 
-    // Only the good windows were estimated: steps 4..=6 from the first 6 frames, 7..=12 after.
+    // Only the good windows were estimated: from the first 6 frames steps 3..=5 (the shipped
+    // estimator's target is each frame's own state) or 4..=6 (the paper's, one step on), and
+    // the 6 steps after those once the good frames resume.
+    let (config, _) = cartpole::estimator::bundle::load_estimator_and_config(
+        &cartpole::estimator::bundle::shipped_dir(),
+        &burn::prelude::Device::flex(),
+    )
+    .unwrap();
+    let first = match config.target() {
+        cartpole::estimator::model::EstimateTarget::Current => 3,
+        cartpole::estimator::model::EstimateTarget::Next => 4,
+    };
     let steps: BTreeSet<u64> = estimates.iter().map(|s| s.step).collect();
-    assert_eq!(steps, (4..=12).collect(), "estimated steps");
+    assert_eq!(steps, (first..=first + 8).collect(), "estimated steps");
     assert!(
         estimates
             .iter()
@@ -216,7 +227,7 @@ fn bad_input_is_rejected_counted_and_never_published_from() {
     let answered: BTreeSet<(u32, u64)> = commands.iter().map(|c| (c.episode, c.step)).collect();
     assert_eq!(
         answered,
-        (4..=12).map(|s| (0, s)).collect(),
+        (first..=first + 8).map(|s| (0, s)).collect(),
         "commanded steps"
     );
 

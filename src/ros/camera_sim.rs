@@ -2,8 +2,9 @@
 //! the true state and the action it applied, and applies the controller's command for each step.
 //!
 //! Per tick k: render s_k -> publish image k and true state k -> pick a_k (random during the
-//! 4 warm-up steps, else the command for step k; a late or missing one holds the fallback and is
-//! counted) -> publish applied action k (stamped with frame k) -> step the physics. A new
+//! 4 warm-up steps, else the command for step k, waited for up to `--command-wait-ms`; a late or
+//! missing one holds the fallback and is counted) -> publish applied action k (stamped with
+//! frame k) -> step the physics. A new
 //! episode starts on termination or truncation, seeded like `cartpole evaluate`'s episode i, so
 //! `--lockstep` (wait for each step's command) reproduces the in-process loop exactly.
 
@@ -60,6 +61,13 @@ pub struct CameraSimConfig {
     /// With `--lockstep`: how long to wait for a command before applying the fallback.
     #[arg(long, default_value_t = 1000)]
     pub lockstep_timeout_ms: u64,
+    /// Ticking at `--rate`: how long after publishing a frame to wait for its step's command
+    /// before applying the fallback (default: half the frame period). An estimator of the
+    /// frame's own state answers it within a few ms; one of the paper's next-step target has
+    /// answered before the frame.
+    #[arg(long)]
+    #[serde(default)]
+    pub command_wait_ms: Option<f64>,
     /// The action applied when a step's command is late or missing.
     #[arg(long, value_enum, default_value = "hold")]
     pub missing_command: MissingCommand,
@@ -259,7 +267,20 @@ pub async fn run(
     let period = Duration::from_secs_f64(1.0 / cfg.rate);
     let mut ticker = tokio::time::interval(period);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let lockstep_timeout = Duration::from_millis(cfg.lockstep_timeout_ms);
+    // How long a tick waits for its step's command after the frame went out.
+    let command_wait = if cfg.lockstep {
+        Duration::from_millis(cfg.lockstep_timeout_ms)
+    } else {
+        let half_period = 0.5e3 / cfg.rate;
+        let ms = cfg.command_wait_ms.unwrap_or(half_period);
+        if !(0.0..1e3 / cfg.rate).contains(&ms) {
+            return Err(anyhow!(
+                "--command-wait-ms must be in [0, the frame period {:.1} ms), got {ms}",
+                1e3 / cfg.rate
+            ));
+        }
+        Duration::from_secs_f64(ms / 1e3)
+    };
 
     'run: loop {
         // Pace the loop (or not, in lockstep), taking commands while waiting.
@@ -308,8 +329,8 @@ pub async fn run(
         let action = if (ep.step as usize) < WARMUP_STEPS {
             Action::from_index(ep.env.rng().random_range(0..2)).expect("0 or 1")
         } else {
-            if cfg.lockstep && !inbox.book.by_step.contains_key(&ep.step) {
-                let deadline = tokio::time::Instant::now() + lockstep_timeout;
+            if !inbox.book.by_step.contains_key(&ep.step) {
+                let deadline = tokio::time::Instant::now() + command_wait;
                 while !inbox.book.by_step.contains_key(&ep.step) {
                     tokio::select! {
                         Some(c) = commands.next() => inbox.receive(c, &ep),

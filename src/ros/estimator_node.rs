@@ -4,7 +4,8 @@
 //! as frame k and action k are in, for one of the current target the estimate of s_k as soon as
 //! frame k and the 3 pairs before it are in (it does not wait for the action taken on it).
 //!
-//! With the current target the frame after the last pair stands for the next step. When an
+//! With the current target the frame after the last pair stands for the next step; a frame whose
+//! action arrived first is estimated when the two pair (late for control, still its state). When an
 //! episode ends that frame is the next episode's first (the sim does not publish the terminal
 //! frame), so the one state published for the step after an episode's last is not meaningful;
 //! the sim discards the command that answers it, as it discards any command for an ended episode.
@@ -85,7 +86,7 @@ struct RingPosition {
     last: Option<(u32, u64)>,
 }
 
-#[derive(Debug, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Continuity {
     Next,
     NewEpisode,
@@ -215,16 +216,36 @@ pub async fn run(
                 restart_ring(continuity, &applied, ring, &mut report, &mut rejections);
             }
             let action = Action::from_index(applied.action).expect("checked on arrival");
-            last_action = Some(action);
-            let estimate = estimator.push_encoded(features, action);
+            let (e, step) = (applied.episode, applied.step);
             if current {
-                // The pair only completes the ring; the estimate waits for the next frame.
+                // Frame k's own state, unless it went out when the frame arrived: its action
+                // came first, so the estimate is late for control but still the frame's state.
+                if let (Continuity::Next, Some(before)) = (continuity, last_action)
+                    && estimated_for != Some((e, step))
+                {
+                    estimated_for = Some((e, step));
+                    let estimate = estimator.estimate_current(&features);
+                    let estimate = checked(estimate, &mut estimator, &mut rejections);
+                    let published =
+                        publish(&state_pub, &mut filter, before, estimate, stamp, e, step).await;
+                    count_published(&mut report, &mut latencies, received, published);
+                }
+                last_action = Some(action);
+                estimator.push_encoded(features, action);
                 continue;
             }
+            let estimate = estimator.push_encoded(features, action);
             let estimate = checked(estimate, &mut estimator, &mut rejections);
-            let (e, step) = (applied.episode, applied.step + 1);
-            let published =
-                publish(&state_pub, &mut filter, action, estimate, stamp, e, step).await;
+            let published = publish(
+                &state_pub,
+                &mut filter,
+                action,
+                estimate,
+                stamp,
+                e,
+                step + 1,
+            )
+            .await;
             count_published(&mut report, &mut latencies, received, published);
         }
         // The current target: the frame after the last pair, with the 3 pairs before it, gives

@@ -169,6 +169,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
             duration: None,
             lockstep: args.lockstep,
             lockstep_timeout_ms: 2000,
+            command_wait_ms: None,
             missing_command: MissingCommand::Hold,
             wait_for_peers: args.discovery_timeout,
             image_topic: topics::IMAGE.into(),
