@@ -120,8 +120,8 @@ fn the_shipped_filter_cuts_the_velocity_error_and_is_consistent() {
     eprintln!("EKF {f:?} vs estimator {raw:?}, mean NEES {nees}");
     // The noise is calibrated along the raw agent's episodes (NEES 4 there). The filtered agent
     // balances tighter, where the estimator errs less, so here the covariance may be
-    // conservative (NEES 1.8 with the estimator of 2026-12-17, 1.4 with the one before); it must not be overconfident,
-    // nor looser than 2x in standard deviation.
+    // conservative (NEES 1.8 with the estimator of 2026-12-17, 1.4 with the one before); it
+    // must not be overconfident, nor looser than 2x in standard deviation.
     assert!((1.0..8.0).contains(&nees), "mean NEES {nees}");
 }
 

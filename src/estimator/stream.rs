@@ -133,21 +133,57 @@ mod tests {
     use crate::estimator::model::{EstimateTarget, EstimatorConfig};
     use crate::sim::{State, dynamics};
 
+    /// Frames of the states `actions` lead through from `start` (frame k before action k).
+    fn episode_frames(start: State, actions: &[u8]) -> Vec<Frame64> {
+        let mut maker = FrameMaker::new(RenderPath::Direct64);
+        let mut s = start;
+        actions
+            .iter()
+            .map(|&a| {
+                let mut f = [0u8; FRAME_BYTES];
+                maker.make_into(&s, &mut f);
+                s = dynamics::step(s, Action::from_index(a).unwrap());
+                f
+            })
+            .collect()
+    }
+
+    /// The batch forward on one window, in SI units.
+    fn batch_estimate(
+        model: &Estimator,
+        device: &Device,
+        frames: &[Frame64],
+        acts: Vec<f32>,
+    ) -> [f64; 4] {
+        let mut x = Vec::new();
+        frames.iter().for_each(|f| to_chw_f32(f, &mut x));
+        let out = model.forward(
+            Tensor::from_data(
+                TensorData::new(x, [1, WINDOW, 3, FRAME_SIDE, FRAME_SIDE]),
+                device,
+            ),
+            Tensor::from_data(TensorData::new(acts, [1, WINDOW]), device),
+        );
+        let v = out.into_data().try_to_vec::<f32>().unwrap();
+        denormalise([v[0], v[1], v[2], v[3]])
+    }
+
+    fn assert_close(got: [f64; 4], want: [f64; 4], what: &str) {
+        for d in 0..4 {
+            assert!(
+                (got[d] - want[d]).abs() <= 1e-5 * (1.0 + want[d].abs()),
+                "{what} dim {d}: {got:?} vs {want:?}"
+            );
+        }
+    }
+
     #[test]
     fn streaming_gives_the_batch_forward_on_every_window() {
         let device = Device::flex();
         device.seed(3);
         let model = EstimatorConfig::new().init(&device);
-        let mut maker = FrameMaker::new(RenderPath::Direct64);
         let actions = [1u8, 0, 0, 1, 1, 0, 1];
-        let mut s = State::new(0.3, -0.4, 0.05, 0.2);
-        let mut frames = Vec::new();
-        for &a in &actions {
-            let mut f = [0u8; FRAME_BYTES];
-            maker.make_into(&s, &mut f);
-            frames.push(f);
-            s = dynamics::step(s, Action::from_index(a).unwrap());
-        }
+        let frames = episode_frames(State::new(0.3, -0.4, 0.05, 0.2), &actions);
         let mut stream = StreamingEstimator::new(model.clone(), device.clone());
         let streamed: Vec<Option<[f64; 4]>> = frames
             .iter()
@@ -156,25 +192,9 @@ mod tests {
             .collect();
         assert!(streamed[..3].iter().all(Option::is_none));
         for k in 3..actions.len() {
-            let mut x = Vec::new();
-            frames[k - 3..=k].iter().for_each(|f| to_chw_f32(f, &mut x));
-            let acts: Vec<f32> = actions[k - 3..=k].iter().map(|&a| a as f32).collect();
-            let out = model.forward(
-                Tensor::from_data(
-                    TensorData::new(x, [1, WINDOW, 3, FRAME_SIDE, FRAME_SIDE]),
-                    &device,
-                ),
-                Tensor::from_data(TensorData::new(acts, [1, WINDOW]), &device),
-            );
-            let v = out.into_data().try_to_vec::<f32>().unwrap();
-            let batch = denormalise([v[0], v[1], v[2], v[3]]);
-            let got = streamed[k].unwrap();
-            for d in 0..4 {
-                assert!(
-                    (got[d] - batch[d]).abs() <= 1e-5 * (1.0 + batch[d].abs()),
-                    "window {k} dim {d}: {got:?} vs {batch:?}"
-                );
-            }
+            let acts = actions[k - 3..=k].iter().map(|&a| a as f32).collect();
+            let batch = batch_estimate(&model, &device, &frames[k - 3..=k], acts);
+            assert_close(streamed[k].unwrap(), batch, &format!("window {k}"));
         }
         stream.reset();
         assert!(stream.is_empty());
@@ -186,16 +206,8 @@ mod tests {
         let device = Device::flex();
         device.seed(4);
         let model = EstimatorConfig::new().init(&device);
-        let mut maker = FrameMaker::new(RenderPath::Direct64);
         let actions = [0u8, 1, 1, 0, 1, 0];
-        let mut s = State::new(-0.2, 0.3, -0.04, 0.1);
-        let mut frames = Vec::new();
-        for &a in &actions {
-            let mut f = [0u8; FRAME_BYTES];
-            maker.make_into(&s, &mut f);
-            frames.push(f);
-            s = dynamics::step(s, Action::from_index(a).unwrap());
-        }
+        let frames = episode_frames(State::new(-0.2, 0.3, -0.04, 0.1), &actions);
         let mut stream = StreamingEstimator::new(model.clone(), device.clone())
             .with_target(EstimateTarget::Current);
         for (k, (f, &a)) in frames.iter().zip(&actions).enumerate() {
@@ -203,25 +215,10 @@ mod tests {
             let got = stream.estimate_current(&features);
             assert_eq!(got.is_some(), k >= 3, "frame {k}");
             if let Some(got) = got {
-                let mut x = Vec::new();
-                frames[k - 3..=k].iter().for_each(|f| to_chw_f32(f, &mut x));
                 let mut acts: Vec<f32> = actions[k - 3..k].iter().map(|&a| a as f32).collect();
                 acts.push(UNKNOWN_ACTION);
-                let out = model.forward(
-                    Tensor::from_data(
-                        TensorData::new(x, [1, WINDOW, 3, FRAME_SIDE, FRAME_SIDE]),
-                        &device,
-                    ),
-                    Tensor::from_data(TensorData::new(acts, [1, WINDOW]), &device),
-                );
-                let v = out.into_data().try_to_vec::<f32>().unwrap();
-                let batch = denormalise([v[0], v[1], v[2], v[3]]);
-                for d in 0..4 {
-                    assert!(
-                        (got[d] - batch[d]).abs() <= 1e-5 * (1.0 + batch[d].abs()),
-                        "frame {k} dim {d}: {got:?} vs {batch:?}"
-                    );
-                }
+                let batch = batch_estimate(&model, &device, &frames[k - 3..=k], acts);
+                assert_close(got, batch, &format!("frame {k}"));
             }
             // Pairing the frame with its action never estimates by itself.
             assert!(

@@ -115,7 +115,6 @@ pub async fn run(
     ready: Option<oneshot::Sender<()>>,
 ) -> Result<EstimatorNodeReport> {
     let mut estimator = estimator;
-    let mut filter = filter;
     let mut ros = RosNode::open(NODE)?;
     let image_sub = ros.subscription::<Image>(
         &cfg.image_topic,
@@ -140,9 +139,13 @@ pub async fn run(
     let mut frame = [0u8; FRAME_BYTES];
     let mut pairer: Pairer<Tensor<2>> = Pairer::default();
     let mut position = RingPosition::default();
-    let mut report = EstimatorNodeReport::default();
-    let mut rejections = Rejections::default();
-    let mut latencies = Latencies::default();
+    let mut outlet = Outlet {
+        state_pub: &state_pub,
+        filter,
+        report: EstimatorNodeReport::default(),
+        rejections: Rejections::default(),
+        latencies: Latencies::default(),
+    };
     // The current target: the action of the last pair, and the step last estimated.
     let mut last_action: Option<Action> = None;
     let mut estimated_for: Option<(u32, u64)> = None;
@@ -164,16 +167,16 @@ pub async fn run(
     loop {
         let pairs = tokio::select! {
             Some(msg) = images.next() => {
-                report.frames_received += 1;
+                outlet.report.frames_received += 1;
                 let img = match msg {
                     Ok((img, _)) => img,
                     Err(e) => {
-                        rejections.reject(NODE, "undecodable image message", &format_args!("{e:?}"));
+                        outlet.rejections.reject(NODE, "undecodable image message", &format_args!("{e:?}"));
                         continue;
                     }
                 };
                 if img.is_bigendian > 1 {
-                    rejections.reject(NODE, "bad is_bigendian flag", &format_args!("is_bigendian = {}", img.is_bigendian));
+                    outlet.rejections.reject(NODE, "bad is_bigendian flag", &format_args!("is_bigendian = {}", img.is_bigendian));
                     continue;
                 }
                 match decode(&img.view()).and_then(|rgb| pre.to_frame64_into(&rgb, &mut frame)) {
@@ -182,21 +185,21 @@ pub async fn run(
                         pairer.push_frame(img.header.stamp, features)
                     }
                     Err(e) => {
-                        rejections.reject(NODE, e.reason(), &e);
+                        outlet.rejections.reject(NODE, e.reason(), &e);
                         continue;
                     }
                 }
             }
             Some(msg) = actions.next() => {
-                report.actions_received += 1;
+                outlet.report.actions_received += 1;
                 match msg {
                     Ok((a, _)) if a.action <= 1 => pairer.push_action(a),
                     Ok((a, _)) => {
-                        rejections.reject(NODE, "action out of range", &format_args!("applied action {} at step {}", a.action, a.step));
+                        outlet.rejections.reject(NODE, "action out of range", &format_args!("applied action {} at step {}", a.action, a.step));
                         continue;
                     }
                     Err(e) => {
-                        rejections.reject(NODE, "undecodable action message", &format_args!("{e:?}"));
+                        outlet.rejections.reject(NODE, "undecodable action message", &format_args!("{e:?}"));
                         continue;
                     }
                 }
@@ -212,8 +215,7 @@ pub async fn run(
             let received = Instant::now();
             let continuity = position.advance(applied.episode, applied.step);
             if continuity != Continuity::Next {
-                let ring = (&mut estimator, &mut filter);
-                restart_ring(continuity, &applied, ring, &mut report, &mut rejections);
+                outlet.restart_ring(continuity, &applied, &mut estimator);
             }
             let action = Action::from_index(applied.action).expect("checked on arrival");
             let (e, step) = (applied.episode, applied.step);
@@ -225,28 +227,16 @@ pub async fn run(
                 {
                     estimated_for = Some((e, step));
                     let estimate = estimator.estimate_current(&features);
-                    let estimate = checked(estimate, &mut estimator, &mut rejections);
-                    let published =
-                        publish(&state_pub, &mut filter, before, estimate, stamp, e, step).await;
-                    count_published(&mut report, &mut latencies, received, published);
+                    let out = Outgoing::new(before, stamp, e, step, received);
+                    outlet.emit(&mut estimator, estimate, out).await;
                 }
                 last_action = Some(action);
                 estimator.push_encoded(features, action);
                 continue;
             }
             let estimate = estimator.push_encoded(features, action);
-            let estimate = checked(estimate, &mut estimator, &mut rejections);
-            let published = publish(
-                &state_pub,
-                &mut filter,
-                action,
-                estimate,
-                stamp,
-                e,
-                step + 1,
-            )
-            .await;
-            count_published(&mut report, &mut latencies, received, published);
+            let out = Outgoing::new(action, stamp, e, step + 1, received);
+            outlet.emit(&mut estimator, estimate, out).await;
         }
         // The current target: the frame after the last pair, with the 3 pairs before it, gives
         // the estimate of its own state as soon as both are in.
@@ -259,21 +249,13 @@ pub async fn run(
             let (stamp, step) = (*stamp, last_step + 1);
             estimated_for = Some((episode, step));
             let estimate = estimator.estimate_current(features);
-            let estimate = checked(estimate, &mut estimator, &mut rejections);
             let action = last_action.expect("a pair was taken");
-            let published = publish(
-                &state_pub,
-                &mut filter,
-                action,
-                estimate,
-                stamp,
-                episode,
-                step,
-            )
-            .await;
-            count_published(&mut report, &mut latencies, received, published);
+            let out = Outgoing::new(action, stamp, episode, step, received);
+            outlet.emit(&mut estimator, estimate, out).await;
         }
     }
+    let mut report = outlet.finish();
+    report.pairing = pairer.counts;
     drop(matched);
     drop(images);
     drop(actions);
@@ -281,95 +263,112 @@ pub async fn run(
     drop(action_sub);
     drop(state_pub);
     ros.close().await;
-    report.pairing = pairer.counts;
-    report.rejected = rejections.counts();
-    report.action_to_state = latencies.summary();
     Ok(report)
 }
 
-/// Restarts the ring and the filter: a new episode, or a step missing inside one.
-fn restart_ring(
-    continuity: Continuity,
-    applied: &CartPoleAction,
-    (estimator, filter): (&mut StreamingEstimator, &mut Option<crate::filter::Ekf>),
-    report: &mut EstimatorNodeReport,
-    rejections: &mut Rejections,
-) {
-    if continuity == Continuity::Gap {
-        report.step_gaps += 1;
-        rejections.reject(
-            NODE,
-            "step gap",
-            &format_args!(
-                "episode {} jumped to step {}; ring restarts",
-                applied.episode, applied.step
-            ),
-        );
-    } else {
-        report.episodes_seen += 1;
-    }
-    estimator.reset();
-    if let Some(f) = filter {
-        f.reset();
-    }
+/// Where estimates go out, and the node's books on what it did.
+struct Outlet<'a> {
+    state_pub: &'a Publisher<CartPoleState>,
+    filter: Option<crate::filter::Ekf>,
+    report: EstimatorNodeReport,
+    rejections: Rejections,
+    latencies: Latencies,
 }
 
-/// The estimate, unless it is not finite (then the ring restarts: its window is suspect).
-fn checked(
-    estimate: Option<[f64; 4]>,
-    estimator: &mut StreamingEstimator,
-    rejections: &mut Rejections,
-) -> Option<[f64; 4]> {
-    let e = estimate?;
-    if e.iter().all(|v| v.is_finite()) {
-        return Some(e);
-    }
-    rejections.reject(NODE, "non-finite estimate", &format_args!("{e:?}"));
-    estimator.reset();
-    None
-}
-
-/// Publishes the state for (`episode`, `step`): with the EKF the filtered state and its
-/// covariance (it predicts with `action` through a window that is refilling), without it the
-/// estimate alone. None when there is nothing to publish, else whether it went out.
-async fn publish(
-    state_pub: &Publisher<CartPoleState>,
-    filter: &mut Option<crate::filter::Ekf>,
+/// What an estimate is published as: the state of (`episode`, `step`), stamped with the newest
+/// frame it used; `action` led to that state (the filter predicts with it).
+struct Outgoing {
     action: Action,
-    estimate: Option<[f64; 4]>,
     stamp: Time,
     episode: u32,
     step: u64,
-) -> Option<bool> {
-    let (state, covariance) = match filter {
-        Some(f) => (f.step(action, estimate), f.covariance()),
-        None => (estimate, [0.0; 16]),
-    };
-    let mut msg = CartPoleState::new(Header::new(stamp), step, episode, state?);
-    msg.covariance = covariance;
-    match state_pub.async_publish(msg).await {
-        Ok(()) => Some(true),
-        Err(e) => {
-            tracing::warn!(node = NODE, "estimate not sent: {e:?}");
-            Some(false)
+    /// When the message that completed the window arrived.
+    received: Instant,
+}
+
+impl Outgoing {
+    fn new(action: Action, stamp: Time, episode: u32, step: u64, received: Instant) -> Self {
+        Self {
+            action,
+            stamp,
+            episode,
+            step,
+            received,
         }
     }
 }
 
-fn count_published(
-    report: &mut EstimatorNodeReport,
-    latencies: &mut Latencies,
-    received: Instant,
-    published: Option<bool>,
-) {
-    let Some(sent) = published else {
-        return;
-    };
-    if report.frames_before_first_estimate.is_none() {
-        report.frames_before_first_estimate = Some(report.frames_received);
+impl Outlet<'_> {
+    /// Restarts the ring and the filter: a new episode, or a step missing inside one.
+    fn restart_ring(
+        &mut self,
+        continuity: Continuity,
+        applied: &CartPoleAction,
+        estimator: &mut StreamingEstimator,
+    ) {
+        if continuity == Continuity::Gap {
+            self.report.step_gaps += 1;
+            self.rejections.reject(
+                NODE,
+                "step gap",
+                &format_args!(
+                    "episode {} jumped to step {}; ring restarts",
+                    applied.episode, applied.step
+                ),
+            );
+        } else {
+            self.report.episodes_seen += 1;
+        }
+        estimator.reset();
+        if let Some(f) = &mut self.filter {
+            f.reset();
+        }
     }
-    report.states_published += u64::from(sent);
-    latencies.add(received.elapsed());
+
+    /// Publishes an estimate: with the EKF the filtered state and its covariance (it predicts
+    /// through a window that is refilling), without it the estimate alone. A non-finite
+    /// estimate is rejected and restarts the ring (its window is suspect).
+    async fn emit(
+        &mut self,
+        estimator: &mut StreamingEstimator,
+        estimate: Option<[f64; 4]>,
+        out: Outgoing,
+    ) {
+        let estimate = estimate.filter(|e| {
+            let finite = e.iter().all(|v| v.is_finite());
+            if !finite {
+                let why = format_args!("{e:?}");
+                self.rejections.reject(NODE, "non-finite estimate", &why);
+                estimator.reset();
+            }
+            finite
+        });
+        let (state, covariance) = match &mut self.filter {
+            Some(f) => (f.step(out.action, estimate), f.covariance()),
+            None => (estimate, [0.0; 16]),
+        };
+        let Some(state) = state else {
+            return;
+        };
+        let mut msg = CartPoleState::new(Header::new(out.stamp), out.step, out.episode, state);
+        msg.covariance = covariance;
+        if self.report.frames_before_first_estimate.is_none() {
+            self.report.frames_before_first_estimate = Some(self.report.frames_received);
+        }
+        match self.state_pub.async_publish(msg).await {
+            Ok(()) => self.report.states_published += 1,
+            Err(e) => tracing::warn!(node = NODE, "estimate not sent: {e:?}"),
+        }
+        self.latencies.add(out.received.elapsed());
+    }
+
+    /// The report, with the rejection counts and latencies filled in.
+    fn finish(self) -> EstimatorNodeReport {
+        let mut report = self.report;
+        report.rejected = self.rejections.counts();
+        report.action_to_state = self.latencies.summary();
+        report
+    }
 }
 
 #[cfg(test)]
