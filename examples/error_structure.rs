@@ -72,15 +72,20 @@ impl SecondLook {
             (true, Action::PushLeft) => Action::PushRight,
             (true, Action::PushRight) => Action::PushLeft,
         };
-        let frame = self.view(s);
         let estimate = match self.estimator.target() {
-            EstimateTarget::Next => self.estimator.push(&frame, a),
+            EstimateTarget::Next => {
+                let frame = self.view(s);
+                self.estimator.push(&frame, a)
+            }
             EstimateTarget::Current => {
-                let features = self.estimator.encode(&frame);
-                self.estimator.push_encoded(features, a);
+                // The frame of `s` is held from the step before, except at an episode's start.
+                if !self.estimator.holds_frame() {
+                    let frame = self.view(s);
+                    self.estimator.observe(&frame);
+                }
+                self.estimator.apply(a);
                 let newest = self.view(next);
-                let features = self.estimator.encode(&newest);
-                self.estimator.estimate_current(&features)
+                self.estimator.observe(&newest)
             }
         };
         estimate.map(|e| if self.mirror { e.map(|v| -v) } else { e })

@@ -207,9 +207,9 @@ fn bad_input_is_rejected_counted_and_never_published_from() {
     // Only the good windows were estimated: from the first 6 frames steps 3..=5 (the shipped
     // estimator's target is each frame's own state) or 4..=6 (the paper's, one step on), and
     // the 6 steps after those once the good frames resume.
-    let (config, _) = cartpole::estimator::bundle::load_estimator_and_config(
-        &cartpole::estimator::bundle::shipped_dir(),
-        &burn::prelude::Device::flex(),
+    use burn::config::Config;
+    let config = cartpole::estimator::model::EstimatorConfig::load(
+        cartpole::estimator::bundle::shipped_dir().join(cartpole::estimator::bundle::CONFIG_FILE),
     )
     .unwrap();
     let first = match config.target() {

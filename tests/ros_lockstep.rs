@@ -49,6 +49,10 @@ fn launch_lockstep(
         json.to_str().unwrap(),
         "--estimator",
         estimator.to_str().unwrap(),
+        // Discovery on loopback has been seen to stall ~30 s now and then (three launches at
+        // once); this test is about the trajectories, not discovery time.
+        "--discovery-timeout",
+        "120",
     ];
     run_ok(in_netns(bin.to_str().unwrap(), &args));
     serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()

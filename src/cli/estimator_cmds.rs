@@ -114,9 +114,8 @@ pub fn estimate(args: &EstimateArgs) -> Result<()> {
         let (state, step, led_by) = match est.target() {
             EstimateTarget::Next => (est.push(&frame, a), k + 1, Some(a)),
             EstimateTarget::Current => {
-                let features = est.encode(&frame);
-                let state = est.estimate_current(&features);
-                est.push_encoded(features, a);
+                let state = est.observe(&frame);
+                est.apply(a);
                 (state, k, k.checked_sub(1).map(|j| args.actions[j]))
             }
         };

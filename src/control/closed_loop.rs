@@ -10,8 +10,6 @@
 
 use rand::Rng;
 
-use burn::prelude::Tensor;
-
 use crate::estimator::collect::{FrameMaker, RenderPath};
 use crate::estimator::model::EstimateTarget;
 use crate::estimator::stream::StreamingEstimator;
@@ -38,8 +36,6 @@ pub enum Observer {
         /// The last thing observed: what an unfiltered agent keeps acting on while a broken
         /// window refills.
         held: Option<[f64; 4]>,
-        /// Current target: the newest frame's features, waiting for the action taken on them.
-        pending: Option<Box<Tensor<2>>>,
     },
 }
 
@@ -56,7 +52,6 @@ impl Observer {
             filter: None,
             corruption: None,
             held: None,
-            pending: None,
         }
     }
 
@@ -82,7 +77,6 @@ impl Observer {
             estimator,
             filter,
             held,
-            pending,
             ..
         } = self
         {
@@ -91,7 +85,6 @@ impl Observer {
                 f.reset();
             }
             *held = None;
-            *pending = None;
         }
     }
 
@@ -114,7 +107,7 @@ impl Observer {
     }
 
     /// The learned estimate before the physics step: for the paper's target, frame k and a_k
-    /// give s_{k+1}; for the current target, the pending frame k is paired with a_k.
+    /// give s_{k+1}; for the current target, the held frame k is paired with a_k.
     fn estimate_before_step(
         &mut self,
         state: &State,
@@ -122,12 +115,8 @@ impl Observer {
         buf: &mut [u8],
     ) -> Option<[f64; 4]> {
         if self.estimates_after_step() {
-            if let Observer::Estimated {
-                estimator, pending, ..
-            } = self
-                && let Some(features) = pending.take()
-            {
-                estimator.push_encoded(*features, action);
+            if let Observer::Estimated { estimator, .. } = self {
+                estimator.apply(action);
             }
             return None;
         }
@@ -151,22 +140,15 @@ impl Observer {
             return None;
         }
         let kept = self.capture(state, buf);
-        let Observer::Estimated {
-            estimator, pending, ..
-        } = self
-        else {
+        let Observer::Estimated { estimator, .. } = self else {
             return None;
         };
         if !kept {
             estimator.reset();
-            *pending = None;
             return None;
         }
         let frame: &[u8; FRAME_BYTES] = (&*buf).try_into().expect("64x64x3");
-        let features = estimator.encode(frame);
-        let estimate = estimator.estimate_current(&features);
-        *pending = Some(Box::new(features));
-        estimate
+        estimator.observe(frame)
     }
 
     /// What the agent observes given the learned estimate (filtered, or held over a gap).

@@ -95,6 +95,12 @@ impl EstimatorConfig {
         self.target.unwrap_or_default()
     }
 
+    /// This architecture trained for `target`, stored only when it is not the paper's, so that a
+    /// config of the paper's target reads as the older ones without the field.
+    pub fn for_target(self, target: EstimateTarget) -> Self {
+        self.with_target((target != EstimateTarget::Next).then_some(target))
+    }
+
     pub fn init(&self, device: &Device) -> Estimator {
         let conv = |c_in, c_out| {
             Conv2dConfig::new([c_in, c_out], [3, 3])

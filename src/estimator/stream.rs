@@ -5,8 +5,10 @@
 //! - `next` (the paper's): frame k and the action applied after it complete a window, which
 //!   gives s_{k+1} ([`StreamingEstimator::push`]);
 //! - `current`: the 3 pairs before frame k and frame k itself give s_k at once, before the
-//!   action after it is picked ([`StreamingEstimator::estimate_current`]); the pair goes in
-//!   when that action is known ([`StreamingEstimator::push_encoded`]).
+//!   action after it is picked ([`StreamingEstimator::observe`], which holds the frame); the
+//!   pair goes in when that action is known ([`StreamingEstimator::apply`]). A node that pairs
+//!   frames and actions itself uses [`StreamingEstimator::estimate_current`] and
+//!   [`StreamingEstimator::push_encoded`].
 
 use std::collections::VecDeque;
 
@@ -22,6 +24,8 @@ pub struct StreamingEstimator {
     device: Device,
     target: EstimateTarget,
     ring: VecDeque<(Tensor<2>, f32)>,
+    /// Current target: the features of the frame `observe` took, until `apply` pairs them.
+    held: Option<Tensor<2>>,
     scratch: Vec<f32>,
 }
 
@@ -34,6 +38,7 @@ impl StreamingEstimator {
             device,
             target: EstimateTarget::Next,
             ring: VecDeque::with_capacity(WINDOW + 1),
+            held: None,
             scratch: Vec::with_capacity(FRAME_BYTES),
         }
     }
@@ -48,9 +53,10 @@ impl StreamingEstimator {
         self.target
     }
 
-    /// Forgets the ring (a new episode).
+    /// Forgets the ring and any held frame (a new episode, or a broken window).
     pub fn reset(&mut self) {
         self.ring.clear();
+        self.held = None;
     }
 
     /// Pairs in the ring (at most 4; at most 3 for the current target).
@@ -107,6 +113,28 @@ impl StreamingEstimator {
     pub fn estimate_current(&mut self, features: &Tensor<2>) -> Option<[f64; 4]> {
         (self.target == EstimateTarget::Current && self.ring.len() == WINDOW - 1)
             .then(|| self.run(Some(features)))
+    }
+
+    /// For the current target: frame k's estimate of its own state (None until the ring holds
+    /// the 3 pairs before it); the frame is held until [`Self::apply`] pairs it.
+    pub fn observe(&mut self, frame: &Frame64) -> Option<[f64; 4]> {
+        let features = self.encode(frame);
+        let estimate = self.estimate_current(&features);
+        self.held = Some(features);
+        estimate
+    }
+
+    /// Pairs the frame [`Self::observe`] holds with the action applied after it (nothing
+    /// happens if none is held).
+    pub fn apply(&mut self, action: Action) {
+        if let Some(features) = self.held.take() {
+            self.push_encoded(features, action);
+        }
+    }
+
+    /// Whether [`Self::observe`] holds a frame not yet paired.
+    pub fn holds_frame(&self) -> bool {
+        self.held.is_some()
     }
 
     /// The network over the ring, and `newest` with its action unknown if given.

@@ -117,7 +117,7 @@ impl TrainConfig {
             .with_conv_channels((convs != EstimatorConfig::PAPER_CONV_CHANNELS).then_some(convs))
             .with_features(features)
             .with_hidden(hidden)
-            .with_target(self.target.filter(|t| *t != EstimateTarget::Next))
+            .for_target(self.target.unwrap_or_default())
     }
 }
 
@@ -257,8 +257,7 @@ pub fn train(cfg: &TrainConfig, device: &Device) -> Result<TrainOutcome> {
             tracing::info!("starting from the weights in {}", path.display());
             // A second stage may retarget the weights (they learn the new target from there).
             let target = cfg.target.unwrap_or(c.target());
-            let c = c.with_target((target != EstimateTarget::Next).then_some(target));
-            (c, Some(m))
+            (c.for_target(target), Some(m))
         }
         None => (cfg.fresh_model(), None),
     };

@@ -4,9 +4,9 @@
 //! Per tick k: render s_k -> publish image k and true state k -> pick a_k (random during the
 //! 4 warm-up steps, else the command for step k, waited for up to `--command-wait-ms`; a late or
 //! missing one holds the fallback and is counted) -> publish applied action k (stamped with
-//! frame k) -> step the physics. A new
-//! episode starts on termination or truncation, seeded like `cartpole evaluate`'s episode i, so
-//! `--lockstep` (wait for each step's command) reproduces the in-process loop exactly.
+//! frame k) -> step the physics. A new episode starts on termination or truncation, seeded like
+//! `cartpole evaluate`'s episode i, so `--lockstep` (wait for each step's command) reproduces the
+//! in-process loop exactly.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::time::{Duration, Instant};
@@ -271,12 +271,11 @@ pub async fn run(
     let command_wait = if cfg.lockstep {
         Duration::from_millis(cfg.lockstep_timeout_ms)
     } else {
-        let half_period = 0.5e3 / cfg.rate;
-        let ms = cfg.command_wait_ms.unwrap_or(half_period);
-        if !(0.0..1e3 / cfg.rate).contains(&ms) {
+        let period_ms = 1e3 / cfg.rate;
+        let ms = cfg.command_wait_ms.unwrap_or(0.5 * period_ms);
+        if !(0.0..period_ms).contains(&ms) {
             return Err(anyhow!(
-                "--command-wait-ms must be in [0, the frame period {:.1} ms), got {ms}",
-                1e3 / cfg.rate
+                "--command-wait-ms must be in [0, the frame period {period_ms:.1} ms), got {ms}"
             ));
         }
         Duration::from_secs_f64(ms / 1e3)

@@ -146,6 +146,7 @@ pub async fn run(
         rejections: Rejections::default(),
         latencies: Latencies::default(),
     };
+    let current = estimator.target() == EstimateTarget::Current;
     // The current target: the action of the last pair, and the step last estimated.
     let mut last_action: Option<Action> = None;
     let mut estimated_for: Option<(u32, u64)> = None;
@@ -210,7 +211,6 @@ pub async fn run(
             }
             _ = shutdown.changed() => break,
         };
-        let current = estimator.target() == EstimateTarget::Current;
         for (stamp, features, applied) in pairs {
             let received = Instant::now();
             let continuity = position.advance(applied.episode, applied.step);
