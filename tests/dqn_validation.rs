@@ -1,4 +1,4 @@
-//! DQN training with validation: the checkpoint kept is the one scored best. Its own test binary:
+//! DQN training with validation: the checkpoints kept are the ones scored best. Its own test binary:
 //! burn's seeded generator is process-wide (see `tests/dqn.rs`).
 
 use burn::prelude::Device;
@@ -7,13 +7,14 @@ use cartpole::control::dqn::train_dqn;
 use cartpole::control::validation::{ValidationConfig, Validator};
 
 #[test]
-fn validation_keeps_the_checkpoint_it_scored_best() {
+fn validation_keeps_the_checkpoints_it_scored_best() {
     let device = Device::flex();
     let validation = ValidationConfig {
         eval_every: 500,
         eval_episodes: 3,
         eval_seed: 1_000,
         eval_screen: 1,
+        eval_keep: 2,
     };
     let cfg = cartpole::control::dqn::DqnConfig {
         total_steps: 2000,
@@ -34,21 +35,38 @@ fn validation_keeps_the_checkpoint_it_scored_best() {
     .unwrap();
     let steps: Vec<usize> = out.validation.iter().map(|v| v.step).collect();
     assert_eq!(steps, vec![500, 1000, 1500, 2000]);
-    let (best, net) = out.best.expect("validation ran");
-    assert_eq!(best.episodes, 3, "the best was played to the end");
     assert!(
         out.validation
             .iter()
             .all(|v| v.episodes == 1 || v.episodes == 3)
     );
+    // Only checkpoints played to the end compete; two of them are kept, best first.
+    let played: Vec<_> = out.validation.iter().filter(|v| v.episodes == 3).collect();
     assert!(
-        out.validation.iter().all(|v| !v.better_than(&best)),
+        played.len() >= 2,
+        "this seed plays two checkpoints to the end"
+    );
+    assert_eq!(out.best.len(), 2);
+    let (best, _) = &out.best[0];
+    assert!(
+        out.validation.iter().all(|v| !v.better_than(best)),
         "nothing scored better than the kept checkpoint"
     );
-    // The kept weights are the ones scored: validating them again gives the same score.
-    let mut again = Validator::new(validation, Observer::TrueState);
-    let (score, _) = again.evaluate(best.step, &net);
-    assert_eq!(score.mae_pct, best.mae_pct);
-    assert_eq!(score.success_rate, best.success_rate);
+    let (second, _) = &out.best[1];
+    assert!(!second.better_than(best));
+    assert!(
+        played
+            .iter()
+            .filter(|v| v.step != best.step && v.step != second.step)
+            .all(|v| !v.better_than(second)),
+        "the runner-up is the best of the rest"
+    );
+    // The kept weights are the ones scored: validating them again gives the same scores.
+    for (kept, net) in &out.best {
+        let mut again = Validator::new(validation.clone(), Observer::TrueState);
+        let (score, _) = again.evaluate(kept.step, net);
+        assert_eq!(score.mae_pct, kept.mae_pct);
+        assert_eq!(score.success_rate, kept.success_rate);
+    }
     assert!(out.validation_seconds > 0.0 && out.validation_seconds < out.seconds);
 }

@@ -84,11 +84,15 @@ pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
         !args.quiet,
     )?;
     // `model/` is what `evaluate` and the nodes take: the best validated checkpoint when there
-    // is one, else the last weights; the last weights are kept beside it either way.
+    // is one, else the last weights; the last weights are kept beside it either way. With
+    // `--eval-keep K` the runners-up go to `model_2/` .. `model_K/`.
     let model_dir = run_dir.join("model");
     let final_dir = run_dir.join("final_model");
     save_agent(&out.model, &final_dir)?;
-    save_agent(out.best.as_ref().map_or(&out.model, |(_, m)| m), &model_dir)?;
+    save_agent(out.best.first().map_or(&out.model, |(_, m)| m), &model_dir)?;
+    for (i, (_, net)) in out.best.iter().enumerate().skip(1) {
+        save_agent(net, &run_dir.join(format!("model_{}", i + 1)))?;
+    }
     write_validation_csv(&run_dir.join("validation.csv"), &out.validation)?;
     let title = format!(
         "DQN on the {} state ({} steps)",
@@ -112,10 +116,11 @@ pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
         "validation_seconds": out.validation_seconds,
         "steps_per_s": out.steps_per_s,
         "mean_length_last_20_episodes": mean_len,
-        "model": match &out.best {
+        "model": match out.best.first() {
             Some((score, _)) => serde_json::json!({"checkpoint": "best validated", "validation": score}),
             None => serde_json::json!({"checkpoint": "final"}),
         },
+        "runners_up": out.best.iter().skip(1).map(|(score, _)| score).collect::<Vec<_>>(),
     });
     std::fs::write(
         run_dir.join("training_report.json"),
@@ -128,7 +133,7 @@ pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
         out.steps_per_s,
         out.episodes.len(),
     );
-    match &out.best {
+    match out.best.first() {
         Some((s, _)) => println!(
             "model in {}: the checkpoint at step {} (validation: {:.0} % balanced, MAE % {:.2} / {:.2} / {:.2} / {:.2}, worst ratio to the paper's full-state agent {:.2}); last weights in {}",
             model_dir.display(),

@@ -111,8 +111,9 @@ pub struct EpisodeLog {
 pub struct DqnOutcome {
     /// The weights after the last step.
     pub model: QNet,
-    /// The best validated checkpoint (None without validation).
-    pub best: Option<(ValidationScore, QNet)>,
+    /// The best validated checkpoints, best first (`eval_keep` of them; none without
+    /// validation).
+    pub best: Vec<(ValidationScore, QNet)>,
     /// Every validation, in order.
     pub validation: Vec<ValidationScore>,
     pub episodes: Vec<EpisodeLog>,
@@ -310,7 +311,7 @@ pub fn train_dqn(
     let seconds = t0.elapsed().as_secs_f64();
     let (validation, best) = match validator {
         Some(v) => v.finish(),
-        None => (Vec::new(), None),
+        None => (Vec::new(), Vec::new()),
     };
     Ok(DqnOutcome {
         model: online.valid(),

@@ -30,6 +30,16 @@ pub struct ValidationConfig {
     #[arg(long, default_value_t = 3)]
     #[serde(default)]
     pub eval_screen: usize,
+    /// Keep this many of the best checkpoints (the best is the model; the runners-up are saved
+    /// beside it), so a choice between them can be re-made on more episodes than one
+    /// validation plays: the best of many 10-episode scores is flattered by its luck.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..))]
+    #[serde(default = "one")]
+    pub eval_keep: u16,
+}
+
+fn one() -> u16 {
+    1
 }
 
 impl Default for ValidationConfig {
@@ -39,6 +49,7 @@ impl Default for ValidationConfig {
             eval_episodes: 10,
             eval_seed: 1_000,
             eval_screen: 3,
+            eval_keep: 1,
         }
     }
 }
@@ -98,13 +109,14 @@ pub fn worst_mae_ratio(mae_pct: &[f64; 4]) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// Runs the evaluations and remembers the best network.
+/// Runs the evaluations and remembers the best networks.
 pub struct Validator {
     cfg: ValidationConfig,
     /// Its own observer (estimator ring, filter): training's is mid-episode when this runs.
     observer: Option<Observer>,
     history: Vec<ValidationScore>,
-    best: Option<(ValidationScore, QNet)>,
+    /// The best `eval_keep` checkpoints, best first.
+    best: Vec<(ValidationScore, QNet)>,
 }
 
 impl Validator {
@@ -113,7 +125,7 @@ impl Validator {
             cfg,
             observer: Some(observer),
             history: Vec::new(),
-            best: None,
+            best: Vec::new(),
         }
     }
 
@@ -140,7 +152,7 @@ impl Validator {
             && screen < n
             && self
                 .best
-                .as_ref()
+                .first()
                 .is_some_and(|(b, _)| screened.clearly_worse_than(b));
         if !dropped {
             let (rest, back) = play_episode_range(&policy, observer, seed, screen..n);
@@ -150,17 +162,26 @@ impl Validator {
         self.observer = Some(observer);
         let score = score_of(step, name, &ts);
         self.history.push(score);
-        let is_best = !dropped && self.best.as_ref().is_none_or(|(b, _)| score.better_than(b));
-        if is_best {
-            self.best = Some((score, net.clone()));
+        let rank = (!dropped).then(|| rank_among(&self.best, &score));
+        if let Some(rank) = rank.filter(|&r| r < usize::from(self.cfg.eval_keep)) {
+            self.best.insert(rank, (score, net.clone()));
+            self.best.truncate(self.cfg.eval_keep.into());
         }
-        (score, is_best)
+        (score, rank == Some(0))
     }
 
-    /// Every score in order, and the best checkpoint.
-    pub fn finish(self) -> (Vec<ValidationScore>, Option<(ValidationScore, QNet)>) {
+    /// Every score in order, and the best checkpoints, best first.
+    pub fn finish(self) -> (Vec<ValidationScore>, Vec<(ValidationScore, QNet)>) {
         (self.history, self.best)
     }
+}
+
+/// Where `score` goes among `kept` (best first): after every one it does not beat, so a tie
+/// keeps the earlier checkpoint ahead.
+fn rank_among(kept: &[(ValidationScore, QNet)], score: &ValidationScore) -> usize {
+    kept.iter()
+        .position(|(k, _)| score.better_than(k))
+        .unwrap_or(kept.len())
 }
 
 #[cfg(test)]
