@@ -7,7 +7,7 @@ mod common;
 use std::collections::BTreeSet;
 use std::time::{Duration, Instant};
 
-use cartpole::ros::context::RosNode;
+use cartpole::ros::context::{RosNode, until_matched};
 use cartpole::ros::msgs::{CartPoleAction, CartPoleState, Header, Image, Time, type_names};
 use cartpole::ros::qos;
 use cartpole::sim::{Action, CartPoleEnv, Renderer};
@@ -90,16 +90,19 @@ fn bad_input_is_rejected_counted_and_never_published_from() {
         let est_sub = ros.subscription::<CartPoleState>("/cartpole/estimated_state", type_names::STATE, qos::state_and_action()).unwrap();
         let cmd_sub = ros.subscription::<CartPoleAction>("/cartpole/action", type_names::ACTION, qos::state_and_action()).unwrap();
         let sim_truth = ros.subscription::<CartPoleState>("/sim/true_state", type_names::STATE, qos::state_and_action()).unwrap();
-        tokio::time::timeout(Duration::from_secs(30), async {
-            futures::join!(
-                img_pub.wait_for_subscription(&ros.node),
-                act_pub.wait_for_subscription(&ros.node),
-                state_pub.wait_for_subscription(&ros.node),
-                sim_cmd_pub.wait_for_subscription(&ros.node),
-                est_sub.wait_for_publisher(&ros.node),
-                cmd_sub.wait_for_publisher(&ros.node),
-            )
-        })
+        let n = &ros.node;
+        tokio::time::timeout(Duration::from_secs(30), until_matched(|| {
+            [
+                img_pub.get_subscription_count(n),
+                act_pub.get_subscription_count(n),
+                state_pub.get_subscription_count(n),
+                sim_cmd_pub.get_subscription_count(n),
+                est_sub.get_publisher_count(n),
+                cmd_sub.get_publisher_count(n),
+            ]
+            .iter()
+            .all(|&c| c > 0)
+        }))
         .await
         .expect("the nodes did not match the corpus publisher");
         // Readers of both directions are matched; give the reverse matches a moment.

@@ -17,7 +17,7 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 
-use super::context::{RosNode, topics};
+use super::context::{RosNode, topics, until_matched};
 use super::msgs::{CartPoleAction, CartPoleState, Header, Image, Time, type_names};
 use super::qos;
 use super::stats::{Latencies, LatencySummary, Rejections};
@@ -234,13 +234,11 @@ pub async fn run(
     }
     // Publishing before the readers are matched would lose the first frames and commands.
     if cfg.wait_for_peers > 0.0 {
-        let matched = async {
-            futures::join!(
-                image_pub.wait_for_subscription(&ros.node),
-                applied_pub.wait_for_subscription(&ros.node),
-                cmd_sub.wait_for_publisher(&ros.node)
-            );
-        };
+        let matched = until_matched(|| {
+            image_pub.get_subscription_count(&ros.node) > 0
+                && applied_pub.get_subscription_count(&ros.node) > 0
+                && cmd_sub.get_publisher_count(&ros.node) > 0
+        });
         let wait = Duration::from_secs_f64(cfg.wait_for_peers);
         tokio::select! {
             r = tokio::time::timeout(wait, matched) => if r.is_err() {

@@ -52,6 +52,21 @@ pub fn topic_name(full: &str) -> Result<Name> {
     Name::new(ns, base).map_err(|e| anyhow!("bad topic name {full:?}: {e:?}"))
 }
 
+/// Resolves once `matched()` holds (give it the match counts of a node's publishers and
+/// subscriptions), re-reading it every 50 ms.
+///
+/// Not ros2-client's `wait_for_publisher` / `wait_for_subscription`: those wake only on a graph
+/// event, which the spinner sends through a channel of 8 with `try_send`, dropping it when the
+/// channel is full. With several nodes coming up at once on a busy machine, the one event a
+/// waiter needed can be dropped, and it then waits for an unrelated one (our best explanation of
+/// a launch that once stalled ~30 s in the lockstep tests). The match counts read here are
+/// updated by the spinner whatever happens to the events.
+pub async fn until_matched(matched: impl Fn() -> bool) {
+    while !matched() {
+        tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+    }
+}
+
 /// One node with its own DDS participant, spinning on the current tokio runtime.
 pub struct RosNode {
     pub node: Node,

@@ -14,7 +14,7 @@ use futures::StreamExt;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 
-use super::context::{RosNode, topics};
+use super::context::{RosNode, topics, until_matched};
 use super::msgs::{CartPoleAction, CartPoleState, Time, type_names};
 use super::qos;
 use super::stats::Rejections;
@@ -86,12 +86,10 @@ pub async fn run(
     )?;
     let mut states = Box::pin(state_sub.async_stream());
     let mut ready = ready;
-    let mut matched = Box::pin(async {
-        futures::join!(
-            state_sub.wait_for_publisher(&ros.node),
-            action_pub.wait_for_subscription(&ros.node)
-        );
-    });
+    let mut matched = Box::pin(until_matched(|| {
+        state_sub.get_publisher_count(&ros.node) > 0
+            && action_pub.get_subscription_count(&ros.node) > 0
+    }));
     let mut report = ControllerNodeReport::default();
     let mut rejections = Rejections::default();
     let mut last: Option<(u32, u64, Time)> = None;

@@ -26,7 +26,7 @@ use ros2_client::Publisher;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 
-use super::context::{RosNode, topics};
+use super::context::{RosNode, topics, until_matched};
 use super::msgs::{CartPoleAction, CartPoleState, Header, Image, Time, type_names};
 use super::pairing::{Pairer, PairingCounts};
 use super::qos::{self, ReliabilityKind};
@@ -150,13 +150,11 @@ pub async fn run(
     // The current target: the action of the last pair, and the step last estimated.
     let mut last_action: Option<Action> = None;
     let mut estimated_for: Option<(u32, u64)> = None;
-    let mut matched = Box::pin(async {
-        futures::join!(
-            image_sub.wait_for_publisher(&ros.node),
-            action_sub.wait_for_publisher(&ros.node),
-            state_pub.wait_for_subscription(&ros.node)
-        );
-    });
+    let mut matched = Box::pin(until_matched(|| {
+        image_sub.get_publisher_count(&ros.node) > 0
+            && action_sub.get_publisher_count(&ros.node) > 0
+            && state_pub.get_subscription_count(&ros.node) > 0
+    }));
     tracing::info!(
         node = NODE,
         "estimating {} + {} -> {}",

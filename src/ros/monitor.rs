@@ -8,7 +8,7 @@ use anyhow::Result;
 use futures::StreamExt;
 use tokio::sync::{oneshot, watch};
 
-use super::context::{RosNode, topics};
+use super::context::{RosNode, topics, until_matched};
 use super::msgs::{CartPoleAction, CartPoleState, type_names};
 use super::qos;
 use crate::eval::metrics::RmseAccumulator;
@@ -45,13 +45,11 @@ pub async fn run(
     let mut estimates = Box::pin(est_sub.async_stream());
     let mut commands = Box::pin(cmd_sub.async_stream());
     let mut ready = ready;
-    let mut matched = Box::pin(async {
-        futures::join!(
-            truth_sub.wait_for_publisher(&ros.node),
-            est_sub.wait_for_publisher(&ros.node),
-            cmd_sub.wait_for_publisher(&ros.node)
-        );
-    });
+    let mut matched = Box::pin(until_matched(|| {
+        truth_sub.get_publisher_count(&ros.node) > 0
+            && est_sub.get_publisher_count(&ros.node) > 0
+            && cmd_sub.get_publisher_count(&ros.node) > 0
+    }));
     // Whichever of truth and estimate of a step comes first waits here for the other.
     let mut truth_of: HashMap<(u32, u64), [f64; 4]> = HashMap::new();
     let mut estimate_of: HashMap<(u32, u64), [f64; 4]> = HashMap::new();
