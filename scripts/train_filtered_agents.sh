@@ -6,7 +6,8 @@
 # ordered by the worst ratio of MAE % to the paper's full-state agent. The test episodes (seed 0)
 # are not touched: evaluate the chosen one once, after the choice.
 # Usage: scripts/train_filtered_agents.sh OUT_DIR SEED [SEED ...]   (needs a release build)
-# Extra train-dqn flags: TRAIN_FLAGS="--total-steps 100000" scripts/train_filtered_agents.sh ...
+# Extra train-dqn flags: TRAIN_FLAGS="--reward-position 0.2" scripts/train_filtered_agents.sh ...
+# Validation every EVAL_EVERY steps (default 5000), keeping the best KEEP checkpoints (default 3).
 # A candidate estimator (with its filter.json beside it) for training and validation alike:
 # ESTIMATOR=runs/candidate scripts/train_filtered_agents.sh ...
 set -euo pipefail
@@ -21,7 +22,7 @@ train() {
   local seed="$1"
   # shellcheck disable=SC2086
   RAYON_NUM_THREADS=1 "$bin" --log warn train-dqn --observation estimated --filter ekf \
-    --seed "$seed" --total-steps 300000 --eval-every 5000 --eval-keep "${KEEP:-3}" \
+    --seed "$seed" --total-steps 300000 --eval-every "${EVAL_EVERY:-5000}" --eval-keep "${KEEP:-3}" \
     --run-dir "$out/ekf_s$seed" --quiet \
     "${estimator[@]}" ${TRAIN_FLAGS:-} >"$out/ekf_s$seed.log" 2>&1
   echo "trained seed $seed"
