@@ -329,6 +329,13 @@ pub fn evaluate(args: &EvaluateArgs) -> Result<EvaluationReport> {
             e,
             "Estimated-state agent, episode 0 (true vs estimate)",
         )?;
+        if let Some(t) = filtered.as_ref().and_then(|(_, ts)| ts.first()) {
+            plot_trajectory(
+                &args.plots.join("filtered_state_episode0.png"),
+                t,
+                "Agent on the EKF-filtered estimate, episode 0 (true vs filtered)",
+            )?;
+        }
         println!("trajectory plots in {}", args.plots.display());
     }
     if let Some(path) = &args.trajectories {
