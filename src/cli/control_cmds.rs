@@ -1,6 +1,6 @@
 //! `cartpole train-dqn` and `cartpole evaluate`.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
@@ -93,6 +93,7 @@ pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
     for (i, (_, net)) in out.best.iter().enumerate().skip(1) {
         save_agent(net, &run_dir.join(format!("model_{}", i + 1)))?;
     }
+    remove_stale_runners_up(&run_dir, out.best.len())?;
     write_validation_csv(&run_dir.join("validation.csv"), &out.validation)?;
     let title = format!(
         "DQN on the {} state ({} steps)",
@@ -149,6 +150,24 @@ pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
         None => println!("model in {} (the last weights)", model_dir.display()),
     }
     Ok(model_dir)
+}
+
+/// Removes `model_K/` with K over `kept` that an earlier run in the same directory left, so every
+/// runner-up there belongs to this run.
+fn remove_stale_runners_up(run_dir: &Path, kept: usize) -> Result<()> {
+    for entry in std::fs::read_dir(run_dir)? {
+        let path = entry?.path();
+        let rank = path
+            .file_name()
+            .and_then(|n| n.to_str())
+            .and_then(|n| n.strip_prefix("model_"))
+            .and_then(|k| k.parse::<usize>().ok());
+        if rank.is_some_and(|k| k > kept) && path.is_dir() {
+            std::fs::remove_dir_all(&path)
+                .with_context(|| format!("cannot remove {}", path.display()))?;
+        }
+    }
+    Ok(())
 }
 
 /// What the agent sees: a fresh observer each call (training and validation need their own).
@@ -351,4 +370,25 @@ pub fn evaluate(args: &EvaluateArgs) -> Result<EvaluationReport> {
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_runners_up_beyond_the_kept_ones_are_removed() {
+        let dir = tempfile::tempdir().unwrap();
+        for name in ["model", "model_2", "model_3", "model_12", "final_model"] {
+            std::fs::create_dir(dir.path().join(name)).unwrap();
+        }
+        std::fs::write(dir.path().join("model_9"), "a file, not a checkpoint").unwrap();
+        remove_stale_runners_up(dir.path(), 2).unwrap();
+        let mut left: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().into_string().unwrap())
+            .collect();
+        left.sort();
+        assert_eq!(left, ["final_model", "model", "model_2", "model_9"]);
+    }
 }
