@@ -49,8 +49,9 @@ fn launch_lockstep(
         json.to_str().unwrap(),
         "--estimator",
         estimator.to_str().unwrap(),
-        // Discovery on loopback has been seen to stall ~30 s now and then (three launches at
-        // once); this test is about the trajectories, not discovery time.
+        // Discovery once stalled ~30 s here (three launches at once), before the nodes polled
+        // their match counts (`context::until_matched`); this test is about the trajectories,
+        // not discovery time, so it keeps a wide margin.
         "--discovery-timeout",
         "120",
     ];

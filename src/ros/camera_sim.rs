@@ -204,6 +204,20 @@ pub async fn run(
     if !(cfg.rate > 0.0 && cfg.rate <= 1000.0) {
         return Err(anyhow!("--rate must be in (0, 1000] Hz, got {}", cfg.rate));
     }
+    // How long a tick waits for its step's command after the frame went out. Checked before
+    // any DDS traffic, as every bad flag is.
+    let command_wait = if cfg.lockstep {
+        Duration::from_millis(cfg.lockstep_timeout_ms)
+    } else {
+        let period_ms = 1e3 / cfg.rate;
+        let ms = cfg.command_wait_ms.unwrap_or(0.5 * period_ms);
+        if !(0.0..period_ms).contains(&ms) {
+            return Err(anyhow!(
+                "--command-wait-ms must be in [0, the frame period {period_ms:.1} ms), got {ms}"
+            ));
+        }
+        Duration::from_secs_f64(ms / 1e3)
+    };
     let mut renderer = Renderer::new(cfg.width, cfg.height)
         .map_err(|e| anyhow!("cannot render {}x{}: {e}", cfg.width, cfg.height))?;
     let mut ros = RosNode::open("camera_sim")?;
@@ -265,19 +279,6 @@ pub async fn run(
     let period = Duration::from_secs_f64(1.0 / cfg.rate);
     let mut ticker = tokio::time::interval(period);
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    // How long a tick waits for its step's command after the frame went out.
-    let command_wait = if cfg.lockstep {
-        Duration::from_millis(cfg.lockstep_timeout_ms)
-    } else {
-        let period_ms = 1e3 / cfg.rate;
-        let ms = cfg.command_wait_ms.unwrap_or(0.5 * period_ms);
-        if !(0.0..period_ms).contains(&ms) {
-            return Err(anyhow!(
-                "--command-wait-ms must be in [0, the frame period {period_ms:.1} ms), got {ms}"
-            ));
-        }
-        Duration::from_secs_f64(ms / 1e3)
-    };
 
     'run: loop {
         // Pace the loop (or not, in lockstep), taking commands while waiting.
