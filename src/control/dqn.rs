@@ -20,7 +20,9 @@ use super::qnet::{HostMlp, QNet, QNetConfig};
 use super::replay::{ReplayBuffer, Transition};
 use super::validation::{ValidationConfig, ValidationScore, Validator};
 use crate::estimator::collect::progress_bar;
-use crate::sim::{Action, CartPoleEnv, ShapedReward};
+use crate::sim::dynamics::X_THRESHOLD;
+use crate::sim::env::DEFAULT_RESET_HALF_WIDTH;
+use crate::sim::{Action, CartPoleEnv, ResetRanges, ShapedReward};
 
 #[derive(Debug, Clone, Serialize, Deserialize, clap::Args)]
 pub struct DqnConfig {
@@ -69,6 +71,13 @@ pub struct DqnConfig {
     pub reward_switch: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Training episodes start with x uniform in [-W, W] m (the other components in
+    /// gymnasium's box). gymnasium's 0.05 keeps every start near the centre, so the agent
+    /// rarely has to bring the cart back from off centre; validation always uses gymnasium's
+    /// starts.
+    #[arg(long, default_value_t = DEFAULT_RESET_HALF_WIDTH, value_name = "W")]
+    #[serde(default = "default_start_x")]
+    pub start_x: f64,
     /// Start from this agent's weights (a model directory) instead of a random initialisation:
     /// a second, fine-tuning stage, typically with a lower `--lr` and `--epsilon-start`.
     #[arg(long)]
@@ -79,7 +88,19 @@ pub struct DqnConfig {
     pub validation: ValidationConfig,
 }
 
+fn default_start_x() -> f64 {
+    DEFAULT_RESET_HALF_WIDTH
+}
+
 impl DqnConfig {
+    /// Where training episodes start.
+    pub fn start_ranges(&self) -> ResetRanges {
+        ResetRanges {
+            x: (-self.start_x, self.start_x),
+            ..ResetRanges::DEFAULT
+        }
+    }
+
     pub fn reward(&self) -> ShapedReward {
         ShapedReward {
             position: self.reward_position,
@@ -145,6 +166,11 @@ pub fn train_dqn(
         cfg.batch > 0 && cfg.target_update > 0 && cfg.total_steps > 0,
         "batch, target-update and total-steps must be positive"
     );
+    anyhow::ensure!(
+        cfg.start_x.is_finite() && (0.0..X_THRESHOLD).contains(&cfg.start_x),
+        "--start-x must be in [0, {X_THRESHOLD}) m (inside the cart's bounds), got {}",
+        cfg.start_x
+    );
     let ad = device.clone().autodiff();
     ad.seed(cfg.seed);
     let mut online: QNet = match &cfg.init_from {
@@ -160,6 +186,7 @@ pub fn train_dqn(
     let reward_fn = cfg.reward();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut lp = ClosedLoop::new(CartPoleEnv::new(cfg.seed.wrapping_add(1)), observer);
+    let starts = cfg.start_ranges();
     let mut buffer = ReplayBuffer::new(cfg.buffer);
     let mut csv = match csv {
         Some(p) => {
@@ -181,7 +208,7 @@ pub fn train_dqn(
     let mut episodes = Vec::new();
 
     let mut step = 0usize;
-    let (mut obs, mut prev_action) = start_episode(&mut lp);
+    let (mut obs, mut prev_action) = start_episode(&mut lp, &starts);
     let (mut ep_return, mut ep_len, mut ep_loss, mut ep_q, mut ep_updates) =
         (0f64, 0usize, 0f64, 0f64, 0usize);
     let mut t_episode = Instant::now();
@@ -298,7 +325,7 @@ pub fn train_dqn(
             bar.set_position(step as u64);
             bar.set_message(format!("ep {} len {}", log.episode, log.length));
             episodes.push(log);
-            (obs, prev_action) = start_episode(&mut lp);
+            (obs, prev_action) = start_episode(&mut lp, &starts);
             (ep_return, ep_len, ep_loss, ep_q, ep_updates) = (0.0, 0, 0.0, 0.0, 0);
             t_episode = Instant::now();
             ep_start_step = step;
@@ -324,10 +351,10 @@ pub fn train_dqn(
     })
 }
 
-/// Resets to gymnasium's default start and plays the warm-up until an episode survives it.
-fn start_episode(lp: &mut ClosedLoop) -> ([f64; 4], Option<Action>) {
+/// Resets to a start drawn in `starts` and plays the warm-up until an episode survives it.
+fn start_episode(lp: &mut ClosedLoop, starts: &ResetRanges) -> ([f64; 4], Option<Action>) {
     loop {
-        let start = lp.env.reset();
+        let start = lp.env.reset_in(starts);
         let steps = lp.begin_episode(start);
         if let Some((a, last)) = steps.last()
             && !(last.terminated || last.truncated)
@@ -403,5 +430,42 @@ impl Mix for plotters::style::RGBColor {
     fn mix_rgb(self, f: f64) -> plotters::style::RGBColor {
         let m = |c: u8| (c as f64 + (255.0 - c as f64) * f) as u8;
         plotters::style::RGBColor(m(self.0), m(self.1), m(self.2))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn training_starts_are_gymnasiums_unless_widened_in_x() {
+        let mut cfg = crate::cli::reproduce::default_dqn();
+        // The default must be gymnasium's box exactly: the shipped agents' runs replay bit for bit.
+        assert_eq!(cfg.start_ranges(), ResetRanges::DEFAULT);
+        cfg.start_x = 1.0;
+        let r = cfg.start_ranges();
+        assert_eq!(r.x, (-1.0, 1.0));
+        assert_eq!(
+            (r.x_dot, r.theta, r.theta_dot),
+            (
+                ResetRanges::DEFAULT.x_dot,
+                ResetRanges::DEFAULT.theta,
+                ResetRanges::DEFAULT.theta_dot
+            )
+        );
+        for bad in [-0.1, X_THRESHOLD, f64::NAN] {
+            cfg.start_x = bad;
+            let err = train_dqn(
+                &cfg,
+                Observer::TrueState,
+                None,
+                &Device::flex(),
+                None,
+                false,
+            )
+            .err()
+            .unwrap();
+            assert!(err.to_string().contains("--start-x"), "{err}");
+        }
     }
 }

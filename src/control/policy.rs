@@ -24,9 +24,9 @@ pub fn load_net(path: &Path, device: &Device) -> Result<QNet> {
     Ok(net)
 }
 
-/// The greedy policy of a saved agent.
+/// The greedy policy of a saved agent, or of several averaged (an ensemble).
 pub struct GreedyPolicy {
-    mlp: HostMlp,
+    members: Vec<HostMlp>,
 }
 
 impl GreedyPolicy {
@@ -35,14 +35,79 @@ impl GreedyPolicy {
     }
 
     pub fn from_net(net: &QNet) -> Self {
-        Self { mlp: net.to_host() }
+        Self {
+            members: vec![net.to_host()],
+        }
+    }
+
+    /// The policy greedy on the mean of the members' Q-values (`examples/ensemble_probe.rs`
+    /// measures it; no shipped agent is one).
+    pub fn ensemble(members: Vec<GreedyPolicy>) -> Self {
+        Self {
+            members: members.into_iter().flat_map(|p| p.members).collect(),
+        }
     }
 
     pub fn act(&self, obs: &[f64; 4]) -> Action {
-        Action::from_index(self.mlp.greedy(&obs.map(|v| v as f32))).expect("two actions")
+        let q = self.q_values(obs);
+        // Ties go to the lower index, like argmax.
+        let best = (1..q.len()).fold(0, |b, i| if q[i] > q[b] { i } else { b });
+        Action::from_index(best as u8).expect("two actions")
     }
 
     pub fn q_values(&self, obs: &[f64; 4]) -> Vec<f32> {
-        self.mlp.q_values(&obs.map(|v| v as f32))
+        let obs = obs.map(|v| v as f32);
+        let mut sum = self.members[0].q_values(&obs);
+        for m in &self.members[1..] {
+            for (s, q) in sum.iter_mut().zip(m.q_values(&obs)) {
+                *s += q;
+            }
+        }
+        let n = self.members.len() as f32;
+        sum.iter_mut().for_each(|s| *s /= n);
+        sum
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::qnet::QNetConfig;
+
+    #[test]
+    fn an_ensemble_acts_on_the_mean_of_its_members_q_values() {
+        let device = Device::flex();
+        let (a, b) = (
+            GreedyPolicy::from_net(&QNetConfig::new().init(&device)),
+            GreedyPolicy::from_net(&QNetConfig::new().init(&device)),
+        );
+        let single = a.q_values(&[0.3, -0.2, 0.05, 0.4]);
+        let ens = GreedyPolicy::ensemble(vec![a, b]);
+        let (a, b) = (&ens.members[0], &ens.members[1]);
+        assert_eq!(a.q_values(&[0.3, -0.2, 0.05, 0.4]), single);
+        let mut disagreements = 0;
+        for k in 0..200 {
+            let t = k as f64 / 200.0;
+            let obs = [
+                2.0 * t - 1.0,
+                (7.0 * t).sin(),
+                0.2 * (3.0 * t).cos(),
+                2.0 - 4.0 * t,
+            ];
+            let o32 = obs.map(|v| v as f32);
+            let (qa, qb, q) = (a.q_values(&o32), b.q_values(&o32), ens.q_values(&obs));
+            for i in 0..2 {
+                assert!((q[i] - (qa[i] + qb[i]) / 2.0).abs() < 1e-6);
+            }
+            let want = if q[1] > q[0] {
+                Action::PushRight
+            } else {
+                Action::PushLeft
+            };
+            assert_eq!(ens.act(&obs), want);
+            disagreements += usize::from(a.greedy(&o32) != b.greedy(&o32));
+        }
+        // The members must disagree somewhere for the mean to be tested.
+        assert!(disagreements > 0);
     }
 }
