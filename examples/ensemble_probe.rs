@@ -2,7 +2,8 @@
 //! of several trained agents, played on seeded episodes with the shipped estimator and filter.
 //!
 //! `cargo run --release --example ensemble_probe EPISODES SEED AGENT_DIR...` (`FILTER_NOISE=F`:
-//! another noise model than the shipped `filter.json`)
+//! another noise model than the shipped `filter.json`; `TRUE_STATE=1`: the agent sees the
+//! simulator's state instead)
 
 use std::path::PathBuf;
 
@@ -28,11 +29,15 @@ fn main() -> anyhow::Result<()> {
     let est_dir = cartpole::estimator::bundle::shipped_dir();
     let noise = std::env::var_os("FILTER_NOISE").map(PathBuf::from);
     let ekf = make_filter(FilterKind::Ekf, noise.as_deref(), &est_dir)?;
-    let observer = Observer::estimated(streaming_estimator(&est_dir)?).with_filter(ekf);
+    let observer = if std::env::var_os("TRUE_STATE").is_some() {
+        Observer::TrueState
+    } else {
+        Observer::estimated(streaming_estimator(&est_dir)?).with_filter(ekf)
+    };
     let (r, _) = evaluate_agent(&policy, observer, seed, episodes);
     let m = r.mae_pct;
     println!(
-        "{} members, {episodes} eps seed {seed}: MAE % {:.3} / {:.3} / {:.3} / {:.3}, success {:.2}",
+        "{} members, {episodes} eps seed {seed}: MAE % {:.3} / {:.3} / {:.3} / {:.3}, success {:.4}",
         args.len() - 2,
         m.x,
         m.x_dot,
