@@ -41,8 +41,9 @@ impl GreedyPolicy {
     }
 
     /// The policy greedy on the mean of the members' Q-values (`examples/ensemble_probe.rs`
-    /// measures it; no shipped agent is one).
+    /// measures it; no shipped agent is one). Panics without members.
     pub fn ensemble(members: Vec<GreedyPolicy>) -> Self {
+        assert!(!members.is_empty(), "an ensemble needs at least one member");
         Self {
             members: members.into_iter().flat_map(|p| p.members).collect(),
         }
@@ -77,10 +78,11 @@ mod tests {
     #[test]
     fn an_ensemble_acts_on_the_mean_of_its_members_q_values() {
         let device = Device::flex();
-        let (a, b) = (
-            GreedyPolicy::from_net(&QNetConfig::new().init(&device)),
-            GreedyPolicy::from_net(&QNetConfig::new().init(&device)),
-        );
+        let mut init = |seed| {
+            device.seed(seed);
+            GreedyPolicy::from_net(&QNetConfig::new().init(&device))
+        };
+        let (a, b) = (init(1), init(2));
         let single = a.q_values(&[0.3, -0.2, 0.05, 0.4]);
         let ens = GreedyPolicy::ensemble(vec![a, b]);
         let (a, b) = (&ens.members[0], &ens.members[1]);
@@ -88,11 +90,12 @@ mod tests {
         let mut disagreements = 0;
         for k in 0..200 {
             let t = k as f64 / 200.0;
+            // Wide enough that two random networks' greedy actions differ somewhere.
             let obs = [
-                2.0 * t - 1.0,
-                (7.0 * t).sin(),
-                0.2 * (3.0 * t).cos(),
-                2.0 - 4.0 * t,
+                20.0 * t - 10.0,
+                10.0 * (7.0 * t).sin(),
+                5.0 * (3.0 * t).cos(),
+                20.0 - 40.0 * t,
             ];
             let o32 = obs.map(|v| v as f32);
             let (qa, qb, q) = (a.q_values(&o32), b.q_values(&o32), ens.q_values(&obs));
