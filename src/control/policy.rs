@@ -78,7 +78,7 @@ mod tests {
     #[test]
     fn an_ensemble_acts_on_the_mean_of_its_members_q_values() {
         let device = Device::flex();
-        let mut init = |seed| {
+        let init = |seed| {
             device.seed(seed);
             GreedyPolicy::from_net(&QNetConfig::new().init(&device))
         };
