@@ -27,11 +27,11 @@ fn main() -> anyhow::Result<()> {
         .collect::<anyhow::Result<Vec<_>>>()?;
     let policy = GreedyPolicy::ensemble(members);
     let est_dir = cartpole::estimator::bundle::shipped_dir();
-    let noise = std::env::var_os("FILTER_NOISE").map(PathBuf::from);
-    let ekf = make_filter(FilterKind::Ekf, noise.as_deref(), &est_dir)?;
     let observer = if std::env::var_os("TRUE_STATE").is_some() {
         Observer::TrueState
     } else {
+        let noise = std::env::var_os("FILTER_NOISE").map(PathBuf::from);
+        let ekf = make_filter(FilterKind::Ekf, noise.as_deref(), &est_dir)?;
         Observer::estimated(streaming_estimator(&est_dir)?).with_filter(ekf)
     };
     let (r, _) = evaluate_agent(&policy, observer, seed, episodes);

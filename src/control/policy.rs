@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Result;
 use burn::prelude::Device;
 
-use super::qnet::{HostMlp, QNet, QNetConfig};
+use super::qnet::{HostMlp, QNet, QNetConfig, argmax};
 use crate::model_io;
 use crate::sim::Action;
 
@@ -50,10 +50,7 @@ impl GreedyPolicy {
     }
 
     pub fn act(&self, obs: &[f64; 4]) -> Action {
-        let q = self.q_values(obs);
-        // Ties go to the lower index, like argmax.
-        let best = (1..q.len()).fold(0, |b, i| if q[i] > q[b] { i } else { b });
-        Action::from_index(best as u8).expect("two actions")
+        Action::from_index(argmax(&self.q_values(obs))).expect("two actions")
     }
 
     pub fn q_values(&self, obs: &[f64; 4]) -> Vec<f32> {

@@ -102,15 +102,19 @@ impl HostMlp {
 
     /// The greedy action (ties go to the lower index, like argmax).
     pub fn greedy(&self, obs: &[f32; 4]) -> u8 {
-        let q = self.q_values(obs);
-        let mut best = 0;
-        for (i, &v) in q.iter().enumerate() {
-            if v > q[best] {
-                best = i;
-            }
-        }
-        best as u8
+        argmax(&self.q_values(obs))
     }
+}
+
+/// The index of the largest Q-value (ties go to the lower index, like argmax).
+pub fn argmax(q: &[f32]) -> u8 {
+    let mut best = 0;
+    for (i, &v) in q.iter().enumerate() {
+        if v > q[best] {
+            best = i;
+        }
+    }
+    best as u8
 }
 
 #[cfg(test)]
