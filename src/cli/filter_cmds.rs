@@ -32,13 +32,47 @@ pub struct FitFilterArgs {
     #[arg(long, default_value_t = 2)]
     pub seed: u64,
     /// Fit the correlation of the estimator's errors across the states too (a full R) instead
-    /// of treating them as uncorrelated. It helped our full-state agent act on the filtered
-    /// estimate, not the agents trained with the shipped filter (the estimator's model card).
-    #[arg(long)]
+    /// of treating them as uncorrelated: the same as `--correlation-weight 1`.
+    #[arg(long, conflicts_with = "correlation_weight")]
     pub correlated: bool,
+    /// How much of the measured error correlation R takes, in [0, 1]: its off-diagonals scaled
+    /// by this (0, the default: a diagonal R; 1: the same as `--correlated`). The shipped
+    /// `filter.json` takes 0.8, picked with the agent on the filtered estimate on validation
+    /// episodes (its model card).
+    #[arg(long, default_value_t = 0.0, value_parser = unit_interval)]
+    pub correlation_weight: f64,
     /// Where to write the noise model; default: `filter.json` in the model directory.
     #[arg(long)]
     pub out: Option<PathBuf>,
+}
+
+fn unit_interval(s: &str) -> Result<f64, String> {
+    let w: f64 = s.parse().map_err(|e| format!("not a number: {e}"))?;
+    if (0.0..=1.0).contains(&w) {
+        Ok(w)
+    } else {
+        Err(format!("{w} is not in [0, 1]"))
+    }
+}
+
+impl FitFilterArgs {
+    /// The weight of the measured correlation in R (`--correlated` is weight 1).
+    fn correlation_weight(&self) -> f64 {
+        if self.correlated {
+            1.0
+        } else {
+            self.correlation_weight
+        }
+    }
+
+    /// The flags that set the correlation, as the model file records its command.
+    fn correlation_flag(&self) -> String {
+        match self.correlation_weight() {
+            0.0 => String::new(),
+            1.0 => " --correlated".to_string(),
+            w => format!(" --correlation-weight {w}"),
+        }
+    }
 }
 
 pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
@@ -72,13 +106,9 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
     all.extend(closed.iter().cloned());
     let steps: usize = all.iter().map(|t| t.estimate_error().count()).sum();
     let r = noise::measurement_std(&all);
-    // Measured either way (it is printed); the fit uses it only with `--correlated`.
+    // Measured either way (it is printed); the fit uses the part the weight asks for.
     let measured_correlation = noise::measurement_correlation(&all);
-    let correlation = if args.correlated {
-        measured_correlation
-    } else {
-        FilterNoise::default().measurement_correlation
-    };
+    let correlation = noise::weighted_correlation(measured_correlation, args.correlation_weight());
     let (mut fitted, tried) = noise::fit_process_noise(&closed, r, correlation);
     let random_nees = random_nees_of(&fitted);
     let ts = all;
@@ -89,7 +119,7 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
         a
     });
     fitted.fit = serde_json::json!({
-        "command": format!("cartpole fit-filter --episodes {} --closed-loop-episodes {} --seed {}{}", args.episodes, args.closed_loop_episodes, args.seed, if args.correlated { " --correlated" } else { "" }),
+        "command": format!("cartpole fit-filter --episodes {} --closed-loop-episodes {} --seed {}{}", args.episodes, args.closed_loop_episodes, args.seed, args.correlation_flag()),
         "agent": agent.display().to_string(),
         "estimator": model.display().to_string(),
         "trajectories": ts.len(),
@@ -137,8 +167,11 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
     {
         pct(&format!("error correlation, {name}"), c);
     }
-    if !args.correlated {
+    let weight = args.correlation_weight();
+    if weight == 0.0 {
         println!("(the fit leaves that correlation out: R is diagonal; --correlated uses it)");
+    } else {
+        println!("(R takes {weight} of each off-diagonal)");
     }
     pct("RMSE %, estimator", raw.rmse_pct());
     pct("RMSE %, EKF", filtered.rmse_pct());
@@ -157,4 +190,18 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::unit_interval;
+
+    #[test]
+    fn the_correlation_weight_must_be_a_number_in_the_unit_interval() {
+        assert_eq!(unit_interval("0.8"), Ok(0.8));
+        assert_eq!(unit_interval("1"), Ok(1.0));
+        assert!(unit_interval("1.5").unwrap_err().contains("not in [0, 1]"));
+        assert!(unit_interval("NaN").unwrap_err().contains("not in [0, 1]"));
+        assert!(unit_interval("lots").unwrap_err().contains("not a number"));
+    }
 }

@@ -7,9 +7,11 @@
 //!
 //! R is a full covariance: the per-state standard deviations and their correlation matrix. The
 //! estimator's errors on the four states are strongly correlated (one CNN reads them all from
-//! the same pixels: theta with theta_dot ~0.9, x_dot with theta_dot ~-0.5); `fit-filter
-//! --correlated` fits that correlation, the default leaves it out (the identity), which is what
-//! the shipped agent on the filtered estimate was trained with.
+//! the same pixels: theta with theta_dot 0.8-0.9, x_dot with theta_dot -0.5 to -0.6); `fit-filter
+//! --correlated` fits that correlation, `--correlation-weight W` a fraction W of it (the
+//! off-diagonals scaled by W), and the default leaves it out (the identity). The shipped model
+//! takes W = 0.8: the closed-loop tracking of the agent that acts on the filter, not the
+//! filter's own error, picked it (the agent's model card).
 
 use std::path::{Path, PathBuf};
 
@@ -164,6 +166,13 @@ pub fn measurement_correlation(ts: &[Trajectory]) -> [[f64; 4]; 4] {
     })
 }
 
+/// The correlation `c` with its off-diagonals weighted by `weight` in [0, 1]: 0 gives the
+/// identity (a diagonal R), 1 gives `c`. A convex blend of two correlation matrices, so it stays
+/// one (unit diagonal, symmetric, positive definite).
+pub fn weighted_correlation(c: [[f64; 4]; 4], weight: f64) -> [[f64; 4]; 4] {
+    std::array::from_fn(|i| std::array::from_fn(|j| if i == j { 1.0 } else { weight * c[i][j] }))
+}
+
 /// The filter with `noise` replayed over `ts`: the error of the filtered states and the mean
 /// NEES.
 pub fn replay_figures(ts: &[Trajectory], noise: &FilterNoise) -> (RmseAccumulator, f64) {
@@ -304,6 +313,19 @@ mod tests {
         let theta = |n: &FilterNoise| replay_figures(&ts, n).0.rmse_pct()[2];
         let (with, without) = (theta(&full), theta(&diagonal));
         assert!(with < 0.8 * without, "theta RMSE % {with} vs {without}");
+    }
+
+    #[test]
+    fn a_weighted_correlation_blends_the_identity_and_the_measured_one() {
+        assert_eq!(weighted_correlation(CORRELATION, 0.0), identity());
+        assert_eq!(weighted_correlation(CORRELATION, 1.0), CORRELATION);
+        let half = FilterNoise {
+            measurement_correlation: weighted_correlation(CORRELATION, 0.5),
+            ..FilterNoise::default()
+        };
+        assert_eq!(half.measurement_correlation[2][3], 0.425);
+        assert_eq!(half.measurement_correlation[1][1], 1.0);
+        assert_eq!(half.correlation_problem(), None);
     }
 
     #[test]
