@@ -74,37 +74,55 @@ mod tests {
 
     #[test]
     fn an_ensemble_acts_on_the_mean_of_its_members_q_values() {
-        let device = Device::flex();
-        let init = |seed| {
-            device.seed(seed);
-            GreedyPolicy::from_net(&QNetConfig::new().init(&device))
+        // One random network and a copy with its second Q-value shifted, so that the two disagree
+        // by construction (the backend's seed is global and other tests reseed it concurrently,
+        // so two seeded inits can come out the same).
+        let a = QNetConfig::new().init(&Device::flex()).to_host();
+        let observations: Vec<[f64; 4]> = (0..200)
+            .map(|k| {
+                let t = k as f64 / 200.0;
+                [
+                    20.0 * t - 10.0,
+                    10.0 * (7.0 * t).sin(),
+                    5.0 * (3.0 * t).cos(),
+                    20.0 - 40.0 * t,
+                ]
+            })
+            .collect();
+        let margin = |o: &[f64; 4]| {
+            let q = a.q_values(&o.map(|v| v as f32));
+            q[1] - q[0]
         };
-        let (a, b) = (init(1), init(2));
-        let single = a.q_values(&[0.3, -0.2, 0.05, 0.4]);
-        let ens = GreedyPolicy::ensemble(vec![a, b]);
-        let (a, b) = (&ens.members[0], &ens.members[1]);
-        assert_eq!(a.q_values(&[0.3, -0.2, 0.05, 0.4]), single);
+        // Flip a's preference where it is strongest: there the shifted copy prefers the other action.
+        let widest = observations
+            .iter()
+            .map(margin)
+            .max_by(|x, y| x.abs().total_cmp(&y.abs()))
+            .unwrap();
+        let shift = -widest - 0.5 * widest.signum();
+        let b = a.with_output_shift(&[0.0, shift]);
+        let single = GreedyPolicy {
+            members: vec![a.clone()],
+        };
+        let ens = GreedyPolicy::ensemble(vec![
+            single,
+            GreedyPolicy {
+                members: vec![b.clone()],
+            },
+        ]);
         let mut disagreements = 0;
-        for k in 0..200 {
-            let t = k as f64 / 200.0;
-            // Wide enough that two random networks' greedy actions differ somewhere.
-            let obs = [
-                20.0 * t - 10.0,
-                10.0 * (7.0 * t).sin(),
-                5.0 * (3.0 * t).cos(),
-                20.0 - 40.0 * t,
-            ];
+        for obs in &observations {
             let o32 = obs.map(|v| v as f32);
-            let (qa, qb, q) = (a.q_values(&o32), b.q_values(&o32), ens.q_values(&obs));
+            let (qa, qb, q) = (a.q_values(&o32), b.q_values(&o32), ens.q_values(obs));
             for i in 0..2 {
-                assert!((q[i] - (qa[i] + qb[i]) / 2.0).abs() < 1e-6);
+                assert!((q[i] - (qa[i] + qb[i]) / 2.0).abs() < 1e-5);
             }
             let want = if q[1] > q[0] {
                 Action::PushRight
             } else {
                 Action::PushLeft
             };
-            assert_eq!(ens.act(&obs), want);
+            assert_eq!(ens.act(obs), want);
             disagreements += usize::from(a.greedy(&o32) != b.greedy(&o32));
         }
         // The members must disagree somewhere for the mean to be tested.

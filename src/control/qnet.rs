@@ -104,6 +104,15 @@ impl HostMlp {
     pub fn greedy(&self, obs: &[f32; 4]) -> u8 {
         argmax(&self.q_values(obs))
     }
+
+    /// The same network with `delta` added to its output biases: Q-values shifted by `delta`.
+    #[cfg(test)]
+    pub(crate) fn with_output_shift(&self, delta: &[f32]) -> HostMlp {
+        let mut shifted = self.clone();
+        let out = shifted.layers.last_mut().expect("an output layer");
+        out.b.iter_mut().zip(delta).for_each(|(b, d)| *b += d);
+        shifted
+    }
 }
 
 /// The index of the largest Q-value (ties go to the lower index, like argmax).

@@ -1,0 +1,115 @@
+//! One message of ros2-client that is not an error, kept out of the logs.
+//!
+//! ros2-client 0.12 keeps a reader's (writer's) matches in a map whose entry it makes at the
+//! first match, and `get_publisher_count` (`get_subscription_count`) logs "… not known to node"
+//! at error level for an entity not matched yet before answering 0. Our nodes read those counts
+//! every 50 ms while they wait for their peers (`ros::context::until_matched`), so a camera
+//! started before its estimator printed about 20 errors a second for the expected state "no peer
+//! yet". The answer, 0, is right; only the message goes. Every other ros2-client error stays.
+
+use tracing::field::{Field, Visit};
+use tracing::{Event, Subscriber};
+use tracing_subscriber::layer::{Context, Layer};
+
+/// Vetoes ros2-client's "not known to node" message from the match counts, for every layer.
+pub struct UnmatchedCountNoise;
+
+impl<S: Subscriber> Layer<S> for UnmatchedCountNoise {
+    fn event_enabled(&self, event: &Event<'_>, _ctx: Context<'_, S>) -> bool {
+        // Events bridged from the `log` crate carry a generic target in their metadata and the
+        // real one in the `log.target` field; both are read.
+        let mut fields = MessageAndTarget::default();
+        event.record(&mut fields);
+        let target = fields
+            .log_target
+            .as_deref()
+            .unwrap_or(event.metadata().target());
+        !is_unmatched_count_noise(target, &fields.message)
+    }
+}
+
+fn is_unmatched_count_noise(target: &str, message: &str) -> bool {
+    target.starts_with("ros2_client")
+        && (message.starts_with("get_publisher_count:")
+            || message.starts_with("get_subscription_count:"))
+        && message.contains("not known to node")
+}
+
+#[derive(Default)]
+struct MessageAndTarget {
+    message: String,
+    log_target: Option<String>,
+}
+
+impl Visit for MessageAndTarget {
+    fn record_str(&mut self, field: &Field, value: &str) {
+        match field.name() {
+            "message" => self.message = value.to_string(),
+            "log.target" => self.log_target = Some(value.to_string()),
+            _ => {}
+        }
+    }
+
+    fn record_debug(&mut self, field: &Field, value: &dyn std::fmt::Debug) {
+        match field.name() {
+            "message" => self.message = format!("{value:?}"),
+            "log.target" => self.log_target = Some(format!("{value:?}")),
+            _ => {}
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::{Arc, Mutex};
+    use tracing_subscriber::layer::SubscriberExt;
+
+    /// Collects what the fmt layer writes.
+    #[derive(Clone, Default)]
+    struct Captured(Arc<Mutex<Vec<u8>>>);
+
+    impl std::io::Write for Captured {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            self.0.lock().unwrap().extend_from_slice(buf);
+            Ok(buf.len())
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn only_the_unmatched_count_message_is_dropped() {
+        let out = Captured::default();
+        let writer = out.clone();
+        let subscriber = tracing_subscriber::registry()
+            .with(
+                tracing_subscriber::fmt::layer()
+                    .with_ansi(false)
+                    .with_writer(move || writer.clone()),
+            )
+            .with(UnmatchedCountNoise);
+        tracing::subscriber::with_default(subscriber, || {
+            tracing::error!(target: "ros2_client::node", "get_publisher_count: Subscriber GUID {{01}} not known to node.");
+            tracing::error!(target: "ros2_client::node", "get_subscription_count: Publisher GUID {{02}} not known to node.");
+            tracing::error!(target: "ros2_client::node", "wait_for_reader requires a running Spinner");
+            tracing::error!(target: "cartpole::ros", "get_publisher_count: Subscriber GUID {{03}} not known to node.");
+        });
+        let text = String::from_utf8(out.0.lock().unwrap().clone()).unwrap();
+        assert!(!text.contains("{01}") && !text.contains("{02}"), "{text}");
+        assert!(text.contains("requires a running Spinner"), "{text}");
+        assert!(text.contains("{03}"), "our own errors stay: {text}");
+    }
+
+    #[test]
+    fn the_match_is_narrow() {
+        let noise = "get_publisher_count: Subscriber GUID {x} not known to node.";
+        assert!(is_unmatched_count_noise("ros2_client::node", noise));
+        assert!(!is_unmatched_count_noise("rustdds::x", noise));
+        assert!(!is_unmatched_count_noise(
+            "ros2_client::node",
+            "get_publisher_count: lock poisoned"
+        ));
+    }
+}
