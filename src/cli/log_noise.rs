@@ -16,8 +16,13 @@ pub struct UnmatchedCountNoise;
 
 impl<S: Subscriber> Layer<S> for UnmatchedCountNoise {
     fn event_enabled(&self, event: &Event<'_>, _ctx: Context<'_, S>) -> bool {
-        // Events bridged from the `log` crate carry a generic target in their metadata and the
-        // real one in the `log.target` field; both are read.
+        // Events bridged from the `log` crate (ros2-client's) carry the target "log" in their
+        // metadata and the real one in the `log.target` field. Any other event, ours included,
+        // passes without its fields being read.
+        let meta_target = event.metadata().target();
+        if meta_target != "log" && !meta_target.starts_with("ros2_client") {
+            return true;
+        }
         let mut fields = MessageAndTarget::default();
         event.record(&mut fields);
         let target = fields

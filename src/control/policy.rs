@@ -75,8 +75,8 @@ mod tests {
     #[test]
     fn an_ensemble_acts_on_the_mean_of_its_members_q_values() {
         // One random network and a copy with its second Q-value shifted, so that the two disagree
-        // by construction (the backend's seed is global and other tests reseed it concurrently,
-        // so two seeded inits can come out the same).
+        // by construction (the backend's seed is global and other tests may reseed it
+        // concurrently, so two seeded inits can come out the same).
         let a = QNetConfig::new().init(&Device::flex()).to_host();
         let observations: Vec<[f64; 4]> = (0..200)
             .map(|k| {
@@ -101,11 +101,10 @@ mod tests {
             .unwrap();
         let shift = -widest - 0.5 * widest.signum();
         let b = a.with_output_shift(&[0.0, shift]);
-        let single = GreedyPolicy {
-            members: vec![a.clone()],
-        };
         let ens = GreedyPolicy::ensemble(vec![
-            single,
+            GreedyPolicy {
+                members: vec![a.clone()],
+            },
             GreedyPolicy {
                 members: vec![b.clone()],
             },
