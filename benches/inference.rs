@@ -3,17 +3,17 @@
 
 use burn::prelude::Device;
 use cartpole::control::qnet::QNetConfig;
-use cartpole::estimator::collect::{FrameMaker, RenderPath};
 use cartpole::estimator::model::EstimatorConfig;
 use cartpole::estimator::stream::StreamingEstimator;
+use cartpole::sim::camera::{FrameMaker, RenderPath};
 use cartpole::sim::{Action, State};
 use cartpole::vision::FRAME_BYTES;
 use criterion::{Criterion, criterion_group, criterion_main};
 
 fn streaming(c: &mut Criterion) {
     let device = Device::flex();
-    let model = match cartpole::estimator::bundle::load_estimator(
-        &cartpole::estimator::bundle::shipped_dir(),
+    let model = match cartpole::estimator::model_dir::load_estimator(
+        &cartpole::model_io::Shipped::Estimator.dir(),
         &device,
     ) {
         Ok(m) => m,

@@ -7,11 +7,11 @@
 
 use std::path::PathBuf;
 
-use cartpole::cli::control_cmds::{make_filter, streaming_estimator};
-use cartpole::control::closed_loop::Observer;
 use cartpole::control::policy::GreedyPolicy;
 use cartpole::eval::report::evaluate_agent;
 use cartpole::filter::FilterKind;
+use cartpole::perception::closed_loop::Observer;
+use cartpole::perception::{load_estimator, load_filter as make_filter};
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
@@ -26,13 +26,13 @@ fn main() -> anyhow::Result<()> {
         .map(|d| GreedyPolicy::load(&PathBuf::from(d)))
         .collect::<anyhow::Result<Vec<_>>>()?;
     let policy = GreedyPolicy::ensemble(members);
-    let est_dir = cartpole::estimator::bundle::shipped_dir();
+    let est_dir = cartpole::model_io::Shipped::Estimator.dir();
     let observer = if std::env::var_os("TRUE_STATE").is_some() {
         Observer::TrueState
     } else {
         let noise = std::env::var_os("FILTER_NOISE").map(PathBuf::from);
         let ekf = make_filter(FilterKind::Ekf, noise.as_deref(), &est_dir)?;
-        Observer::estimated(streaming_estimator(&est_dir)?).with_filter(ekf)
+        Observer::estimated(load_estimator(&est_dir)?).with_filter(ekf)
     };
     let (r, _) = evaluate_agent(&policy, observer, seed, episodes);
     let m = r.mae_pct;

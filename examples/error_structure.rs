@@ -15,14 +15,14 @@
 
 use std::path::Path;
 
-use cartpole::control::closed_loop::{ClosedLoop, Observer};
 use cartpole::control::policy::GreedyPolicy;
-use cartpole::estimator::collect::{FrameMaker, RenderPath};
 use cartpole::estimator::model::EstimateTarget;
 use cartpole::estimator::stream::StreamingEstimator;
-use cartpole::eval::metrics::RmseAccumulator;
-use cartpole::eval::rollout::episode_seed;
+use cartpole::metrics::RmseAccumulator;
+use cartpole::perception::closed_loop::{ClosedLoop, Observer};
+use cartpole::sim::camera::{FrameMaker, RenderPath};
 use cartpole::sim::dynamics;
+use cartpole::sim::episode::episode_seed;
 use cartpole::sim::{Action, CartPoleEnv, State};
 use cartpole::vision::{FRAME_BYTES, FRAME_SIDE};
 
@@ -42,7 +42,7 @@ impl SecondLook {
         Ok(Self {
             name: name.to_string(),
             mirror,
-            estimator: cartpole::cli::control_cmds::streaming_estimator(dir)?,
+            estimator: cartpole::perception::load_estimator(dir)?,
             frames: FrameMaker::new(RenderPath::Direct64),
             frame: vec![0; FRAME_BYTES],
             mirrored: vec![0; FRAME_BYTES],
@@ -140,7 +140,7 @@ fn main() -> anyhow::Result<()> {
     let estimator_dir = Path::new("models/estimator");
     let policy = GreedyPolicy::load(Path::new("models/dqn_full_state"))?;
     let noise = cartpole::filter::noise::load(&estimator_dir.join("filter.json"))?;
-    let estimator = cartpole::cli::control_cmds::streaming_estimator(estimator_dir)?;
+    let estimator = cartpole::perception::load_estimator(estimator_dir)?;
     let mut observer =
         Observer::estimated(estimator).with_filter(Some(cartpole::filter::Ekf::new(&noise)));
     let mut looks = vec![SecondLook::new("mirrored frames", estimator_dir, true)?];

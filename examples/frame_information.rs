@@ -21,10 +21,10 @@
 use std::path::Path;
 
 use cartpole::control::policy::GreedyPolicy;
-use cartpole::estimator::collect::{FrameMaker, RenderPath};
 use cartpole::estimator::model::STATE_RANGES;
-use cartpole::eval::rollout::episode_seed;
+use cartpole::sim::camera::{FrameMaker, RenderPath};
 use cartpole::sim::dynamics;
+use cartpole::sim::episode::episode_seed;
 use cartpole::sim::{Action, CartPoleEnv, State};
 use cartpole::vision::FRAME_BYTES;
 use rand::{Rng, SeedableRng};

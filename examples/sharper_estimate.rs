@@ -10,11 +10,11 @@
 
 use std::path::Path;
 
-use cartpole::control::closed_loop::{ClosedLoop, LoopStep, Observer};
 use cartpole::control::policy::GreedyPolicy;
-use cartpole::eval::metrics::{MaeAccumulator, RmseAccumulator};
-use cartpole::eval::rollout::{Trajectory, episode_seed};
 use cartpole::filter::Ekf;
+use cartpole::metrics::{MaeAccumulator, RmseAccumulator};
+use cartpole::perception::closed_loop::{ClosedLoop, LoopStep, Observer};
+use cartpole::sim::episode::{EpisodeRecord, episode_seed};
 use cartpole::sim::{Action, CartPoleEnv, MAX_EPISODE_STEPS};
 
 fn main() -> anyhow::Result<()> {
@@ -35,9 +35,7 @@ fn main() -> anyhow::Result<()> {
         "{:>5} {:>36} {:>36} {:>9}",
         "k", "agent's MAE %", "what it saw, RMSE %", "reach 500"
     );
-    let mut observer = Observer::estimated(cartpole::cli::control_cmds::streaming_estimator(
-        estimator_dir,
-    )?);
+    let mut observer = Observer::estimated(cartpole::perception::load_estimator(estimator_dir)?);
     for k in factors {
         let mut scaled = noise.clone();
         scaled.measurement_std.iter_mut().for_each(|v| *v *= k);
@@ -49,10 +47,10 @@ fn main() -> anyhow::Result<()> {
             let seed = episode_seed(1000, ep);
             let mut lp = ClosedLoop::new(CartPoleEnv::new(seed), observer);
             let start = lp.env.reset();
-            let mut t = Trajectory::new(seed, start);
+            let mut t = EpisodeRecord::new(seed, start);
             ekf.reset();
             // What the agent sees after each action: the EKF over the sharper measurement.
-            let mut record = |t: &mut Trajectory, a: Action, step: LoopStep| {
+            let mut record = |t: &mut EpisodeRecord, a: Action, step: LoopStep| {
                 let truth = step.state.to_array();
                 let z = step
                     .estimate

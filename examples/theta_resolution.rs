@@ -8,9 +8,9 @@
 //!
 //! `cargo run --release --example theta_resolution`
 
-use cartpole::estimator::collect::{FrameMaker, RenderPath};
 use cartpole::estimator::model::STATE_RANGES;
 use cartpole::sim::State;
+use cartpole::sim::camera::{FrameMaker, RenderPath};
 use cartpole::vision::FRAME_BYTES;
 
 fn main() {

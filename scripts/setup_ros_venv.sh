@@ -8,6 +8,14 @@ repo="$(cd "$(dirname "$0")/.." && pwd)"
 venv="${1:-$repo/.venv-ros}"
 venv="$(mkdir -p "$venv" && cd "$venv" && pwd)"
 
+# Done already for these messages and this script: nothing to do.
+stamp="$venv/.cartpole_setup_stamp"
+want="$(cat "$0" "$repo"/msgs/package.xml "$repo"/msgs/CMakeLists.txt "$repo"/msgs/msg/*.msg | sha256sum | cut -d' ' -f1)"
+if [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] && [ -x "$venv/bin/python" ]; then
+  echo "setup_ros_venv: up to date at $venv"
+  exit 0
+fi
+
 command -v cmake >/dev/null || { echo "setup_ros_venv: cmake is missing (apt-get install cmake)" >&2; exit 1; }
 [ -x "$venv/bin/python" ] || python3 -m venv "$venv"
 py="$venv/bin/python"
@@ -44,4 +52,5 @@ export PATH="$venv/bin:$PATH"
   exit 1
 }
 cp -r "$work/install/." "$prefix/"
+echo "$want" > "$stamp"
 echo "setup_ros_venv: ready at $venv"

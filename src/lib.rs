@@ -1,16 +1,23 @@
 //! Perception-based control of CartPole: the simulator, the image pipeline, the CNN-GRU state
 //! estimator, the DQN controller, evaluation, and the ROS 2 nodes around them.
 //!
-//! The core is middleware-free and deterministic; the ROS 2 nodes in [`ros`] are thin adapters.
+//! Layers, lowest first; a module imports only from layers below it (`docs/ARCHITECTURE.md`,
+//! checked by `scripts/import_graph.py --check`):
+//! base ([`metrics`], [`progress`], [`plot`], [`model_io`], [`flag_values`]) < [`vision`] <
+//! [`sim`] < [`estimator`], [`filter`] < [`perception`] < [`control`] < [`eval`] < [`ros`] <
+//! [`cli`].
 
 pub mod cli;
-pub mod comma_list;
 pub mod control;
 pub mod estimator;
 pub mod eval;
 pub mod filter;
+pub mod flag_values;
+pub mod metrics;
 pub mod model_io;
+pub mod perception;
 pub mod plot;
+pub mod progress;
 pub mod ros;
 pub mod sim;
 pub mod vision;

@@ -22,6 +22,48 @@ pub fn shipped_dir(name: &str) -> PathBuf {
     }
 }
 
+/// The models the project ships, by the job they do.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Shipped {
+    /// The CNN-GRU-FCNN state estimator, with its filter's noise model beside it.
+    Estimator,
+    /// The DQN agent trained and run on the simulator's true state.
+    FullStateAgent,
+    /// The DQN agent trained and run on the raw estimate (the paper's configuration).
+    EstimatedStateAgent,
+    /// The DQN agent trained and run on the EKF-filtered estimate (the default loop).
+    FilteredStateAgent,
+}
+
+impl Shipped {
+    /// Its directory name under `models/`.
+    pub fn dir_name(self) -> &'static str {
+        match self {
+            Shipped::Estimator => "estimator",
+            Shipped::FullStateAgent => "dqn_full_state",
+            Shipped::EstimatedStateAgent => "dqn_estimated_state",
+            Shipped::FilteredStateAgent => "dqn_filtered_state",
+        }
+    }
+
+    pub fn dir(self) -> PathBuf {
+        shipped_dir(self.dir_name())
+    }
+}
+
+/// The model directory a command uses: `given` when the user named one, else the shipped one.
+pub fn resolve(given: Option<&Path>, shipped: Shipped) -> PathBuf {
+    given.map_or_else(|| shipped.dir(), Path::to_path_buf)
+}
+
+/// The filter's noise model: `given`, else `filter.json` beside the estimator in `estimator`.
+pub fn resolve_filter_noise(given: Option<&Path>, estimator: &Path) -> PathBuf {
+    given.map_or_else(|| estimator.join(FILTER_NOISE_FILE), Path::to_path_buf)
+}
+
+/// The filter's noise model's file name in an estimator's directory.
+pub const FILTER_NOISE_FILE: &str = "filter.json";
+
 /// Reads a model directory (or a `.bpk` file with its config beside it): the config, then
 /// `build(config)` to make the module, then the weights into it.
 pub fn load_module<C: Config, M: Module>(

@@ -206,7 +206,7 @@ fn train_estimator_installs_its_model_in_its_own_run_directory() {
     // Without --out the model goes under --run-dir, not into a fixed default shared by all runs.
     let model = run.join("model");
     let dev = burn::prelude::Device::flex();
-    cartpole::estimator::bundle::load_estimator(&model, &dev).expect("a loadable model");
+    cartpole::estimator::model_dir::load_estimator(&model, &dev).expect("a loadable model");
     assert!(model.join("training_report.json").exists());
     assert!(String::from_utf8_lossy(&train.stdout).contains(&p(&model)));
 }

@@ -3,10 +3,11 @@
 //! model concurrently would change these weights.
 
 use burn::prelude::Device;
-use cartpole::control::closed_loop::Observer;
 use cartpole::control::dqn::train_dqn;
 use cartpole::control::policy::{GreedyPolicy, save_agent};
 use cartpole::eval::report::evaluate_agent;
+use cartpole::eval::training_plots::write_episodes_csv;
+use cartpole::perception::closed_loop::Observer;
 
 #[test]
 fn dqn_learns_saves_and_evaluates_deterministically() {
@@ -16,18 +17,11 @@ fn dqn_learns_saves_and_evaluates_deterministically() {
         total_steps: 1500,
         learning_starts: 200,
         seed: 4,
-        ..cartpole::cli::reproduce::default_dqn()
+        ..cartpole::control::dqn::DqnConfig::default()
     };
-    let a = train_dqn(
-        &cfg,
-        Observer::TrueState,
-        None,
-        &device,
-        Some(&dir.path().join("ep.csv")),
-        false,
-    )
-    .unwrap();
-    let b = train_dqn(&cfg, Observer::TrueState, None, &device, None, false).unwrap();
+    let a = train_dqn(&cfg, Observer::TrueState, None, &device, false).unwrap();
+    write_episodes_csv(&dir.path().join("ep.csv"), &a.episodes).unwrap();
+    let b = train_dqn(&cfg, Observer::TrueState, None, &device, false).unwrap();
     assert_eq!(
         a.episodes.len(),
         b.episodes.len(),
@@ -49,7 +43,7 @@ fn dqn_learns_saves_and_evaluates_deterministically() {
         init_from: Some(dir.path().join("agent")),
         ..cfg.clone()
     };
-    let resumed = train_dqn(&stage2, Observer::TrueState, None, &device, None, false).unwrap();
+    let resumed = train_dqn(&stage2, Observer::TrueState, None, &device, false).unwrap();
     assert_eq!(
         GreedyPolicy::from_net(&resumed.model).q_values(&[0.1, -0.2, 0.03, 0.4]),
         policy.q_values(&[0.1, -0.2, 0.03, 0.4])

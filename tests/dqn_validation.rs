@@ -2,9 +2,10 @@
 //! burn's seeded generator is process-wide (see `tests/dqn.rs`).
 
 use burn::prelude::Device;
-use cartpole::control::closed_loop::Observer;
+use cartpole::control::checkpoint::{Checkpoints, ValidationConfig};
 use cartpole::control::dqn::train_dqn;
-use cartpole::control::validation::{ValidationConfig, Validator};
+use cartpole::eval::validation::Validator;
+use cartpole::perception::closed_loop::Observer;
 
 #[test]
 fn validation_keeps_the_checkpoints_it_scored_best() {
@@ -21,38 +22,34 @@ fn validation_keeps_the_checkpoints_it_scored_best() {
         learning_starts: 200,
         seed: 5,
         validation: validation.clone(),
-        ..cartpole::cli::reproduce::default_dqn()
+        ..cartpole::control::dqn::DqnConfig::default()
     };
-    let validator = Validator::new(validation.clone(), Observer::TrueState);
+    let mut validator = Validator::new(validation.clone(), Observer::TrueState);
     let out = train_dqn(
         &cfg,
         Observer::TrueState,
-        Some(validator),
+        Some(&mut validator),
         &device,
-        None,
         false,
     )
     .unwrap();
-    let steps: Vec<usize> = out.validation.iter().map(|v| v.step).collect();
+    let (history, best_kept) = validator.finish();
+    let steps: Vec<usize> = history.iter().map(|v| v.step).collect();
     assert_eq!(steps, vec![500, 1000, 1500, 2000]);
-    assert!(
-        out.validation
-            .iter()
-            .all(|v| v.episodes == 1 || v.episodes == 3)
-    );
+    assert!(history.iter().all(|v| v.episodes == 1 || v.episodes == 3));
     // Only checkpoints played to the end compete; two of them are kept, best first.
-    let played: Vec<_> = out.validation.iter().filter(|v| v.episodes == 3).collect();
+    let played: Vec<_> = history.iter().filter(|v| v.episodes == 3).collect();
     assert!(
         played.len() >= 2,
         "this seed plays two checkpoints to the end"
     );
-    assert_eq!(out.best.len(), 2);
-    let (best, _) = &out.best[0];
+    assert_eq!(best_kept.len(), 2);
+    let (best, _) = &best_kept[0];
     assert!(
-        out.validation.iter().all(|v| !v.better_than(best)),
+        history.iter().all(|v| !v.better_than(best)),
         "nothing scored better than the kept checkpoint"
     );
-    let (second, _) = &out.best[1];
+    let (second, _) = &best_kept[1];
     assert!(!second.better_than(best));
     assert!(
         played
@@ -62,9 +59,9 @@ fn validation_keeps_the_checkpoints_it_scored_best() {
         "the runner-up is the best of the rest"
     );
     // The kept weights are the ones scored: validating them again gives the same scores.
-    for (kept, net) in &out.best {
+    for (kept, net) in &best_kept {
         let mut again = Validator::new(validation.clone(), Observer::TrueState);
-        let (score, _) = again.evaluate(kept.step, net);
+        let (score, _) = again.judge(kept.step, net);
         assert_eq!(score.mae_pct, kept.mae_pct);
         assert_eq!(score.success_rate, kept.success_rate);
     }

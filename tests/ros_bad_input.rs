@@ -212,7 +212,9 @@ fn bad_input_is_rejected_counted_and_never_published_from() {
     // the 6 steps after those once the good frames resume.
     use burn::config::Config;
     let config = cartpole::estimator::model::EstimatorConfig::load(
-        cartpole::estimator::bundle::shipped_dir().join(cartpole::estimator::bundle::CONFIG_FILE),
+        cartpole::model_io::Shipped::Estimator
+            .dir()
+            .join(cartpole::estimator::model_dir::CONFIG_FILE),
     )
     .unwrap();
     let first = match config.target() {

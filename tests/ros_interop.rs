@@ -1,8 +1,9 @@
 //! Interop with real ROS 2: rclpy (ROS 2 Kilted from PyPI's ros-* wheels, Fast DDS) sees our
 //! three nodes and their topic types in the graph, decodes our images and estimated states with
 //! correct values, and commands our sim. The venv comes from `scripts/setup_ros_venv.sh`
-//! (`.venv-ros`, or `CARTPOLE_ROS_VENV`); CI sets `CARTPOLE_REQUIRE_ROS=1` so that a missing
-//! venv fails there instead of skipping.
+//! (`.venv-ros`, or `CARTPOLE_ROS_VENV`). A plain `cargo test` lists this test as ignored (it
+//! needs that venv); `scripts/test`, the README's test command, builds the venv and runs it, and
+//! it fails, never passes, when the venv is missing.
 
 mod common;
 
@@ -18,15 +19,12 @@ fn ros_venv() -> Option<PathBuf> {
 }
 
 #[test]
+#[ignore = "needs the ROS 2 venv from scripts/setup_ros_venv.sh; scripts/test builds it and runs this"]
 fn rclpy_sees_decodes_and_commands_our_nodes() {
-    let Some(venv) = ros_venv() else {
-        assert!(
-            std::env::var("CARTPOLE_REQUIRE_ROS").as_deref() != Ok("1"),
-            "CARTPOLE_REQUIRE_ROS=1 but no ROS venv: run scripts/setup_ros_venv.sh"
-        );
-        eprintln!("SKIPPED: no ROS 2 venv (run scripts/setup_ros_venv.sh to enable this test)");
-        return;
-    };
+    let venv = ros_venv().expect(
+        "no ROS 2 venv at .venv-ros or $CARTPOLE_ROS_VENV: run scripts/setup_ros_venv.sh \
+         (scripts/test does)",
+    );
     let script = repo().join("tests/interop/run_interop.sh");
     let out = run_ok(in_netns(
         script.to_str().unwrap(),

@@ -1,20 +1,27 @@
 //! `cartpole launch --lockstep` over real DDS (three participants, loopback-only namespace)
 //! plays exactly the trajectories of the in-process evaluation loop, bit for bit: same starts,
-//! same warm-up actions, same frames, same estimates, same commands. The shipped estimator runs
-//! as it was trained, and once more told that it estimates the other target, so both ways of
-//! feeding the node's ring are checked.
+//! same warm-up actions, same frames, same estimates, same commands. Both loops are checked: the
+//! default one (EKF-filtered estimate, the agent trained on it) and the paper's (`--paper`: the
+//! raw estimate, its agent). The shipped estimator runs as it was trained, and once more told
+//! that it estimates the other target, so both ways perception times a window are checked.
 
 mod common;
 
-use cartpole::cli::control_cmds::streaming_estimator;
-use cartpole::control::closed_loop::Observer;
-use cartpole::control::policy::{GreedyPolicy, shipped_dir};
-use cartpole::estimator::RenderPath;
-use cartpole::estimator::bundle::shipped_dir as estimator_dir;
-use cartpole::eval::rollout::{episode_seed, run_episode};
+use cartpole::control::policy::GreedyPolicy;
+use cartpole::eval::rollout::run_episode;
+use cartpole::filter::FilterKind;
+use cartpole::model_io::Shipped;
+use cartpole::perception::closed_loop::Observer;
+use cartpole::perception::{load, shipped_agent_for};
+use cartpole::sim::camera::RenderPath;
+use cartpole::sim::episode::episode_seed;
 use common::{cartpole_bin, in_netns, run_ok};
 
 use std::path::Path;
+
+fn estimator_dir() -> std::path::PathBuf {
+    Shipped::Estimator.dir()
+}
 
 fn launch_lockstep(
     width: usize,
@@ -22,6 +29,7 @@ fn launch_lockstep(
     episodes: usize,
     seed: u64,
     estimator: &Path,
+    filter: FilterKind,
 ) -> serde_json::Value {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("launch.json");
@@ -55,6 +63,10 @@ fn launch_lockstep(
         "--discovery-timeout",
         "120",
     ];
+    let mut args = args.to_vec();
+    if filter == FilterKind::None {
+        args.push("--paper");
+    }
     run_ok(in_netns(bin.to_str().unwrap(), &args));
     serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
 }
@@ -64,16 +76,17 @@ fn assert_same_as_evaluate(
     path: RenderPath,
     seed: u64,
     estimator: &Path,
+    filter: FilterKind,
 ) {
-    let policy = GreedyPolicy::load(&shipped_dir("estimated")).unwrap();
+    let policy = GreedyPolicy::load(&shipped_agent_for(filter).dir()).unwrap();
     let episodes = report["camera_sim"]["episodes"].as_array().unwrap();
     assert!(!episodes.is_empty());
     assert_eq!(report["camera_sim"]["commands_missing"], 0, "{report:#}");
     for (i, ep) in episodes.iter().enumerate() {
-        let est = streaming_estimator(estimator).unwrap();
+        let perception = load(estimator, filter, None).unwrap();
         let (want, _) = run_episode(
             &policy,
-            Observer::estimated_via(est, path),
+            Observer::perceiving(perception, path),
             episode_seed(seed, i),
         );
         let got_states: Vec<[f64; 4]> = serde_json::from_value(ep["states"].clone()).unwrap();
@@ -93,15 +106,23 @@ fn assert_same_as_evaluate(
 
 #[test]
 fn lockstep_64x64_reproduces_the_evaluation_loop() {
-    let report = launch_lockstep(64, 64, 2, 0, &estimator_dir());
-    assert_same_as_evaluate(&report, RenderPath::Direct64, 0, &estimator_dir());
-    assert_eq!(report["frames_lost"], 0);
+    for filter in [FilterKind::Ekf, FilterKind::None] {
+        let report = launch_lockstep(64, 64, 2, 0, &estimator_dir(), filter);
+        assert_same_as_evaluate(&report, RenderPath::Direct64, 0, &estimator_dir(), filter);
+        assert_eq!(report["frames_lost"], 0);
+    }
 }
 
 #[test]
 fn lockstep_600x400_reproduces_the_camera_path() {
-    let report = launch_lockstep(600, 400, 1, 7, &estimator_dir());
-    assert_same_as_evaluate(&report, RenderPath::Resize600x400, 7, &estimator_dir());
+    let report = launch_lockstep(600, 400, 1, 7, &estimator_dir(), FilterKind::Ekf);
+    assert_same_as_evaluate(
+        &report,
+        RenderPath::Resize600x400,
+        7,
+        &estimator_dir(),
+        FilterKind::Ekf,
+    );
 }
 
 /// The shipped estimator's weights, told they estimate the other target.
@@ -126,8 +147,10 @@ fn other_target_copy(dir: &Path) -> std::path::PathBuf {
 fn lockstep_reproduces_the_evaluation_loop_for_the_other_target() {
     let dir = tempfile::tempdir().unwrap();
     let estimator = other_target_copy(dir.path());
-    let report = launch_lockstep(64, 64, 2, 3, &estimator);
-    assert_same_as_evaluate(&report, RenderPath::Direct64, 3, &estimator);
-    let states = report["estimator"]["states_published"].as_u64().unwrap();
-    assert!(states > 0, "{report:#}");
+    for filter in [FilterKind::Ekf, FilterKind::None] {
+        let report = launch_lockstep(64, 64, 2, 3, &estimator, filter);
+        assert_same_as_evaluate(&report, RenderPath::Direct64, 3, &estimator, filter);
+        let states = report["estimator"]["states_published"].as_u64().unwrap();
+        assert!(states > 0, "{report:#}");
+    }
 }

@@ -1,18 +1,18 @@
 //! The models in `models/` load and control: what the README's main job runs.
 
-use cartpole::control::closed_loop::Observer;
-use cartpole::control::policy::{GreedyPolicy, shipped_dir};
+use cartpole::control::policy::GreedyPolicy;
 use cartpole::eval::report::{estimator_report, evaluate_agent};
+use cartpole::model_io::Shipped;
+use cartpole::perception::closed_loop::Observer;
 
 #[test]
 fn shipped_agents_balance_and_the_estimator_tracks() {
-    let full = GreedyPolicy::load(&shipped_dir("full")).expect("shipped full-state agent");
-    let estimated =
-        GreedyPolicy::load(&shipped_dir("estimated")).expect("shipped estimated-state agent");
-    let est = cartpole::cli::control_cmds::streaming_estimator(
-        &cartpole::estimator::bundle::shipped_dir(),
-    )
-    .expect("shipped estimator");
+    let full =
+        GreedyPolicy::load(&Shipped::FullStateAgent.dir()).expect("shipped full-state agent");
+    let estimated = GreedyPolicy::load(&Shipped::EstimatedStateAgent.dir())
+        .expect("shipped estimated-state agent");
+    let est = cartpole::perception::load_estimator(&cartpole::model_io::Shipped::Estimator.dir())
+        .expect("shipped estimator");
     let (full_report, _) = evaluate_agent(&full, Observer::TrueState, 11, 3);
     assert_eq!(full_report.success_rate, 1.0, "{full_report:?}");
     let (est_report, ts) = evaluate_agent(&estimated, Observer::estimated(est), 11, 3);
@@ -53,7 +53,7 @@ fn estimate_tracks_a_gymnasium_rendered_episode() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let mut rmse = cartpole::eval::metrics::RmseAccumulator::default();
+    let mut rmse = cartpole::metrics::RmseAccumulator::default();
     let lines: Vec<serde_json::Value> = String::from_utf8(out.stdout)
         .unwrap()
         .lines()
@@ -83,30 +83,27 @@ fn estimate_tracks_a_gymnasium_rendered_episode() {
 /// than its fitted noise, so the filter is on the cautious side there).
 #[test]
 fn the_shipped_filter_cuts_the_velocity_error_and_is_consistent() {
-    use cartpole::filter::{Ekf, noise};
+    use cartpole::filter::{Ekf, fit, noise};
     let n = noise::load(&noise::shipped_path()).expect("shipped filter.json");
     let estimator = || {
-        cartpole::cli::control_cmds::streaming_estimator(
-            &cartpole::estimator::bundle::shipped_dir(),
-        )
-        .unwrap()
+        cartpole::perception::load_estimator(&cartpole::model_io::Shipped::Estimator.dir()).unwrap()
     };
 
-    let raw_agent = GreedyPolicy::load(&shipped_dir("estimated")).unwrap();
+    let raw_agent = GreedyPolicy::load(&Shipped::EstimatedStateAgent.dir()).unwrap();
     let (_, calibration_loop) = evaluate_agent(&raw_agent, Observer::estimated(estimator()), 21, 5);
-    let (_, nees) = noise::replay_figures(&calibration_loop, &n);
+    let (_, nees) = fit::replay_figures(&calibration_loop, &n);
     eprintln!("mean NEES where the filter was calibrated: {nees}");
     assert!((3.0..5.5).contains(&nees), "mean NEES {nees}");
 
-    let agent = GreedyPolicy::load(&shipped_dir("filtered")).unwrap();
+    let agent = GreedyPolicy::load(&Shipped::FilteredStateAgent.dir()).unwrap();
     let observer = Observer::estimated(estimator()).with_filter(Some(Ekf::new(&n)));
     let (report, ts) = evaluate_agent(&agent, observer, 21, 3);
     assert_eq!(report.success_rate, 1.0, "{report:?}");
     // Replayed over the learned estimates the loop recorded, the filter gives what it gave
     // online, and its figures.
-    let (replayed, _) = noise::replay(&ts[0], &n);
+    let (replayed, _) = fit::replay(&ts[0], &n);
     assert_eq!(ts[0].observations[4..], replayed[4..]);
-    let (filtered, nees) = noise::replay_figures(&ts, &n);
+    let (filtered, nees) = fit::replay_figures(&ts, &n);
     let raw = estimator_report(&ts).rmse_pct.to_array();
     let f = filtered.rmse_pct();
     assert!(
@@ -130,14 +127,14 @@ fn the_shipped_filter_cuts_the_velocity_error_and_is_consistent() {
 #[test]
 fn both_convolutions_give_the_shipped_estimators_output() {
     use burn::prelude::*;
-    use cartpole::estimator::collect::{FrameMaker, RenderPath};
     use cartpole::estimator::model::ConvImpl;
     use cartpole::sim::State;
+    use cartpole::sim::camera::{FrameMaker, RenderPath};
     use cartpole::vision::{FRAME_BYTES, to_chw_f32};
 
     let device = Device::flex();
-    let model = cartpole::estimator::bundle::load_estimator(
-        &cartpole::estimator::bundle::shipped_dir(),
+    let model = cartpole::estimator::model_dir::load_estimator(
+        &cartpole::model_io::Shipped::Estimator.dir(),
         &device,
     )
     .unwrap();

@@ -6,8 +6,8 @@ use std::path::Path;
 use burn::prelude::Device;
 use cartpole::control::policy::save_agent;
 use cartpole::estimator::Binning;
-use cartpole::estimator::bundle::load_estimator;
 use cartpole::estimator::collect::{CollectConfig, collect};
+use cartpole::estimator::model_dir::load_estimator;
 use cartpole::estimator::train::{TrainConfig, train};
 
 fn tiny_dataset(dir: &Path) {
@@ -20,7 +20,7 @@ fn tiny_dataset(dir: &Path) {
         },
         ..CollectConfig::default()
     };
-    collect(&cfg, false).unwrap().save(dir).unwrap();
+    collect(&cfg, None, false).unwrap().save(dir).unwrap();
 }
 
 fn train_config(dataset: &Path, run: &Path, max_windows: usize) -> TrainConfig {
@@ -53,12 +53,12 @@ fn estimator_trains_checkpoints_resumes_and_reloads() {
     let (ds, run) = (dir.path().join("ds"), dir.path().join("run"));
     tiny_dataset(&ds);
     let device = Device::flex();
-    let first = train(&train_config(&ds, &run, 128), &device).unwrap();
+    let first = train(&train_config(&ds, &run, 128), &device, &mut |_| Ok(())).unwrap();
     assert_eq!(first.history.len(), 2);
     assert!(first.history.iter().all(|p| p.val_loss.is_finite()));
     let mut cfg = train_config(&ds, &run, 256);
     cfg.resume = true;
-    let second = train(&cfg, &device).unwrap();
+    let second = train(&cfg, &device, &mut |_| Ok(())).unwrap();
     assert_eq!(
         second.history.len(),
         4,
@@ -75,14 +75,14 @@ fn a_second_stage_starts_from_the_given_weights() {
     let (ds, run) = (dir.path().join("ds"), dir.path().join("run"));
     tiny_dataset(&ds);
     let device = Device::flex();
-    let first = train(&train_config(&ds, &run, 128), &device).unwrap();
+    let first = train(&train_config(&ds, &run, 128), &device, &mut |_| Ok(())).unwrap();
     let best = first.best.unwrap();
     // At learning rate 0 Adam moves nothing: the second stage's first evaluation is the
     // first stage's best model on the same validation windows.
     let mut cfg = train_config(&ds, &dir.path().join("stage2"), 64);
     cfg.init_from = Some(first.model_path.clone());
     cfg.lr = 0.0;
-    let second = train(&cfg, &device).unwrap();
+    let second = train(&cfg, &device, &mut |_| Ok(())).unwrap();
     let got = second.history[0].val_loss;
     assert!(
         (got - best.val_loss).abs() <= 1e-6 * best.val_loss.max(1e-9),
@@ -92,12 +92,12 @@ fn a_second_stage_starts_from_the_given_weights() {
     // `--resume` on a run with no checkpoint yet starts it from the given weights too.
     cfg.run_dir = dir.path().join("stage2_resumed");
     cfg.resume = true;
-    let resumed = train(&cfg, &device).unwrap();
+    let resumed = train(&cfg, &device, &mut |_| Ok(())).unwrap();
     assert_eq!(resumed.history[0].val_loss, got);
     cfg.resume = false;
     let err = {
         cfg.init_from = Some(dir.path().join("missing"));
-        format!("{:#}", train(&cfg, &device).err().unwrap())
+        format!("{:#}", train(&cfg, &device, &mut |_| Ok(())).err().unwrap())
     };
     assert!(err.contains("not found"), "{err}");
 }
@@ -108,7 +108,7 @@ fn broken_model_files_are_reported_not_panicked_on() {
     let device = Device::flex();
     let model_dir = dir.path().join("m");
     let model = cartpole::estimator::model::EstimatorConfig::new().init(&device);
-    cartpole::estimator::bundle::save_estimator(
+    cartpole::estimator::model_dir::save_estimator(
         &model,
         &cartpole::estimator::model::EstimatorConfig::new(),
         &model_dir,

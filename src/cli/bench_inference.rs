@@ -7,16 +7,14 @@ use std::time::Instant;
 use anyhow::Result;
 
 use crate::control::qnet::QNetConfig;
-use crate::estimator::collect::{FrameMaker, RenderPath};
+use crate::sim::camera::{FrameMaker, RenderPath};
 use crate::sim::{Action, State};
 use crate::vision::FRAME_BYTES;
 
-fn percentile(sorted: &[f64], p: f64) -> f64 {
-    sorted[((sorted.len() - 1) as f64 * p).round() as usize]
-}
+use crate::metrics::percentile;
 
 pub fn run(model: &Path, frames: usize) -> Result<()> {
-    let mut est = super::control_cmds::streaming_estimator(model)?;
+    let mut est = crate::perception::load_estimator(model)?;
     let mut maker = FrameMaker::new(RenderPath::Direct64);
     let mut frame = [0u8; FRAME_BYTES];
     let mut times = Vec::with_capacity(frames);

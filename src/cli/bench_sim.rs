@@ -7,7 +7,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use crate::estimator::collect::{FrameMaker, RenderPath};
+use crate::sim::camera::{FrameMaker, RenderPath};
 use crate::sim::{Renderer, State};
 use crate::vision::{FRAME_BYTES, Preprocessor};
 

@@ -7,8 +7,9 @@ use anyhow::Result;
 use clap::Args;
 
 use crate::estimator::collect::AgentBehaviour;
-use crate::estimator::{Binning, CollectConfig, RenderPath, collect};
+use crate::estimator::{Binning, CollectConfig, collect};
 use crate::sim::ResetRanges;
+use crate::sim::camera::RenderPath;
 
 #[derive(Args, Debug)]
 pub struct CollectArgs {
@@ -57,12 +58,12 @@ pub struct CollectArgs {
 }
 
 fn parse_range(s: &str) -> Result<(f64, f64), String> {
-    let [lo, hi] = crate::comma_list::parse::<f64, 2>(s)?;
+    let [lo, hi] = crate::flag_values::parse::<f64, 2>(s)?;
     Ok((lo, hi))
 }
 
 fn parse_reset(s: &str) -> Result<ResetRanges, String> {
-    let v = crate::comma_list::parse::<f64, 8>(s)?;
+    let v = crate::flag_values::parse::<f64, 8>(s)?;
     Ok(ResetRanges {
         x: (v[0], v[1]),
         x_dot: (v[2], v[3]),
@@ -96,10 +97,19 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         }),
     };
     let t0 = Instant::now();
-    let ds = collect(&cfg, !args.quiet)?;
+    let agent = args
+        .policy
+        .as_deref()
+        .map(crate::control::policy::GreedyPolicy::load)
+        .transpose()?;
+    let ds = collect(
+        &cfg,
+        agent.as_ref().map(|a| a as &dyn crate::sim::Policy),
+        !args.quiet,
+    )?;
     let t_collect = t0.elapsed().as_secs_f64();
     ds.save(&args.out)?;
-    let hist = crate::estimator::collect::target_histograms(&ds, 25);
+    let hist = crate::eval::training_plots::target_histograms(&ds, 25);
     let png = args.out.join("state_histogram.png");
     crate::plot::histograms_png(
         &png,

@@ -1,19 +1,19 @@
 //! The `cartpole` command line: argument structs and dispatch into the library.
 
+pub mod agents;
 pub mod bench_inference;
 pub mod bench_pipeline;
 pub mod bench_sim;
 pub mod bench_train;
 pub mod collect;
 pub mod config;
-pub mod control_cmds;
 pub mod device;
-pub mod estimator_cmds;
-pub mod filter_cmds;
-mod log_noise;
+pub mod estimation;
+pub mod filtering;
+mod log_filter;
+pub mod nodes;
 pub mod reproduce;
-pub mod ros_cmds;
-pub mod sim_cmds;
+pub mod simulation;
 
 use clap::{Parser, Subcommand};
 
@@ -38,23 +38,23 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Step the simulator from a state through a list of actions; one JSON line per step.
-    Rollout(sim_cmds::RolloutArgs),
+    Rollout(simulation::RolloutArgs),
     /// Draw a state as gymnasium's rgb_array frame into a PNG.
-    Render(sim_cmds::RenderArgs),
+    Render(simulation::RenderArgs),
     /// Collect the state-space-balanced estimator dataset.
     Collect(collect::CollectArgs),
     /// Train the CNN-GRU state estimator on a collected dataset.
-    TrainEstimator(estimator_cmds::TrainEstimatorArgs),
+    TrainEstimator(estimation::TrainEstimatorArgs),
     /// Estimate states from a recorded sequence of frames; one JSON line per full window.
-    Estimate(estimator_cmds::EstimateArgs),
+    Estimate(estimation::EstimateArgs),
     /// The estimator's RMSE on held-out random-action episodes; JSON and plots.
-    EvaluateEstimator(estimator_cmds::EvaluateEstimatorArgs),
+    EvaluateEstimator(estimation::EvaluateEstimatorArgs),
     /// Fit the EKF's noise model on held-out episodes (writes filter.json beside the estimator).
-    FitFilter(filter_cmds::FitFilterArgs),
+    FitFilter(filtering::FitFilterArgs),
     /// Train a DQN agent on the true or the estimated state.
-    TrainDqn(control_cmds::TrainDqnArgs),
+    TrainDqn(agents::TrainDqnArgs),
     /// Evaluate both agents closed loop: the paper's two tables, JSON, plots.
-    Evaluate(control_cmds::EvaluateArgs),
+    Evaluate(agents::EvaluateArgs),
     /// The paper end to end: collect, train the estimator and both agents, evaluate.
     Reproduce(reproduce::ReproduceArgs),
     /// The closed loop over ROS 2: camera-sim, estimator and controller nodes over DDS with the
@@ -62,7 +62,7 @@ pub enum Command {
     Launch(crate::ros::launch::LaunchArgs),
     /// Run one ROS 2 node on its own (to mix with rclpy tools or a real camera).
     #[command(subcommand)]
-    Node(ros_cmds::NodeCommand),
+    Node(nodes::NodeCommand),
     /// Benchmarks that print a table.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -109,23 +109,23 @@ pub const SUBCOMMANDS: &[&str] = &[
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
-        Command::Rollout(a) => sim_cmds::rollout(&a),
-        Command::Render(a) => sim_cmds::render(&a),
+        Command::Rollout(a) => simulation::rollout(&a),
+        Command::Render(a) => simulation::render(&a),
         Command::Collect(a) => collect::run(&a),
-        Command::TrainEstimator(a) => estimator_cmds::train_estimator(&a),
-        Command::Estimate(a) => estimator_cmds::estimate(&a),
-        Command::EvaluateEstimator(a) => estimator_cmds::evaluate_estimator(&a),
-        Command::FitFilter(a) => filter_cmds::fit_filter(&a),
-        Command::TrainDqn(a) => control_cmds::train(&a).map(|_| ()),
-        Command::Evaluate(a) => control_cmds::evaluate(&a).map(|_| ()),
+        Command::TrainEstimator(a) => estimation::train_estimator(&a),
+        Command::Estimate(a) => estimation::estimate(&a),
+        Command::EvaluateEstimator(a) => estimation::evaluate_estimator(&a),
+        Command::FitFilter(a) => filtering::fit_filter(&a),
+        Command::TrainDqn(a) => agents::train(&a).map(|_| ()),
+        Command::Evaluate(a) => agents::evaluate(&a).map(|_| ()),
         Command::Reproduce(a) => reproduce::run(&a),
-        Command::Launch(a) => ros_cmds::run_launch(&a),
-        Command::Node(n) => ros_cmds::run_node(&n),
+        Command::Launch(a) => nodes::run_launch(&a),
+        Command::Node(n) => nodes::run_node(&n),
         Command::Bench(BenchCommand::Sim { frames }) => bench_sim::run(frames),
         Command::Bench(BenchCommand::Pipeline(a)) => bench_pipeline::run(&a),
         Command::Bench(BenchCommand::TrainStep(a)) => bench_train::run(&a),
         Command::Bench(BenchCommand::Estimator { model, frames }) => bench_inference::run(
-            &model.unwrap_or_else(crate::estimator::bundle::shipped_dir),
+            &crate::model_io::resolve(model.as_deref(), crate::model_io::Shipped::Estimator),
             frames,
         ),
     }
@@ -155,6 +155,6 @@ pub fn init_tracing(filter: &str) {
     let _ = tracing_subscriber::registry()
         .with(filter)
         .with(fmt)
-        .with(log_noise::UnmatchedCountNoise)
+        .with(log_filter::UnmatchedCountNoise)
         .try_init();
 }

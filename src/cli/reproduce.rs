@@ -6,10 +6,10 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 
+use super::agents::{EvaluateArgs, ObservationKind, TrainDqnArgs};
 use super::collect::CollectArgs;
-use super::control_cmds::{EvaluateArgs, ObservationKind, TrainDqnArgs};
 use super::device::DeviceKind;
-use super::estimator_cmds::TrainEstimatorArgs;
+use super::estimation::TrainEstimatorArgs;
 use crate::control::dqn::DqnConfig;
 use crate::estimator::model::EstimateTarget;
 use crate::estimator::train::TrainConfig;
@@ -48,34 +48,24 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         theta_dot_range: (-3.0, 3.0),
         targeted_fraction: 0.4,
         targeted_ranges: ResetRanges::TARGETED,
-        render: crate::estimator::RenderPath::Direct64,
+        render: crate::sim::camera::RenderPath::Direct64,
         policy: None,
         epsilon: 0.0,
         out: data.clone(),
         quiet: q,
     })?;
     let estimator_dir = args.out.join("estimator");
-    super::estimator_cmds::train_estimator(&TrainEstimatorArgs {
+    super::estimation::train_estimator(&TrainEstimatorArgs {
         train: TrainConfig {
             dataset: data,
-            extra_dataset: Vec::new(),
-            sizes: crate::estimator::train::paper_sizes(),
             run_dir: args.out.join("estimator_run"),
-            epochs: 10,
             max_windows: if q { 4_800 } else { 500_000 },
-            max_minutes: 0.0,
-            batch: 32,
-            lr: 1e-3,
-            lr_final_fraction: 0.02,
-            val_fraction: 0.2,
             eval_every: if q { 1_600 } else { 20_000 },
             val_windows: if q { 300 } else { 4_000 },
-            patience: 10,
             seed: args.seed,
-            resume: false,
-            init_from: None,
             target: Some(args.target),
             quiet: q,
+            ..TrainConfig::default()
         },
         out: Some(estimator_dir.clone()),
         device: args.device,
@@ -83,11 +73,11 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
     let dqn = DqnConfig {
         total_steps: if q { 3_000 } else { 100_000 },
         seed: args.seed,
-        ..default_dqn()
+        ..DqnConfig::default()
     };
     let mut agents = Vec::new();
-    for observation in [ObservationKind::True, ObservationKind::Estimated] {
-        agents.push(super::control_cmds::train(&TrainDqnArgs {
+    for observation in [ObservationKind::Full, ObservationKind::Estimated] {
+        agents.push(super::agents::train(&TrainDqnArgs {
             observation,
             estimator: Some(estimator_dir.clone()),
             filter: crate::filter::FilterKind::None,
@@ -98,7 +88,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             quiet: q,
         })?);
     }
-    super::control_cmds::evaluate(&EvaluateArgs {
+    super::agents::evaluate(&EvaluateArgs {
         episodes: if q { 5 } else { 100 },
         seed: args.seed,
         full_state_agent: Some(agents[0].clone()),
@@ -114,15 +104,4 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         corruption: Default::default(),
     })?;
     Ok(())
-}
-
-/// `DqnConfig`'s command-line defaults.
-pub fn default_dqn() -> DqnConfig {
-    use clap::Parser;
-    #[derive(Parser)]
-    struct Wrapper {
-        #[command(flatten)]
-        dqn: DqnConfig,
-    }
-    Wrapper::parse_from(["dqn"]).dqn
 }

@@ -2,11 +2,9 @@
 //! act (epsilon-greedy) -> store -> sample -> TD target -> Huber loss -> Adam step (grad norm
 //! clipped) -> hard target sync.
 
-use std::io::Write;
-use std::path::Path;
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use burn::grad_clipping::GradientClippingConfig;
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams};
@@ -15,13 +13,14 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::closed_loop::{ClosedLoop, LoopStep, Observer, to_f32};
+use super::checkpoint::{Checkpoints, ValidationConfig};
 use super::qnet::{HostMlp, QNet, QNetConfig};
 use super::replay::{ReplayBuffer, Transition};
-use super::validation::{ValidationConfig, ValidationScore, Validator};
-use crate::estimator::collect::progress_bar;
+use crate::perception::closed_loop::{ClosedLoop, LoopStep, Observer, to_f32};
+use crate::progress::progress_bar;
 use crate::sim::dynamics::X_THRESHOLD;
 use crate::sim::env::DEFAULT_RESET_HALF_WIDTH;
+use crate::sim::episode::WARMUP_STEPS;
 use crate::sim::{Action, CartPoleEnv, ResetRanges, ShapedReward};
 
 #[derive(Debug, Clone, Serialize, Deserialize, clap::Args)]
@@ -92,6 +91,33 @@ fn default_start_x() -> f64 {
     DEFAULT_RESET_HALF_WIDTH
 }
 
+/// The paper's settings (as stable-baselines3 runs them); the flags' defaults are these.
+impl Default for DqnConfig {
+    fn default() -> Self {
+        Self {
+            total_steps: 100_000,
+            lr: 1e-4,
+            gamma: 0.99,
+            batch: 64,
+            buffer: 100_000,
+            learning_starts: 1_000,
+            gradient_steps: 1,
+            target_update: 500,
+            epsilon_start: 1.0,
+            epsilon_end: 0.02,
+            exploration_fraction: 0.1,
+            max_grad_norm: 10.0,
+            reward_position: 0.1,
+            reward_angle: 1.0,
+            reward_switch: 0.35,
+            seed: 0,
+            start_x: DEFAULT_RESET_HALF_WIDTH,
+            init_from: None,
+            validation: ValidationConfig::default(),
+        }
+    }
+}
+
 impl DqnConfig {
     /// Where training episodes start.
     pub fn start_ranges(&self) -> ResetRanges {
@@ -116,7 +142,7 @@ impl DqnConfig {
     }
 }
 
-/// One finished training episode, as the CSV log writes it.
+/// One finished training episode (the run's `episodes.csv` has one row each).
 #[derive(Debug, Clone, Serialize)]
 pub struct EpisodeLog {
     pub episode: usize,
@@ -130,13 +156,8 @@ pub struct EpisodeLog {
 }
 
 pub struct DqnOutcome {
-    /// The weights after the last step.
+    /// The weights after the last step (the checkpoints kept the best ones).
     pub model: QNet,
-    /// The best validated checkpoints, best first (`eval_keep` of them; none without
-    /// validation).
-    pub best: Vec<(ValidationScore, QNet)>,
-    /// Every validation, in order.
-    pub validation: Vec<ValidationScore>,
     pub episodes: Vec<EpisodeLog>,
     pub seconds: f64,
     /// Of `seconds`, the time spent validating.
@@ -152,14 +173,14 @@ fn huber(diff: Tensor<2>) -> Tensor<1> {
     (quad.clone().powi_scalar(2).mul_scalar(0.5) + (abs - quad)).mean()
 }
 
-/// Trains an agent on what `observer` shows it, in seeded CartPole-v1 episodes; `validator`
-/// (with its own observer of the same kind) picks the best checkpoint along the way.
+/// Trains an agent on what `observer` shows it, in seeded CartPole-v1 episodes; `checkpoints`
+/// (e.g. a validator with its own observer of the same kind) judges the network along the way
+/// and keeps the best.
 pub fn train_dqn(
     cfg: &DqnConfig,
     observer: Observer,
-    mut validator: Option<Validator>,
+    mut checkpoints: Option<&mut dyn Checkpoints>,
     device: &Device,
-    csv: Option<&Path>,
     progress: bool,
 ) -> Result<DqnOutcome> {
     anyhow::ensure!(
@@ -188,20 +209,6 @@ pub fn train_dqn(
     let mut lp = ClosedLoop::new(CartPoleEnv::new(cfg.seed.wrapping_add(1)), observer);
     let starts = cfg.start_ranges();
     let mut buffer = ReplayBuffer::new(cfg.buffer);
-    let mut csv = match csv {
-        Some(p) => {
-            let mut f = std::io::BufWriter::new(
-                std::fs::File::create(p)
-                    .with_context(|| format!("cannot create {}", p.display()))?,
-            );
-            writeln!(
-                f,
-                "episode,total_steps,shaped_return,length,epsilon,mean_loss,mean_q,steps_per_s"
-            )?;
-            Some(f)
-        }
-        None => None,
-    };
     let bar = progress_bar(progress, cfg.total_steps as u64, "DQN steps");
     let t0 = Instant::now();
     let mut validation_seconds = 0.0;
@@ -279,12 +286,12 @@ pub fn train_dqn(
         if step.is_multiple_of(cfg.target_update) {
             target = online.clone();
         }
-        if let Some(v) = validator.as_mut()
+        if let Some(v) = checkpoints.as_deref_mut()
             && step >= cfg.learning_starts
             && v.due(step)
         {
             let tv = Instant::now();
-            let (score, best) = v.evaluate(step, &online.valid());
+            let (score, best) = v.judge(step, &online.valid());
             validation_seconds += tv.elapsed().as_secs_f64();
             tracing::info!(
                 step,
@@ -302,26 +309,12 @@ pub fn train_dqn(
                 episode: episodes.len(),
                 total_steps: step,
                 shaped_return: ep_return,
-                length: ep_len + super::closed_loop::WARMUP_STEPS,
+                length: ep_len + WARMUP_STEPS,
                 epsilon: eps,
                 mean_loss: ep_loss / ep_updates.max(1) as f64,
                 mean_q: ep_q / ep_updates.max(1) as f64,
                 steps_per_s: (step - ep_start_step) as f64 / t_episode.elapsed().as_secs_f64(),
             };
-            if let Some(f) = csv.as_mut() {
-                writeln!(
-                    f,
-                    "{},{},{:.4},{},{:.4},{:.6},{:.4},{:.1}",
-                    log.episode,
-                    log.total_steps,
-                    log.shaped_return,
-                    log.length,
-                    log.epsilon,
-                    log.mean_loss,
-                    log.mean_q,
-                    log.steps_per_s
-                )?;
-            }
             bar.set_position(step as u64);
             bar.set_message(format!("ep {} len {}", log.episode, log.length));
             episodes.push(log);
@@ -332,18 +325,9 @@ pub fn train_dqn(
         }
     }
     bar.finish_and_clear();
-    if let Some(mut f) = csv {
-        f.flush()?;
-    }
     let seconds = t0.elapsed().as_secs_f64();
-    let (validation, best) = match validator {
-        Some(v) => v.finish(),
-        None => (Vec::new(), Vec::new()),
-    };
     Ok(DqnOutcome {
         model: online.valid(),
-        best,
-        validation,
         episodes,
         seconds,
         validation_seconds,
@@ -365,81 +349,13 @@ fn start_episode(lp: &mut ClosedLoop, starts: &ResetRanges) -> ([f64; 4], Option
     }
 }
 
-/// Returns and lengths per episode; with validation, a third panel of its success rate and
-/// worst MAE ratio.
-pub fn plot_returns(
-    path: &Path,
-    episodes: &[EpisodeLog],
-    validation: &[ValidationScore],
-    title: &str,
-) -> Result<()> {
-    use crate::plot::{Panel, panels_png};
-    use plotters::style::{BLUE, GREEN, RED};
-    let ret: Vec<(f64, f64)> = episodes
-        .iter()
-        .map(|e| (e.total_steps as f64, e.shaped_return))
-        .collect();
-    // Moving average over 20 episodes.
-    let smooth: Vec<(f64, f64)> = (0..ret.len())
-        .map(|i| {
-            let lo = i.saturating_sub(19);
-            let m = ret[lo..=i].iter().map(|p| p.1).sum::<f64>() / (i + 1 - lo) as f64;
-            (ret[i].0, m)
-        })
-        .collect();
-    let len: Vec<(f64, f64)> = episodes
-        .iter()
-        .map(|e| (e.total_steps as f64, e.length as f64))
-        .collect();
-    let p1 = Panel::new("shaped return per episode", "environment steps", "return")
-        .series("episode", ret, BLUE.mix_rgb(0.5))
-        .series("mean of 20", smooth, RED);
-    let p2 = Panel::new("episode length", "environment steps", "steps")
-        .series("", len, BLUE)
-        .hline(500.0, RED);
-    let mut panels = vec![p1, p2];
-    if !validation.is_empty() {
-        let at = |f: fn(&ValidationScore) -> f64| -> Vec<(f64, f64)> {
-            validation.iter().map(|v| (v.step as f64, f(v))).collect()
-        };
-        panels.push(
-            Panel::new(
-                "validation (greedy)",
-                "environment steps",
-                "success rate / worst MAE ratio",
-            )
-            .series("success rate", at(|v| v.success_rate), GREEN)
-            .series(
-                "worst MAE % / paper's full-state",
-                at(|v| v.worst_mae_ratio.min(5.0)),
-                RED,
-            )
-            .hline(1.0, BLUE),
-        );
-    }
-    let cols = panels.len();
-    panels_png(path, title, &panels, cols, (600, 420))
-}
-
-trait Mix {
-    fn mix_rgb(self, f: f64) -> plotters::style::RGBColor;
-}
-
-impl Mix for plotters::style::RGBColor {
-    /// Blends toward white.
-    fn mix_rgb(self, f: f64) -> plotters::style::RGBColor {
-        let m = |c: u8| (c as f64 + (255.0 - c as f64) * f) as u8;
-        plotters::style::RGBColor(m(self.0), m(self.1), m(self.2))
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
     #[test]
     fn training_starts_are_gymnasiums_unless_widened_in_x() {
-        let mut cfg = crate::cli::reproduce::default_dqn();
+        let mut cfg = DqnConfig::default();
         // The default must be gymnasium's box exactly: the shipped agents' runs replay bit for bit.
         assert_eq!(cfg.start_ranges(), ResetRanges::DEFAULT);
         cfg.start_x = 1.0;
@@ -455,17 +371,26 @@ mod tests {
         );
         for bad in [-0.1, X_THRESHOLD, f64::NAN] {
             cfg.start_x = bad;
-            let err = train_dqn(
-                &cfg,
-                Observer::TrueState,
-                None,
-                &Device::flex(),
-                None,
-                false,
-            )
-            .err()
-            .unwrap();
+            let err = train_dqn(&cfg, Observer::TrueState, None, &Device::flex(), false)
+                .err()
+                .unwrap();
             assert!(err.to_string().contains("--start-x"), "{err}");
         }
+    }
+
+    /// `Default` is what the flags default to: the CLI parses nothing the library does not know.
+    #[test]
+    fn the_defaults_are_the_flags_defaults() {
+        use clap::Parser;
+        #[derive(Parser)]
+        struct Flags {
+            #[command(flatten)]
+            dqn: DqnConfig,
+        }
+        let parsed = Flags::parse_from(["dqn"]).dqn;
+        assert_eq!(
+            serde_json::to_value(&parsed).unwrap(),
+            serde_json::to_value(DqnConfig::default()).unwrap()
+        );
     }
 }

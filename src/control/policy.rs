@@ -1,6 +1,6 @@
 //! A trained agent on disk (a model directory, see [`crate::model_io`]) and its greedy policy.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::Result;
 use burn::prelude::Device;
@@ -8,11 +8,6 @@ use burn::prelude::Device;
 use super::qnet::{HostMlp, QNet, QNetConfig, argmax};
 use crate::model_io;
 use crate::sim::Action;
-
-/// The shipped agents: `models/dqn_full_state` and `models/dqn_estimated_state`.
-pub fn shipped_dir(observation: &str) -> PathBuf {
-    model_io::shipped_dir(&format!("dqn_{observation}_state"))
-}
 
 pub fn save_agent(model: &QNet, dir: &Path) -> Result<()> {
     model_io::save_module(model, &QNetConfig::new(), dir)
@@ -64,6 +59,12 @@ impl GreedyPolicy {
         let n = self.members.len() as f32;
         sum.iter_mut().for_each(|s| *s /= n);
         sum
+    }
+}
+
+impl crate::sim::Policy for GreedyPolicy {
+    fn act(&self, observation: &[f64; 4]) -> Action {
+        GreedyPolicy::act(self, observation)
     }
 }
 

@@ -12,7 +12,6 @@
 use std::path::PathBuf;
 
 use anyhow::Result;
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -20,83 +19,37 @@ use serde::{Deserialize, Serialize};
 
 use super::binning::Binning;
 use super::dataset::{DATASET_FORMAT_VERSION, Dataset, Manifest, WINDOW};
-use crate::control::policy::GreedyPolicy;
-use crate::sim::{Action, CartPoleEnv, Renderer, ResetRanges, State};
-use crate::vision::{FRAME_BYTES, FRAME_SIDE, Preprocessor};
+use crate::progress::progress_bar;
+use crate::sim::camera::{FrameMaker, RenderPath};
+use crate::sim::{Action, CartPoleEnv, Policy, ResetRanges, State};
+use crate::vision::FRAME_BYTES;
 
-/// How 64x64 frames are made.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-pub enum RenderPath {
-    /// Render the scaled geometry straight at 64x64 (fast; see `cartpole bench sim` for how close
-    /// it is to the resized frame).
-    Direct64,
-    /// Render gymnasium's 600x400 frame, then area-resize: what the camera pipeline does.
-    Resize600x400,
-}
-
-impl RenderPath {
-    pub fn name(self) -> &'static str {
-        match self {
-            RenderPath::Direct64 => "direct64",
-            RenderPath::Resize600x400 => "resize600x400",
-        }
-    }
-}
-
-/// Makes 64x64 frames from states along one render path.
-pub struct FrameMaker {
-    path: RenderPath,
-    renderer: Renderer,
-    pre: Preprocessor,
-}
-
-impl FrameMaker {
-    pub fn new(path: RenderPath) -> Self {
-        let (w, h) = match path {
-            RenderPath::Direct64 => (FRAME_SIDE, FRAME_SIDE),
-            RenderPath::Resize600x400 => (600, 400),
-        };
-        Self {
-            path,
-            renderer: Renderer::new(w, h).expect("valid size"),
-            pre: Preprocessor::new(None),
-        }
-    }
-
-    /// Writes the 64x64 RGB8 frame of `state` into `out` (64 x 64 x 3 bytes).
-    pub fn make_into(&mut self, state: &State, out: &mut [u8]) {
-        let out: &mut [u8; FRAME_BYTES] = out.try_into().expect("a 64x64x3 slot");
-        match self.path {
-            RenderPath::Direct64 => self.renderer.render_into(state, out),
-            RenderPath::Resize600x400 => {
-                let img = self.renderer.render(state);
-                self.pre
-                    .to_frame64_into(&img, out)
-                    .expect("rendered frames are valid");
-            }
-        }
-    }
-}
-
-/// Who chooses the actions of an agent-played collection.
+/// Who chooses the actions of an agent-played collection (the caller loads the agent and
+/// passes it to [`collect`]; the manifest records where it came from).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AgentBehaviour {
-    /// A saved DQN agent directory; it acts greedily on the true state.
+    /// The agent's model directory; it acts greedily on the true state.
     pub policy: PathBuf,
     /// Probability that an action is uniformly random instead.
     pub epsilon: f64,
 }
 
 /// Chooses each episode's actions: uniformly random (the paper) or an epsilon-greedy agent.
-enum ActionSource {
+enum ActionSource<'a> {
     Random,
-    Agent { policy: GreedyPolicy, epsilon: f64 },
+    Agent {
+        policy: &'a dyn Policy,
+        epsilon: f64,
+    },
 }
 
-impl ActionSource {
-    fn new(agent: Option<&AgentBehaviour>) -> Result<Self> {
-        let Some(agent) = agent else {
-            return Ok(Self::Random);
+impl<'a> ActionSource<'a> {
+    fn new(agent: Option<&AgentBehaviour>, policy: Option<&'a dyn Policy>) -> Result<Self> {
+        let (agent, policy) = match (agent, policy) {
+            (None, None) => return Ok(Self::Random),
+            (Some(a), Some(p)) => (a, p),
+            (Some(a), None) => anyhow::bail!("no agent given for {}", a.policy.display()),
+            (None, Some(_)) => anyhow::bail!("an agent was given but the config names none"),
         };
         anyhow::ensure!(
             (0.0..=1.0).contains(&agent.epsilon),
@@ -104,7 +57,7 @@ impl ActionSource {
             agent.epsilon
         );
         Ok(Self::Agent {
-            policy: GreedyPolicy::load(&agent.policy)?,
+            policy,
             epsilon: agent.epsilon,
         })
     }
@@ -158,14 +111,19 @@ struct PlannedEpisode {
 /// Gives up when this many episodes in a row add nothing (every reachable cell is full).
 const MAX_BARREN_EPISODES: usize = 200_000;
 
-pub fn collect(cfg: &CollectConfig, progress: bool) -> Result<Dataset> {
+/// Collects the dataset `cfg` describes; `policy` plays the episodes when `cfg.agent` names one.
+pub fn collect(
+    cfg: &CollectConfig,
+    policy: Option<&dyn Policy>,
+    progress: bool,
+) -> Result<Dataset> {
     cfg.binning.validate()?;
     anyhow::ensure!(cfg.samples > 0, "--samples must be positive");
     anyhow::ensure!(
         (0.0..=1.0).contains(&cfg.targeted_fraction),
         "the targeted fraction must be in [0, 1]"
     );
-    let source = ActionSource::new(cfg.agent.as_ref())?;
+    let source = ActionSource::new(cfg.agent.as_ref(), policy)?;
     let bar = progress_bar(progress, cfg.samples as u64, "planning windows");
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let mut counts = vec![0usize; cfg.binning.cells()];
@@ -294,44 +252,27 @@ pub fn collect(cfg: &CollectConfig, progress: bool) -> Result<Dataset> {
     })
 }
 
-pub fn progress_bar(enabled: bool, len: u64, msg: &'static str) -> ProgressBar {
-    if !enabled {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(len);
-    bar.set_style(
-        ProgressStyle::with_template("{msg:>18} [{bar:40}] {pos}/{len} ({per_sec}, eta {eta})")
-            .expect("valid template")
-            .progress_chars("=> "),
-    );
-    bar.set_message(msg);
-    bar
-}
-
-/// Histograms of the target states, one per dimension, for the dataset PNG.
-pub fn target_histograms(ds: &Dataset, bins_per_dim: usize) -> Vec<crate::plot::Histogram> {
-    const NAMES: [&str; 4] = ["x [m]", "x_dot [m/s]", "theta [rad]", "theta_dot [rad/s]"];
-    let b = &ds.manifest.binning;
-    (0..4)
-        .map(|d| {
-            let mut counts = vec![0u64; bins_per_dim];
-            for t in &ds.targets {
-                let u = ((t[d] - b.lo[d]) / (b.hi[d] - b.lo[d]) * bins_per_dim as f64).floor();
-                counts[(u.max(0.0) as usize).min(bins_per_dim - 1)] += 1;
-            }
-            crate::plot::Histogram {
-                title: NAMES[d].to_string(),
-                lo: b.lo[d],
-                hi: b.hi[d],
-                counts,
-            }
-        })
-        .collect()
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Pushes toward where the pole falls: balances for hundreds of steps.
+    struct Balancer;
+
+    impl Policy for Balancer {
+        fn act(&self, s: &[f64; 4]) -> Action {
+            let lean = s[2] + 0.5 * s[3] + 0.02 * s[0] + 0.1 * s[1];
+            if lean > 0.0 {
+                Action::PushRight
+            } else {
+                Action::PushLeft
+            }
+        }
+    }
+
+    fn agent_of(cfg: &CollectConfig) -> Option<&'static dyn Policy> {
+        cfg.agent.as_ref().map(|_| &Balancer as &dyn Policy)
+    }
 
     fn small(seed: u64) -> CollectConfig {
         CollectConfig {
@@ -348,7 +289,7 @@ mod tests {
     #[test]
     fn windows_are_consecutive_simulated_frames_with_their_target() {
         let cfg = small(3);
-        let ds = collect(&cfg, false).unwrap();
+        let ds = collect(&cfg, agent_of(&cfg), false).unwrap();
         assert_eq!(ds.len(), 600);
         let mut maker = FrameMaker::new(cfg.render);
         let mut frame = vec![0u8; FRAME_BYTES];
@@ -380,7 +321,7 @@ mod tests {
     #[test]
     fn an_agent_played_collection_stays_near_upright_and_records_its_agent() {
         let agent = AgentBehaviour {
-            policy: crate::control::policy::shipped_dir("full"),
+            policy: "a hand-written balancing law".into(),
             epsilon: 0.1,
         };
         let cfg = CollectConfig {
@@ -393,7 +334,7 @@ mod tests {
             agent: Some(agent.clone()),
             ..small(4)
         };
-        let ds = collect(&cfg, false).unwrap();
+        let ds = collect(&cfg, agent_of(&cfg), false).unwrap();
         assert_eq!(ds.manifest.agent.as_ref(), Some(&agent));
         // Random actions end an episode after ~20 steps; the agent balances to the time limit.
         assert!(
@@ -408,7 +349,7 @@ mod tests {
             upright(&ds),
             ds.len()
         );
-        let random = collect(&small(4), false).unwrap();
+        let random = collect(&small(4), None, false).unwrap();
         assert_eq!(random.manifest.agent, None);
         assert!(random.manifest.episodes > 20);
         assert!(
@@ -422,20 +363,22 @@ mod tests {
     fn an_out_of_range_epsilon_is_refused() {
         let cfg = CollectConfig {
             agent: Some(AgentBehaviour {
-                policy: crate::control::policy::shipped_dir("full"),
+                policy: "a hand-written balancing law".into(),
                 epsilon: 1.5,
             }),
             ..small(4)
         };
-        let err = collect(&cfg, false).unwrap_err().to_string();
+        let err = collect(&cfg, agent_of(&cfg), false)
+            .unwrap_err()
+            .to_string();
         assert!(err.contains("epsilon"), "{err}");
     }
 
     #[test]
     fn appended_windows_keep_their_frames_actions_and_targets() {
         let (a, b) = (
-            collect(&small(7), false).unwrap(),
-            collect(&small(8), false).unwrap(),
+            collect(&small(7), None, false).unwrap(),
+            collect(&small(8), None, false).unwrap(),
         );
         let mut joined = a.clone();
         assert_eq!(joined.append(b.clone()), a.len());
@@ -459,8 +402,8 @@ mod tests {
 
     #[test]
     fn same_seed_same_dataset() {
-        let a = collect(&small(5), false).unwrap();
-        assert_eq!(a, collect(&small(5), false).unwrap());
-        assert_ne!(a.targets, collect(&small(6), false).unwrap().targets);
+        let a = collect(&small(5), None, false).unwrap();
+        assert_eq!(a, collect(&small(5), None, false).unwrap());
+        assert_ne!(a.targets, collect(&small(6), None, false).unwrap().targets);
     }
 }

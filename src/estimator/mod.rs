@@ -8,9 +8,9 @@ pub mod dataset;
 pub mod model;
 
 pub use binning::Binning;
-pub use collect::{CollectConfig, RenderPath, collect};
+pub use collect::{CollectConfig, collect};
 pub use dataset::{Dataset, WINDOW};
 pub mod batch;
-pub mod bundle;
+pub mod model_dir;
 pub mod stream;
 pub mod train;

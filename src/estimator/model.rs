@@ -24,7 +24,7 @@ use burn::prelude::*;
 use burn::tensor::activation::relu;
 
 /// The paper's normalisation: widths of [-2.4, 2.4], [-2, 2], [-0.209, 0.209], [-3, 3].
-pub const STATE_RANGES: [f64; 4] = [4.8, 4.0, 0.418, 6.0];
+pub use crate::metrics::STATE_RANGES;
 
 /// Which state a window of frames k-3..k (each with the action applied after it) is trained
 /// to give.

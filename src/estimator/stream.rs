@@ -25,7 +25,7 @@ pub struct StreamingEstimator {
     target: EstimateTarget,
     ring: VecDeque<(Tensor<2>, f32)>,
     /// Current target: the features of the frame `observe` took, until `apply` pairs them.
-    held: Option<Tensor<2>>,
+    awaiting_action: Option<Tensor<2>>,
     scratch: Vec<f32>,
 }
 
@@ -38,7 +38,7 @@ impl StreamingEstimator {
             device,
             target: EstimateTarget::Next,
             ring: VecDeque::with_capacity(WINDOW + 1),
-            held: None,
+            awaiting_action: None,
             scratch: Vec::with_capacity(FRAME_BYTES),
         }
     }
@@ -56,7 +56,7 @@ impl StreamingEstimator {
     /// Forgets the ring and any held frame (a new episode, or a broken window).
     pub fn reset(&mut self) {
         self.ring.clear();
-        self.held = None;
+        self.awaiting_action = None;
     }
 
     /// Pairs in the ring (at most 4; at most 3 for the current target).
@@ -120,21 +120,21 @@ impl StreamingEstimator {
     pub fn observe(&mut self, frame: &Frame64) -> Option<[f64; 4]> {
         let features = self.encode(frame);
         let estimate = self.estimate_current(&features);
-        self.held = Some(features);
+        self.awaiting_action = Some(features);
         estimate
     }
 
     /// Pairs the frame [`Self::observe`] holds with the action applied after it (nothing
     /// happens if none is held).
     pub fn apply(&mut self, action: Action) {
-        if let Some(features) = self.held.take() {
+        if let Some(features) = self.awaiting_action.take() {
             self.push_encoded(features, action);
         }
     }
 
     /// Whether [`Self::observe`] holds a frame not yet paired.
     pub fn holds_frame(&self) -> bool {
-        self.held.is_some()
+        self.awaiting_action.is_some()
     }
 
     /// The network over the ring, and `newest` with its action unknown if given.
@@ -157,8 +157,8 @@ impl StreamingEstimator {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::estimator::collect::{FrameMaker, RenderPath};
     use crate::estimator::model::{EstimateTarget, EstimatorConfig};
+    use crate::sim::camera::{FrameMaker, RenderPath};
     use crate::sim::{State, dynamics};
 
     /// Frames of the states `actions` lead through from `start` (frame k before action k).

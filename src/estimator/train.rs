@@ -19,7 +19,7 @@ use serde::{Deserialize, Serialize};
 use super::batch::{HostBatch, rows4, window_example};
 use super::dataset::Dataset;
 use super::model::{EstimateTarget, Estimator, EstimatorConfig, STATE_RANGES, denormalise};
-use crate::estimator::collect::progress_bar;
+use crate::progress::progress_bar;
 
 #[derive(Debug, Clone, Serialize, Deserialize, clap::Args)]
 pub struct TrainConfig {
@@ -92,6 +92,33 @@ pub struct TrainConfig {
     pub quiet: bool,
 }
 
+/// The flags' defaults, with the dataset where `cartpole collect` writes by default.
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            dataset: PathBuf::from("data/estimator"),
+            extra_dataset: Vec::new(),
+            run_dir: PathBuf::from("runs/estimator"),
+            epochs: 10,
+            max_windows: 0,
+            max_minutes: 0.0,
+            batch: 32,
+            lr: 1e-3,
+            lr_final_fraction: 0.02,
+            val_fraction: 0.2,
+            eval_every: 16_000,
+            val_windows: 4_000,
+            patience: 10,
+            seed: 0,
+            resume: false,
+            init_from: None,
+            sizes: paper_sizes(),
+            target: None,
+            quiet: false,
+        }
+    }
+}
+
 /// The paper's layer sizes, as `--sizes` takes them.
 pub fn paper_sizes() -> [usize; 4] {
     let [conv1, conv2] = EstimatorConfig::PAPER_CONV_CHANNELS;
@@ -100,7 +127,7 @@ pub fn paper_sizes() -> [usize; 4] {
 }
 
 fn parse_sizes(s: &str) -> Result<[usize; 4], String> {
-    let sizes = crate::comma_list::parse::<usize, 4>(s)
+    let sizes = crate::flag_values::parse::<usize, 4>(s)
         .map_err(|e| format!("sizes are CONV1,CONV2,FEATURES,HIDDEN: {e}"))?;
     if sizes.contains(&0) {
         return Err(format!("every size must be positive, got {s:?}"));
@@ -209,7 +236,13 @@ pub fn evaluate(
     (mse, sq.map(|s| 100.0 * (s / n).sqrt()))
 }
 
-pub fn train(cfg: &TrainConfig, device: &Device) -> Result<TrainOutcome> {
+/// Trains per `cfg`, resuming from the run directory's checkpoint when asked. `on_evaluation`
+/// sees the history after each evaluation (the CLI redraws the loss plot with it).
+pub fn train(
+    cfg: &TrainConfig,
+    device: &Device,
+    on_evaluation: &mut dyn FnMut(&[EvalPoint]) -> Result<()>,
+) -> Result<TrainOutcome> {
     anyhow::ensure!(
         cfg.batch > 0 && cfg.eval_every > 0,
         "batch and eval-every must be positive"
@@ -406,7 +439,7 @@ pub fn train(cfg: &TrainConfig, device: &Device) -> Result<TrainOutcome> {
                 &cfg.run_dir.join(STATE),
                 &serde_json::to_string_pretty(&state)?,
             )?;
-            plot_history(&cfg.run_dir.join("loss.png"), &state.history)?;
+            on_evaluation(&state.history)?;
             interval_loss = 0.0;
             interval_batches = 0;
             interval_windows = 0;
@@ -445,40 +478,6 @@ fn write_atomic(path: &Path, text: &str) -> Result<()> {
     Ok(())
 }
 
-pub fn plot_history(path: &Path, history: &[EvalPoint]) -> Result<()> {
-    use crate::plot::{Panel, panels_png};
-    use plotters::style::{BLUE, RED, RGBColor};
-    let x = |p: &EvalPoint| p.windows as f64;
-    let loss = Panel::new("MSE on normalised targets", "training windows", "loss")
-        .series(
-            "train",
-            history.iter().map(|p| (x(p), p.train_loss)).collect(),
-            BLUE,
-        )
-        .series(
-            "validation",
-            history.iter().map(|p| (x(p), p.val_loss)).collect(),
-            RED,
-        )
-        .log_y();
-    let colors = [
-        RGBColor(31, 119, 180),
-        RGBColor(255, 127, 14),
-        RGBColor(44, 160, 44),
-        RGBColor(214, 39, 40),
-    ];
-    let names = ["x", "x_dot", "theta", "theta_dot"];
-    let mut rmse = Panel::new("validation RMSE % of range", "training windows", "RMSE %").log_y();
-    for d in 0..4 {
-        rmse = rmse.series(
-            names[d],
-            history.iter().map(|p| (x(p), p.val_rmse_pct[d])).collect(),
-            colors[d],
-        );
-    }
-    panels_png(path, "Estimator training", &[loss, rmse], 2, (600, 420))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -506,21 +505,10 @@ mod tests {
         for bad in ["16,32,128", "16,32,0,128", "a,32,128,128"] {
             assert!(parse_sizes(bad).is_err(), "{bad}");
         }
-        #[derive(clap::Parser)]
-        struct Cli {
-            #[command(flatten)]
-            train: TrainConfig,
-        }
         let cfg = |sizes| TrainConfig {
             sizes,
-            ..<Cli as clap::Parser>::parse_from(["train-estimator"]).train
+            ..TrainConfig::default()
         };
-        let defaults = <Cli as clap::Parser>::parse_from(["train-estimator"]).train;
-        assert_eq!(
-            defaults.sizes,
-            paper_sizes(),
-            "--sizes defaults to the paper's"
-        );
         assert_eq!(cfg(paper_sizes()).fresh_model().conv_channels, None);
         let wide = cfg([32, 64, 256, 128]).fresh_model();
         assert_eq!(
@@ -531,5 +519,27 @@ mod tests {
         let old: EstimatorConfig =
             serde_json::from_str(r#"{"features": 128, "hidden": 128, "head_hidden": 64}"#).unwrap();
         assert_eq!(old.conv_channels(), EstimatorConfig::PAPER_CONV_CHANNELS);
+    }
+
+    /// `Default` is what the flags default to (the dataset given as collect's default).
+    #[test]
+    fn the_defaults_are_the_flags_defaults() {
+        #[derive(clap::Parser)]
+        struct Flags {
+            #[command(flatten)]
+            train: TrainConfig,
+        }
+        let parsed =
+            <Flags as clap::Parser>::parse_from(["train-estimator", "--dataset", "data/estimator"])
+                .train;
+        assert_eq!(
+            serde_json::to_value(&parsed).unwrap(),
+            serde_json::to_value(TrainConfig::default()).unwrap()
+        );
+        assert_eq!(
+            parsed.sizes,
+            paper_sizes(),
+            "--sizes defaults to the paper's"
+        );
     }
 }

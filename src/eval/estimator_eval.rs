@@ -5,9 +5,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use super::metrics::{PerState, RmseAccumulator};
-use super::rollout::{Trajectory, episode_seed};
-use crate::control::closed_loop::{ClosedLoop, Observer};
+use crate::metrics::{PerState, RmseAccumulator};
+use crate::perception::closed_loop::{ClosedLoop, Observer};
+use crate::sim::episode::{EpisodeRecord, episode_seed};
 use crate::sim::{Action, CartPoleEnv, ResetRanges};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -33,7 +33,7 @@ pub fn random_action_episodes(
     start: StartKind,
     seed: u64,
     episodes: usize,
-) -> (EstimatorEval, Vec<Trajectory>, Observer) {
+) -> (EstimatorEval, Vec<EpisodeRecord>, Observer) {
     let mut observer = observer;
     let mut all = RmseAccumulator::default();
     let mut ts = Vec::new();
@@ -46,7 +46,8 @@ pub fn random_action_episodes(
         };
         lp.start(start_state);
         let mut rng = ChaCha8Rng::seed_from_u64(s);
-        let mut t = Trajectory::new(s, start_state);
+        let mut t = EpisodeRecord::new(s, start_state);
+        t.episode = i as u32;
         loop {
             let a = Action::from_index(rng.random_range(0..2)).expect("0 or 1");
             let step = lp.step(a);

@@ -7,7 +7,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 
-use super::rollout::Trajectory;
+use crate::sim::episode::EpisodeRecord;
 
 pub const TRAJECTORY_HEADER: &str = "agent,episode,seed,step,x,x_dot,theta,theta_dot,\
 observed_x,observed_x_dot,observed_theta,observed_theta_dot,\
@@ -16,7 +16,7 @@ estimate_x,estimate_x_dot,estimate_theta,estimate_theta_dot,action";
 /// Writes `runs` (an agent's name and its episodes) to `path`. Row k of an episode holds s_k,
 /// the observation and estimate of s_k (empty before the first one), and a_k (empty after the
 /// last state).
-pub fn write_trajectories_csv(path: &Path, runs: &[(&str, &[Trajectory])]) -> Result<()> {
+pub fn write_trajectories_csv(path: &Path, runs: &[(&str, &[EpisodeRecord])]) -> Result<()> {
     let file =
         std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut out = std::io::BufWriter::new(file);
@@ -26,16 +26,17 @@ pub fn write_trajectories_csv(path: &Path, runs: &[(&str, &[Trajectory])]) -> Re
         None => ",,,".to_string(),
     };
     for (agent, episodes) in runs {
-        for (i, t) in episodes.iter().enumerate() {
+        for t in episodes.iter() {
             for k in 0..t.states.len() {
                 let action = t.actions.get(k).map(|a| a.to_string()).unwrap_or_default();
                 writeln!(
                     out,
-                    "{agent},{i},{},{k},{},{},{},{action}",
+                    "{agent},{},{},{k},{},{},{},{action}",
+                    t.episode,
                     t.seed,
                     cells(Some(t.states[k])),
-                    cells(t.observations[k]),
-                    cells(t.estimates[k]),
+                    cells(t.observations.get(k).copied().flatten()),
+                    cells(t.estimates.get(k).copied().flatten()),
                 )?;
             }
         }
@@ -51,7 +52,7 @@ mod tests {
 
     #[test]
     fn one_row_per_state_with_empty_cells_where_nothing_was_seen() {
-        let mut t = Trajectory::new(7, State::new(0.1, 0.2, 0.03, 0.4));
+        let mut t = EpisodeRecord::new(7, State::new(0.1, 0.2, 0.03, 0.4));
         t.states.push([0.5, 0.6, 0.07, 0.8]);
         t.observations.push(Some([0.5, 0.6, 0.07, 0.9]));
         t.estimates.push(Some([0.5, 0.6, 0.07, 0.9]));

@@ -1,8 +1,9 @@
-//! Evaluation: the paper's metrics, closed-loop rollouts, reports (JSON + table) and plots.
+//! Evaluation: closed-loop rollouts, validation of checkpoints during training, and the report
+//! layer (JSON, tables, PNG plots, CSV) for evaluations and training runs.
 
-pub mod corruption;
 pub mod estimator_eval;
 pub mod export;
-pub mod metrics;
 pub mod report;
 pub mod rollout;
+pub mod training_plots;
+pub mod validation;

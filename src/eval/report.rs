@@ -6,16 +6,15 @@ use std::path::Path;
 use anyhow::Result;
 use serde::Serialize;
 
-use super::metrics::{MaeAccumulator, PerState, RmseAccumulator, mean_std};
-use super::rollout::{Trajectory, play_episodes};
-use crate::control::closed_loop::Observer;
+use super::rollout::play_episodes;
 use crate::control::policy::GreedyPolicy;
+use crate::metrics::{MaeAccumulator, PerState, RmseAccumulator, mean_std};
+use crate::perception::closed_loop::Observer;
 use crate::sim::dynamics::{THETA_THRESHOLD_RADIANS, X_THRESHOLD};
+use crate::sim::episode::EpisodeRecord;
 
 /// The paper's Table 1 (RMSE %) and Table 2 (MAE %).
-pub const PAPER_RMSE_PCT: [f64; 4] = [0.24, 3.80, 3.89, 3.28];
-pub const PAPER_MAE_FULL_PCT: [f64; 4] = [0.53, 3.99, 1.60, 3.90];
-pub const PAPER_MAE_ESTIMATED_PCT: [f64; 4] = [5.30, 3.04, 1.19, 2.70];
+pub use crate::metrics::{PAPER_MAE_ESTIMATED_PCT, PAPER_MAE_FULL_PCT, PAPER_RMSE_PCT};
 
 #[derive(Debug, Clone, Serialize)]
 pub struct AgentReport {
@@ -54,7 +53,7 @@ pub struct EvaluationReport {
     pub episodes: usize,
     /// The filter between the estimator and the estimated-state agent.
     pub filter: crate::filter::FilterKind,
-    pub corruption: crate::eval::corruption::CorruptionArgs,
+    pub corruption: crate::sim::corruption::CorruptionArgs,
     /// The learned estimator's own error along the estimated-state agent's episodes.
     pub estimator: EstimatorReport,
     pub agents: Agents,
@@ -67,13 +66,13 @@ pub fn evaluate_agent(
     observer: Observer,
     seed: u64,
     episodes: usize,
-) -> (AgentReport, Vec<Trajectory>) {
+) -> (AgentReport, Vec<EpisodeRecord>) {
     let name = observer.name().to_string();
     let (trajectories, _) = play_episodes(policy, observer, seed, episodes);
     (summarise(&name, &trajectories), trajectories)
 }
 
-pub fn summarise(observation: &str, ts: &[Trajectory]) -> AgentReport {
+pub fn summarise(observation: &str, ts: &[EpisodeRecord]) -> AgentReport {
     let mut mae = MaeAccumulator::default();
     let mut rmse = RmseAccumulator::default();
     let mut per_episode: Vec<[f64; 4]> = Vec::new();
@@ -100,7 +99,7 @@ pub fn summarise(observation: &str, ts: &[Trajectory]) -> AgentReport {
 }
 
 /// The estimator's closed-loop error along the estimated-state agent's episodes.
-pub fn estimator_report(ts: &[Trajectory]) -> EstimatorReport {
+pub fn estimator_report(ts: &[EpisodeRecord]) -> EstimatorReport {
     let mut all = RmseAccumulator::default();
     let mut per: Vec<[f64; 4]> = Vec::new();
     for t in ts {
@@ -128,7 +127,7 @@ pub fn paper_json() -> serde_json::Value {
 pub fn table(r: &EvaluationReport) -> String {
     let row = |name: &str, v: [f64; 4]| {
         format!(
-            "{name:<34} {:>8.2} {:>8.2} {:>8.2} {:>9.2}\n",
+            "{name:<46} {:>8.2} {:>8.2} {:>8.2} {:>9.2}\n",
             v[0], v[1], v[2], v[3]
         )
     };
@@ -138,18 +137,18 @@ pub fn table(r: &EvaluationReport) -> String {
         r.episodes, r.seed
     );
     s += &format!(
-        "{:<34} {:>8} {:>8} {:>8} {:>9}\n",
+        "{:<46} {:>8} {:>8} {:>8} {:>9}\n",
         "Table 1: estimator RMSE %", "x", "x_dot", "theta", "theta_dot"
     );
     s += &row("paper", PAPER_RMSE_PCT);
     s += &row(
-        &format!("ours ({} steps)", r.estimator.steps),
+        &format!("ours, learned estimate ({} steps)", r.estimator.steps),
         r.estimator.rmse_pct.to_array(),
     );
     if r.filter != crate::filter::FilterKind::None
         && let Some(o) = &r.agents.estimated_state.observation_rmse_pct
     {
-        s += &row("ours + EKF, what the agent saw", o.to_array());
+        s += &row("ours, + EKF (what the agent saw)", o.to_array());
     }
     if !r.corruption.is_clean() {
         s += &format!(
@@ -159,7 +158,7 @@ pub fn table(r: &EvaluationReport) -> String {
         );
     }
     s += &format!(
-        "\n{:<34} {:>8} {:>8} {:>8} {:>9}\n",
+        "\n{:<46} {:>8} {:>8} {:>8} {:>9}\n",
         "Table 2: tracking MAE %", "x", "x_dot", "theta", "theta_dot"
     );
     s += &row("paper, full-state agent", PAPER_MAE_FULL_PCT);
@@ -170,16 +169,19 @@ pub fn table(r: &EvaluationReport) -> String {
     s += &row("paper, estimated-state agent", PAPER_MAE_ESTIMATED_PCT);
     s += &row(
         if r.filter == crate::filter::FilterKind::None {
-            "ours, estimated-state agent"
+            "ours, estimated-state agent (paper's loop)"
         } else {
             "ours, estimated-state agent + EKF"
         },
         r.agents.estimated_state.mae_pct.to_array(),
     );
     if let Some(f) = &r.agents.filtered_state {
-        s += &row("ours, agent trained on EKF state", f.mae_pct.to_array());
+        s += &row(
+            "ours, agent on EKF estimate (default loop)",
+            f.mae_pct.to_array(),
+        );
         if let Some(o) = &f.observation_rmse_pct {
-            s += &row("  (its EKF state's RMSE %)", o.to_array());
+            s += &row("  (its EKF estimate's RMSE %)", o.to_array());
         }
     }
     s += "\n";
@@ -199,7 +201,7 @@ pub fn table(r: &EvaluationReport) -> String {
 }
 
 /// True (and observed) state over one episode, with the termination bounds.
-pub fn plot_trajectory(path: &Path, t: &Trajectory, title: &str) -> Result<()> {
+pub fn plot_trajectory(path: &Path, t: &EpisodeRecord, title: &str) -> Result<()> {
     use crate::plot::{Panel, panels_png};
     use plotters::style::{BLACK, BLUE, RED};
     let names = ["x [m]", "x_dot [m/s]", "theta [rad]", "theta_dot [rad/s]"];

@@ -3,6 +3,7 @@
 //! the measurement, and its noise model fitted on held-out data.
 
 pub mod ekf;
+pub mod fit;
 pub mod noise;
 
 pub use ekf::Ekf;

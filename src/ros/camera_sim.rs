@@ -13,7 +13,6 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow};
 use futures::StreamExt;
-use rand::Rng;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 
@@ -21,8 +20,7 @@ use super::context::{RosNode, topics, until_matched};
 use super::msgs::{CartPoleAction, CartPoleState, Header, Image, Time, type_names};
 use super::qos;
 use super::stats::{Latencies, LatencySummary, Rejections};
-use crate::control::closed_loop::WARMUP_STEPS;
-use crate::eval::rollout::episode_seed;
+use crate::sim::episode::{EpisodeRecord, WARMUP_STEPS, episode_seed, warmup_action};
 use crate::sim::{Action, CartPoleEnv, Renderer};
 
 /// What the sim applies when no command for the step has arrived.
@@ -84,20 +82,6 @@ pub struct CameraSimConfig {
     pub action_topic: String,
 }
 
-/// One episode as the sim played it.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct EpisodeRecord {
-    pub episode: u32,
-    pub seed: u64,
-    /// True states s_0 .. s_T.
-    pub states: Vec<[f64; 4]>,
-    /// Applied actions a_0 .. a_{T-1}.
-    pub actions: Vec<u8>,
-    pub terminated: bool,
-    /// Steps where no command arrived in time and the fallback was applied.
-    pub held: u64,
-}
-
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct CameraSimReport {
     pub frames_published: u64,
@@ -117,42 +101,42 @@ pub struct CameraSimReport {
 
 /// Commands waiting for their step, and the lateness bookkeeping.
 #[derive(Default)]
-struct CommandBook {
+struct PendingCommands {
     by_step: BTreeMap<u64, u8>,
 }
 
 /// Where an incoming command goes.
 #[derive(Debug, PartialEq, Eq)]
-enum Offer {
+enum CommandFate {
     Booked,
     Late,
     AfterEpisode,
     Rejected(&'static str),
 }
 
-impl CommandBook {
+impl PendingCommands {
     const MAX_AHEAD: u64 = 16;
 
-    fn offer(&mut self, cmd: &CartPoleAction, episode: u32, next_step: u64) -> Offer {
+    fn file(&mut self, cmd: &CartPoleAction, episode: u32, next_step: u64) -> CommandFate {
         if cmd.action > 1 {
-            return Offer::Rejected("action out of range");
+            return CommandFate::Rejected("action out of range");
         }
         if cmd.episode != episode {
             return if cmd.episode.wrapping_add(1) == episode {
-                Offer::AfterEpisode
+                CommandFate::AfterEpisode
             } else {
-                Offer::Rejected("command for another episode")
+                CommandFate::Rejected("command for another episode")
             };
         }
         if cmd.step < next_step {
-            return Offer::Late;
+            return CommandFate::Late;
         }
         if cmd.step > next_step + Self::MAX_AHEAD {
-            return Offer::Rejected("command for a step far ahead");
+            return CommandFate::Rejected("command for a step far ahead");
         }
         // The first command for a step wins: a duplicate must not change a decision.
         self.by_step.entry(cmd.step).or_insert(cmd.action);
-        Offer::Booked
+        CommandFate::Booked
     }
 
     fn take(&mut self, step: u64) -> Option<u8> {
@@ -181,14 +165,7 @@ impl Episode {
         Self {
             index,
             env,
-            record: EpisodeRecord {
-                episode: index,
-                seed,
-                states: vec![s0.to_array()],
-                actions: Vec::new(),
-                terminated: false,
-                held: 0,
-            },
+            record: EpisodeRecord::states_only(index, seed, s0),
             step: 0,
         }
     }
@@ -273,7 +250,7 @@ pub async fn run(
     );
 
     let t0 = Instant::now();
-    let mut inbox = Inbox::default();
+    let mut desk = CommandDesk::default();
     let mut ep = Episode::start(cfg.seed, 0);
     let mut last_action = Action::PushLeft;
     let period = Duration::from_secs_f64(1.0 / cfg.rate);
@@ -286,7 +263,7 @@ pub async fn run(
             loop {
                 tokio::select! {
                     _ = ticker.tick() => break,
-                    Some(c) = commands.next() => inbox.receive(c, &ep),
+                    Some(c) = commands.next() => desk.receive(c, &ep),
                     _ = shutdown.changed() => break 'run,
                 }
             }
@@ -314,37 +291,37 @@ pub async fn run(
             step: (cfg.width * 3) as u32,
             data: frame,
         };
-        inbox.sent(stamp);
+        desk.sent(stamp);
         if let Err(e) = image_pub.async_publish(image).await {
             tracing::warn!(node = "camera_sim", "image not sent: {e:?}");
         }
-        inbox.report.frames_published += 1;
+        desk.report.frames_published += 1;
         let truth = CartPoleState::new(Header::new(stamp), ep.step, ep.index, state.to_array());
         if let Err(e) = true_pub.async_publish(truth).await {
             tracing::warn!(node = "camera_sim", "true state not sent: {e:?}");
         }
 
         let action = if (ep.step as usize) < WARMUP_STEPS {
-            Action::from_index(ep.env.rng().random_range(0..2)).expect("0 or 1")
+            warmup_action(ep.env.rng())
         } else {
-            if !inbox.book.by_step.contains_key(&ep.step) {
+            if !desk.pending.by_step.contains_key(&ep.step) {
                 let deadline = tokio::time::Instant::now() + command_wait;
-                while !inbox.book.by_step.contains_key(&ep.step) {
+                while !desk.pending.by_step.contains_key(&ep.step) {
                     tokio::select! {
-                        Some(c) = commands.next() => inbox.receive(c, &ep),
+                        Some(c) = commands.next() => desk.receive(c, &ep),
                         _ = tokio::time::sleep_until(deadline) => break,
                         _ = shutdown.changed() => break 'run,
                     }
                 }
             }
-            match inbox.book.take(ep.step).and_then(Action::from_index) {
+            match desk.pending.take(ep.step).and_then(Action::from_index) {
                 Some(a) => {
-                    inbox.report.commands_applied += 1;
+                    desk.report.commands_applied += 1;
                     a
                 }
                 None => {
-                    inbox.report.commands_missing += 1;
-                    ep.record.held += 1;
+                    desk.report.commands_missing += 1;
+                    ep.record.commands_missing += 1;
                     match cfg.missing_command {
                         MissingCommand::Hold => last_action,
                         MissingCommand::PushLeft => Action::PushLeft,
@@ -365,25 +342,23 @@ pub async fn run(
         }
         let out = ep.env.step(action);
         ep.step += 1;
-        ep.record.states.push(out.state.to_array());
-        ep.record.actions.push(action.index());
+        ep.record.record_state(action, out.state, out.terminated);
         if out.done() {
-            ep.record.terminated = out.terminated;
             tracing::info!(
                 node = "camera_sim",
                 episode = ep.index,
                 steps = ep.step,
                 terminated = out.terminated,
-                held = ep.record.held,
+                commands_missing = ep.record.commands_missing,
                 "episode over"
             );
             let next = ep.index + 1;
             let done = std::mem::replace(&mut ep, Episode::start(cfg.seed, next));
-            inbox.report.episodes.push(done.record);
-            inbox.book.clear();
+            desk.report.episodes.push(done.record);
+            desk.pending.clear();
             if cfg
                 .episodes
-                .is_some_and(|n| inbox.report.episodes.len() >= n)
+                .is_some_and(|n| desk.report.episodes.len() >= n)
             {
                 break 'run;
             }
@@ -395,17 +370,17 @@ pub async fn run(
     drop(true_pub);
     drop(applied_pub);
     ros.close().await;
-    let mut report = inbox.report;
-    report.rejected = inbox.rejections.counts();
-    report.image_to_action = inbox.latencies.summary();
+    let mut report = desk.report;
+    report.rejected = desk.rejections.counts();
+    report.image_to_action = desk.latencies.summary();
     report.seconds = t0.elapsed().as_secs_f64();
     Ok(report)
 }
 
 /// Incoming commands and what the sim counts about them.
 #[derive(Default)]
-struct Inbox {
-    book: CommandBook,
+struct CommandDesk {
+    pending: PendingCommands,
     report: CameraSimReport,
     rejections: Rejections,
     latencies: Latencies,
@@ -413,7 +388,7 @@ struct Inbox {
     sent: VecDeque<(Time, Instant)>,
 }
 
-impl Inbox {
+impl CommandDesk {
     const SENT_KEPT: usize = 64;
 
     fn sent(&mut self, stamp: Time) {
@@ -436,15 +411,15 @@ impl Inbox {
                 return;
             }
         };
-        match self.book.offer(&cmd, ep.index, ep.step) {
-            Offer::Booked => {
+        match self.pending.file(&cmd, ep.index, ep.step) {
+            CommandFate::Booked => {
                 if let Some((_, at)) = self.sent.iter().find(|(t, _)| *t == cmd.header.stamp) {
                     self.latencies.add(at.elapsed());
                 }
             }
-            Offer::Late => self.report.commands_late += 1,
-            Offer::AfterEpisode => self.report.commands_after_episode += 1,
-            Offer::Rejected(reason) => self.rejections.reject(
+            CommandFate::Late => self.report.commands_late += 1,
+            CommandFate::AfterEpisode => self.report.commands_after_episode += 1,
+            CommandFate::Rejected(reason) => self.rejections.reject(
                 "camera_sim",
                 reason,
                 &format_args!(
@@ -471,14 +446,23 @@ mod tests {
 
     #[test]
     fn commands_are_booked_for_their_step_and_checked() {
-        let mut b = CommandBook::default();
-        assert_eq!(b.offer(&cmd(2, 5, 1), 2, 5), Offer::Booked);
-        assert_eq!(b.offer(&cmd(2, 5, 0), 2, 5), Offer::Booked); // duplicate: first one wins
-        assert_eq!(b.offer(&cmd(2, 4, 0), 2, 5), Offer::Late);
-        assert_eq!(b.offer(&cmd(1, 9, 0), 2, 5), Offer::AfterEpisode);
-        assert!(matches!(b.offer(&cmd(7, 5, 0), 2, 5), Offer::Rejected(_)));
-        assert!(matches!(b.offer(&cmd(2, 5, 2), 2, 5), Offer::Rejected(_)));
-        assert!(matches!(b.offer(&cmd(2, 500, 0), 2, 5), Offer::Rejected(_)));
+        let mut b = PendingCommands::default();
+        assert_eq!(b.file(&cmd(2, 5, 1), 2, 5), CommandFate::Booked);
+        assert_eq!(b.file(&cmd(2, 5, 0), 2, 5), CommandFate::Booked); // duplicate: first one wins
+        assert_eq!(b.file(&cmd(2, 4, 0), 2, 5), CommandFate::Late);
+        assert_eq!(b.file(&cmd(1, 9, 0), 2, 5), CommandFate::AfterEpisode);
+        assert!(matches!(
+            b.file(&cmd(7, 5, 0), 2, 5),
+            CommandFate::Rejected(_)
+        ));
+        assert!(matches!(
+            b.file(&cmd(2, 5, 2), 2, 5),
+            CommandFate::Rejected(_)
+        ));
+        assert!(matches!(
+            b.file(&cmd(2, 500, 0), 2, 5),
+            CommandFate::Rejected(_)
+        ));
         assert_eq!(b.take(5), Some(1));
         assert_eq!(b.take(5), None);
     }

@@ -19,12 +19,19 @@ use super::msgs::{CartPoleAction, CartPoleState, Time, type_names};
 use super::qos;
 use super::stats::Rejections;
 use crate::control::policy::GreedyPolicy;
+use crate::model_io::resolve;
 
 #[derive(clap::Args, Debug, Clone, Serialize, Deserialize)]
 pub struct ControllerNodeConfig {
-    /// DQN agent directory; default: the shipped estimated-state agent.
+    /// DQN agent directory; default: the shipped agent on the EKF-filtered estimate (with
+    /// `--paper`: the one on the raw estimate).
     #[arg(long)]
     pub agent: Option<PathBuf>,
+    /// The paper's configuration: the agent trained on the raw estimate (pair it with the
+    /// estimator node's `--paper`).
+    #[arg(long)]
+    #[serde(default)]
+    pub paper: bool,
     /// Ignore states whose stamp is older than this (0: no limit). 100 ms = 3 frames at 30 Hz.
     #[arg(long, default_value_t = 100.0)]
     pub max_state_age_ms: f64,
@@ -32,6 +39,17 @@ pub struct ControllerNodeConfig {
     pub state_topic: String,
     #[arg(long, default_value = topics::ACTION)]
     pub action_topic: String,
+}
+
+impl ControllerNodeConfig {
+    /// The agent's directory: `--agent`, else the shipped one for this loop.
+    pub fn agent_dir(&self) -> PathBuf {
+        let filter = crate::perception::filter_for(self.paper, crate::filter::FilterKind::Ekf);
+        resolve(
+            self.agent.as_deref(),
+            crate::perception::shipped_agent_for(filter),
+        )
+    }
 }
 
 #[derive(Debug, Clone, Default, Serialize)]

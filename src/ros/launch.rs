@@ -8,17 +8,18 @@ use anyhow::{Context as _, Result, anyhow};
 use serde::Serialize;
 use tokio::sync::{oneshot, watch};
 
-use super::camera_sim::{self, CameraSimConfig, CameraSimReport, EpisodeRecord, MissingCommand};
+use super::camera_sim::{self, CameraSimConfig, CameraSimReport, MissingCommand};
 use super::context::topics;
 use super::controller_node::{self, ControllerNodeConfig, ControllerNodeReport};
 use super::estimator_node::{self, EstimatorNodeConfig, EstimatorNodeReport};
 use super::monitor::{self, Snapshot};
 use super::qos::ReliabilityKind;
 use super::stats::LatencySummary;
-use crate::control::policy::{GreedyPolicy, shipped_dir};
-use crate::estimator::bundle::shipped_dir as estimator_dir;
-use crate::estimator::stream::StreamingEstimator;
-use crate::eval::metrics::MaeAccumulator;
+use crate::control::policy::GreedyPolicy;
+use crate::filter::FilterKind;
+use crate::metrics::MaeAccumulator;
+use crate::model_io::{Shipped, resolve};
+use crate::perception::{Perception, filter_for, shipped_agent_for};
 use crate::sim::MAX_EPISODE_STEPS;
 
 #[derive(clap::Args, Debug, Clone, Serialize, serde::Deserialize)]
@@ -42,9 +43,14 @@ pub struct LaunchArgs {
     /// Estimator model directory; default: the shipped one.
     #[arg(long)]
     pub estimator: Option<PathBuf>,
-    /// DQN agent directory; default: the shipped estimated-state agent.
+    /// DQN agent directory; default: the shipped agent for the loop (on the EKF-filtered
+    /// estimate; with `--paper`, on the raw estimate).
     #[arg(long)]
     pub agent: Option<PathBuf>,
+    /// The paper's configuration: the agent trained on the raw estimate acts on it, no filter.
+    #[arg(long, conflicts_with = "filter")]
+    #[serde(default)]
+    pub paper: bool,
     /// Write the summary as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
@@ -54,9 +60,10 @@ pub struct LaunchArgs {
     /// No live status line.
     #[arg(long)]
     pub quiet: bool,
-    /// Filter in the estimator node (`ekf` publishes the covariance too).
-    #[arg(long, value_enum, default_value = "none")]
-    pub filter: crate::filter::FilterKind,
+    /// Filter in the estimator node: `ekf` (the default loop; it publishes the covariance too)
+    /// or `none` (the raw estimate; give `--agent` one trained on it, or use `--paper`).
+    #[arg(long, value_enum, default_value = "ekf")]
+    pub filter: FilterKind,
     /// The EKF's noise model; default: `filter.json` beside the estimator.
     #[arg(long)]
     pub filter_noise: Option<PathBuf>,
@@ -67,6 +74,10 @@ pub struct LaunchArgs {
 
 #[derive(Debug, Serialize)]
 pub struct LaunchReport {
+    /// Which loop ran: `ekf` (the default: the agent on the filtered estimate) or `none` (the
+    /// raw estimate; with `--paper`, the paper's configuration).
+    pub filter: FilterKind,
+    pub agent: PathBuf,
     pub seed: u64,
     pub lockstep: bool,
     pub width: usize,
@@ -91,17 +102,30 @@ pub struct LaunchReport {
     pub controller: ControllerNodeReport,
 }
 
-fn load_models(args: &LaunchArgs) -> Result<(StreamingEstimator, GreedyPolicy)> {
-    let dev = burn::prelude::Device::flex();
-    let est_path = args.estimator.clone().unwrap_or_else(estimator_dir);
-    let estimator = crate::estimator::bundle::load_streaming(&est_path, &dev)?;
-    let policy = GreedyPolicy::load(
-        &args
-            .agent
-            .clone()
-            .unwrap_or_else(|| shipped_dir("estimated")),
+impl LaunchArgs {
+    /// The filter the loop runs (`none` under `--paper`).
+    pub fn filter_kind(&self) -> FilterKind {
+        filter_for(self.paper, self.filter)
+    }
+
+    pub fn estimator_dir(&self) -> PathBuf {
+        resolve(self.estimator.as_deref(), Shipped::Estimator)
+    }
+
+    /// `--agent`, else the shipped agent trained on what this loop's filter puts out.
+    pub fn agent_dir(&self) -> PathBuf {
+        resolve(self.agent.as_deref(), shipped_agent_for(self.filter_kind()))
+    }
+}
+
+/// Perception and the agent, loaded before any DDS traffic (a bad file fails here).
+fn load_models(args: &LaunchArgs) -> Result<(Perception, GreedyPolicy)> {
+    let perception = crate::perception::load(
+        &args.estimator_dir(),
+        args.filter_kind(),
+        args.filter_noise.as_deref(),
     )?;
-    Ok((estimator, policy))
+    Ok((perception, GreedyPolicy::load(&args.agent_dir())?))
 }
 
 async fn ready_or_timeout(rx: oneshot::Receiver<()>, who: &str, timeout: Duration) -> Result<()> {
@@ -118,10 +142,7 @@ async fn ready_or_timeout(rx: oneshot::Receiver<()>, who: &str, timeout: Duratio
 
 /// Runs the pipeline; returns the summary (also printed, and written as JSON if asked).
 pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
-    let (estimator, policy) = load_models(args)?;
-    let est_dir = args.estimator.clone().unwrap_or_else(estimator_dir);
-    let filter =
-        crate::cli::control_cmds::make_filter(args.filter, args.filter_noise.as_deref(), &est_dir)?;
+    let (perception, policy) = load_models(args)?;
     let (stop_tx, stop_rx) = watch::channel(false);
     let (snap_tx, snap_rx) = watch::channel(Snapshot::default());
     let timeout = Duration::from_secs_f64(args.discovery_timeout);
@@ -131,7 +152,8 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
     let (ctl_ready, ctl_ready_rx) = oneshot::channel();
     let controller = tokio::spawn(controller_node::run(
         ControllerNodeConfig {
-            agent: args.agent.clone(),
+            agent: Some(args.agent_dir()),
+            paper: args.paper,
             // In lockstep the sim waits for every command: age says nothing there.
             max_state_age_ms: if args.lockstep { 0.0 } else { 100.0 },
             state_topic: topics::ESTIMATED_STATE.into(),
@@ -147,14 +169,14 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
             model: args.estimator.clone(),
             crop: None,
             image_reliability: ReliabilityKind::Reliable,
-            filter: args.filter,
+            filter: args.filter_kind(),
+            paper: false,
             filter_noise: args.filter_noise.clone(),
             image_topic: topics::IMAGE.into(),
             applied_action_topic: topics::APPLIED_ACTION.into(),
             estimated_state_topic: topics::ESTIMATED_STATE.into(),
         },
-        estimator,
-        filter,
+        perception,
         stop_rx.clone(),
         Some(est_ready),
     ));
@@ -222,6 +244,8 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
     let n = sim_report.episodes.len();
     let steps: usize = sim_report.episodes.iter().map(|e| e.actions.len()).sum();
     let report = LaunchReport {
+        filter: args.filter_kind(),
+        agent: args.agent_dir(),
         seed: args.seed,
         lockstep: args.lockstep,
         width: args.width,
@@ -264,7 +288,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
 fn strip_episodes(r: &CameraSimReport, keep: bool) -> CameraSimReport {
     let mut r = r.clone();
     if !keep {
-        r.episodes = Vec::<EpisodeRecord>::new();
+        r.episodes = Vec::<crate::sim::episode::EpisodeRecord>::new();
     }
     r
 }
@@ -313,7 +337,7 @@ fn status_text(s: &Snapshot) -> String {
 pub fn summary_table(r: &LaunchReport) -> String {
     let p = |v: [f64; 4]| format!("{:>7.2} {:>7.2} {:>7.2} {:>9.2}", v[0], v[1], v[2], v[3]);
     format!(
-        "\ncartpole launch: {} episodes at {}x{}, {}\n\
+        "\ncartpole launch: {} episodes at {}x{}, {}; {}\n\
          episodes balanced to 500   {} of {} (mean length {:.1})\n\
          {:<26} {:>7} {:>7} {:>7} {:>9}\n\
          {:<26} {}\n\
@@ -328,6 +352,10 @@ pub fn summary_table(r: &LaunchReport) -> String {
             "lockstep".to_string()
         } else {
             format!("{} Hz", r.rate_hz)
+        },
+        match r.filter {
+            FilterKind::Ekf => format!("agent {} on the EKF-filtered estimate", r.agent.display()),
+            FilterKind::None => format!("agent {} on the raw estimate", r.agent.display()),
         },
         r.episodes_balanced_to_500,
         r.episodes,

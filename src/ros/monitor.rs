@@ -11,7 +11,7 @@ use tokio::sync::{oneshot, watch};
 use super::context::{RosNode, topics, until_matched};
 use super::msgs::{CartPoleAction, CartPoleState, type_names};
 use super::qos;
-use crate::eval::metrics::RmseAccumulator;
+use crate::metrics::RmseAccumulator;
 
 /// The latest of everything, for the status line.
 #[derive(Debug, Clone, Default)]

@@ -4,6 +4,8 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
+use crate::metrics::percentile;
+
 /// Latency samples in milliseconds.
 #[derive(Debug, Default, Clone)]
 pub struct Latencies {
@@ -41,15 +43,6 @@ impl Latencies {
             max_ms: v.last().copied().unwrap_or(0.0),
         }
     }
-}
-
-/// Nearest-rank percentile of sorted samples (0 when empty).
-pub fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return 0.0;
-    }
-    let rank = (q * sorted.len() as f64).ceil() as usize;
-    sorted[rank.clamp(1, sorted.len()) - 1]
 }
 
 /// Rejections by reason, with one warning per reason per `every` (the count goes with it).
@@ -107,15 +100,6 @@ impl Rejections {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn nearest_rank_percentiles() {
-        let v: Vec<f64> = (1..=100).map(f64::from).collect();
-        assert_eq!(percentile(&v, 0.5), 50.0);
-        assert_eq!(percentile(&v, 0.99), 99.0);
-        assert_eq!(percentile(&v, 1.0), 100.0);
-        assert_eq!(percentile(&[], 0.5), 0.0);
-    }
 
     #[test]
     fn rejections_count_every_one() {

@@ -6,20 +6,24 @@ use anyhow::{Context, Result};
 use clap::{Args, ValueEnum};
 
 use super::device::{DeviceKind, device};
-use crate::control::closed_loop::Observer;
-use crate::control::dqn::{DqnConfig, plot_returns, train_dqn};
-use crate::control::policy::{GreedyPolicy, save_agent, shipped_dir};
-use crate::control::validation::{ValidationScore, Validator};
-use crate::estimator::bundle::shipped_dir as estimator_dir;
-use crate::estimator::stream::StreamingEstimator;
+use crate::control::checkpoint::Checkpoints;
+use crate::control::dqn::{DqnConfig, train_dqn};
+use crate::control::policy::{GreedyPolicy, save_agent};
 use crate::eval::report::{
     Agents, EvaluationReport, estimator_report, evaluate_agent, paper_json, plot_trajectory, table,
 };
+use crate::eval::training_plots::{plot_returns, write_episodes_csv, write_validation_csv};
+use crate::eval::validation::Validator;
+use crate::model_io::{Shipped, resolve};
+use crate::perception::closed_loop::Observer;
+use crate::perception::{load_estimator, load_filter};
+use crate::sim::corruption::{CorruptionArgs, FrameCorruption};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum, serde::Serialize)]
 pub enum ObservationKind {
-    /// The simulator's true state.
-    True,
+    /// The simulator's true state (the full-state agent).
+    #[value(name = "full", alias = "true")]
+    Full,
     /// The estimator's output on rendered frames, nothing else.
     Estimated,
 }
@@ -27,16 +31,10 @@ pub enum ObservationKind {
 impl ObservationKind {
     fn name(self) -> &'static str {
         match self {
-            ObservationKind::True => "full",
+            ObservationKind::Full => "full",
             ObservationKind::Estimated => "estimated",
         }
     }
-}
-
-/// The streaming estimator on the CPU inference device.
-pub fn streaming_estimator(path: &std::path::Path) -> Result<StreamingEstimator> {
-    let dev = burn::prelude::Device::flex();
-    crate::estimator::bundle::load_streaming(path, &dev)
 }
 
 #[derive(Args, Debug)]
@@ -72,29 +70,30 @@ pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
         .unwrap_or_else(|| PathBuf::from(format!("runs/dqn_{}_state", args.observation.name())));
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("cannot create {}", run_dir.display()))?;
-    let validator = (args.dqn.validation.eval_every > 0)
+    let mut validator = (args.dqn.validation.eval_every > 0)
         .then(|| observer_for(args).map(|o| Validator::new(args.dqn.validation.clone(), o)))
         .transpose()?;
     let out = train_dqn(
         &args.dqn,
         observer_for(args)?,
-        validator,
+        validator.as_mut().map(|v| v as &mut dyn Checkpoints),
         &dev,
-        Some(&run_dir.join("episodes.csv")),
         !args.quiet,
     )?;
+    let (validation, best) = validator.map(Validator::finish).unwrap_or_default();
+    write_episodes_csv(&run_dir.join("episodes.csv"), &out.episodes)?;
     // `model/` is what `evaluate` and the nodes take: the best validated checkpoint when there
     // is one, else the last weights; the last weights are kept beside it either way. With
     // `--eval-keep K` the runners-up go to `model_2/` .. `model_K/`.
     let model_dir = run_dir.join("model");
     let final_dir = run_dir.join("final_model");
     save_agent(&out.model, &final_dir)?;
-    save_agent(out.best.first().map_or(&out.model, |(_, m)| m), &model_dir)?;
-    for (i, (_, net)) in out.best.iter().enumerate().skip(1) {
+    save_agent(best.first().map_or(&out.model, |(_, m)| m), &model_dir)?;
+    for (i, (_, net)) in best.iter().enumerate().skip(1) {
         save_agent(net, &run_dir.join(format!("model_{}", i + 1)))?;
     }
-    remove_stale_runners_up(&run_dir, out.best.len())?;
-    write_validation_csv(&run_dir.join("validation.csv"), &out.validation)?;
+    remove_stale_runners_up(&run_dir, best.len())?;
+    write_validation_csv(&run_dir.join("validation.csv"), &validation)?;
     let title = format!(
         "DQN on the {} state ({} steps)",
         args.observation.name(),
@@ -103,7 +102,7 @@ pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
     plot_returns(
         &run_dir.join("rewards.png"),
         &out.episodes,
-        &out.validation,
+        &validation,
         &title,
     )?;
     let last: Vec<_> = out.episodes.iter().rev().take(20).collect();
@@ -117,11 +116,11 @@ pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
         "validation_seconds": out.validation_seconds,
         "steps_per_s": out.steps_per_s,
         "mean_length_last_20_episodes": mean_len,
-        "model": match out.best.first() {
+        "model": match best.first() {
             Some((score, _)) => serde_json::json!({"checkpoint": "best validated", "validation": score}),
             None => serde_json::json!({"checkpoint": "final"}),
         },
-        "runners_up": out.best.iter().skip(1).map(|(score, _)| score).collect::<Vec<_>>(),
+        "runners_up": best.iter().skip(1).map(|(score, _)| score).collect::<Vec<_>>(),
     });
     std::fs::write(
         run_dir.join("training_report.json"),
@@ -134,7 +133,7 @@ pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
         out.steps_per_s,
         out.episodes.len(),
     );
-    match out.best.first() {
+    match best.first() {
         Some((s, _)) => println!(
             "model in {}: the checkpoint at step {} (validation: {:.0} % balanced, MAE % {:.2} / {:.2} / {:.2} / {:.2}, worst ratio to the paper's full-state agent {:.2}); last weights in {}",
             model_dir.display(),
@@ -173,34 +172,13 @@ fn remove_stale_runners_up(run_dir: &Path, kept: usize) -> Result<()> {
 /// What the agent sees: a fresh observer each call (training and validation need their own).
 fn observer_for(args: &TrainDqnArgs) -> Result<Observer> {
     Ok(match args.observation {
-        ObservationKind::True => Observer::TrueState,
+        ObservationKind::Full => Observer::TrueState,
         ObservationKind::Estimated => {
-            let dir = args.estimator.clone().unwrap_or_else(estimator_dir);
-            let filter = make_filter(args.filter, args.filter_noise.as_deref(), &dir)?;
-            Observer::estimated(streaming_estimator(&dir)?).with_filter(filter)
+            let dir = resolve(args.estimator.as_deref(), Shipped::Estimator);
+            let filter = load_filter(args.filter, args.filter_noise.as_deref(), &dir)?;
+            Observer::estimated(load_estimator(&dir)?).with_filter(filter)
         }
     })
-}
-
-fn write_validation_csv(path: &std::path::Path, scores: &[ValidationScore]) -> Result<()> {
-    let mut out = String::from(
-        "step,episodes,success_rate,mean_length,mae_x_pct,mae_x_dot_pct,mae_theta_pct,mae_theta_dot_pct,worst_mae_ratio\n",
-    );
-    for s in scores {
-        out += &format!(
-            "{},{},{:.4},{:.1},{:.4},{:.4},{:.4},{:.4},{:.4}\n",
-            s.step,
-            s.episodes,
-            s.success_rate,
-            s.mean_length,
-            s.mae_pct[0],
-            s.mae_pct[1],
-            s.mae_pct[2],
-            s.mae_pct[3],
-            s.worst_mae_ratio
-        );
-    }
-    std::fs::write(path, out).with_context(|| format!("cannot write {}", path.display()))
 }
 
 #[derive(Args, Debug)]
@@ -244,59 +222,35 @@ pub struct EvaluateArgs {
     #[arg(long)]
     pub no_filtered_agent: bool,
     #[command(flatten)]
-    pub corruption: crate::eval::corruption::CorruptionArgs,
-}
-
-/// The EKF for `kind` (None for `none`), with the noise model at `path` or the shipped one.
-pub fn make_filter(
-    kind: crate::filter::FilterKind,
-    path: Option<&std::path::Path>,
-    estimator: &std::path::Path,
-) -> Result<Option<crate::filter::Ekf>> {
-    match kind {
-        crate::filter::FilterKind::None => Ok(None),
-        crate::filter::FilterKind::Ekf => {
-            let p = path
-                .map(PathBuf::from)
-                .unwrap_or_else(|| estimator.join("filter.json"));
-            Ok(Some(crate::filter::Ekf::new(&crate::filter::noise::load(
-                &p,
-            )?)))
-        }
-    }
+    pub corruption: CorruptionArgs,
 }
 
 /// The estimated-state observer with the asked filter and camera corruption.
 fn estimated_observer(
     estimator: &std::path::Path,
     filter: Option<crate::filter::Ekf>,
-    corruption: crate::eval::corruption::CorruptionArgs,
+    corruption: CorruptionArgs,
     seed: u64,
 ) -> Result<Observer> {
-    let est = streaming_estimator(estimator)?;
-    let c = (!corruption.is_clean())
-        .then(|| crate::eval::corruption::FrameCorruption::new(corruption, seed));
+    let est = load_estimator(estimator)?;
+    let c = (!corruption.is_clean()).then(|| FrameCorruption::new(corruption, seed));
     Ok(Observer::estimated(est)
         .with_filter(filter)
         .with_corruption(c))
 }
 
 pub fn evaluate(args: &EvaluateArgs) -> Result<EvaluationReport> {
-    let full = GreedyPolicy::load(
-        &args
-            .full_state_agent
-            .clone()
-            .unwrap_or_else(|| shipped_dir("full")),
-    )?;
-    let est_agent = GreedyPolicy::load(
-        &args
-            .estimated_state_agent
-            .clone()
-            .unwrap_or_else(|| shipped_dir("estimated")),
-    )?;
+    let full = GreedyPolicy::load(&resolve(
+        args.full_state_agent.as_deref(),
+        Shipped::FullStateAgent,
+    ))?;
+    let est_agent = GreedyPolicy::load(&resolve(
+        args.estimated_state_agent.as_deref(),
+        Shipped::EstimatedStateAgent,
+    ))?;
     args.corruption.validate()?;
-    let est_dir = args.estimator.clone().unwrap_or_else(estimator_dir);
-    let filter = make_filter(args.filter, args.filter_noise.as_deref(), &est_dir)?;
+    let est_dir = resolve(args.estimator.as_deref(), Shipped::Estimator);
+    let filter = load_filter(args.filter, args.filter_noise.as_deref(), &est_dir)?;
     let (full_report, full_ts) =
         evaluate_agent(&full, Observer::TrueState, args.seed, args.episodes);
     let observer = estimated_observer(&est_dir, filter, args.corruption, args.seed)?;
@@ -304,12 +258,15 @@ pub fn evaluate(args: &EvaluateArgs) -> Result<EvaluationReport> {
     let filtered_dir = args
         .filtered_state_agent
         .clone()
-        .or_else(|| Some(shipped_dir("filtered")).filter(|d| d.join("model.bpk").exists()))
+        .or_else(|| {
+            Some(Shipped::FilteredStateAgent.dir())
+                .filter(|d| d.join(crate::model_io::WEIGHTS_FILE).exists())
+        })
         .filter(|_| !args.no_filtered_agent);
     let filtered = match filtered_dir {
         Some(dir) => {
             let agent = GreedyPolicy::load(&dir)?;
-            let ekf = make_filter(
+            let ekf = load_filter(
                 crate::filter::FilterKind::Ekf,
                 args.filter_noise.as_deref(),
                 &est_dir,
@@ -358,7 +315,7 @@ pub fn evaluate(args: &EvaluateArgs) -> Result<EvaluationReport> {
         println!("trajectory plots in {}", args.plots.display());
     }
     if let Some(path) = &args.trajectories {
-        let mut runs: Vec<(&str, &[crate::eval::rollout::Trajectory])> =
+        let mut runs: Vec<(&str, &[crate::sim::episode::EpisodeRecord])> =
             vec![("full_state", &full_ts), ("estimated_state", &est_ts)];
         if let Some((_, ts)) = &filtered {
             runs.push(("filtered_state", ts));

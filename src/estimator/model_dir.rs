@@ -1,6 +1,6 @@
 //! The estimator as a model directory (see [`crate::model_io`]).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::Result;
 use burn::prelude::Device;
@@ -10,11 +10,6 @@ use super::stream::StreamingEstimator;
 use crate::model_io;
 
 pub use model_io::{CONFIG_FILE, WEIGHTS_FILE};
-
-/// The shipped estimator: `models/estimator` (or `$CARTPOLE_MODELS/estimator`).
-pub fn shipped_dir() -> PathBuf {
-    model_io::shipped_dir("estimator")
-}
 
 pub fn load_estimator(path: &Path, device: &Device) -> Result<Estimator> {
     load_estimator_and_config(path, device).map(|(_, m)| m)

@@ -3,7 +3,15 @@
 
 use serde::{Deserialize, Serialize};
 
-pub use crate::estimator::model::STATE_RANGES;
+/// The ranges the paper normalises each state by [m, m/s, rad, rad/s]: the errors below are % of
+/// them, and the estimator predicts the state divided by them.
+pub const STATE_RANGES: [f64; 4] = [4.8, 4.0, 0.418, 6.0];
+
+/// The paper's figures (Tables 1 and 2): estimator RMSE %, and the MAE % of its full-state and
+/// estimated-state agents.
+pub const PAPER_RMSE_PCT: [f64; 4] = [0.24, 3.80, 3.89, 3.28];
+pub const PAPER_MAE_FULL_PCT: [f64; 4] = [0.53, 3.99, 1.60, 3.90];
+pub const PAPER_MAE_ESTIMATED_PCT: [f64; 4] = [5.30, 3.04, 1.19, 2.70];
 
 /// Per-state figures keyed as the JSON report names them.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
@@ -96,9 +104,28 @@ pub fn mean_std(values: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
+/// Nearest-rank percentile of sorted samples (0 when empty): the one definition every p50 and
+/// p99 in the project uses.
+pub fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return 0.0;
+    }
+    let rank = (q * sorted.len() as f64).ceil() as usize;
+    sorted[rank.clamp(1, sorted.len()) - 1]
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn nearest_rank_percentiles() {
+        let v: Vec<f64> = (1..=100).map(f64::from).collect();
+        assert_eq!(percentile(&v, 0.5), 50.0);
+        assert_eq!(percentile(&v, 0.99), 99.0);
+        assert_eq!(percentile(&v, 1.0), 100.0);
+        assert_eq!(percentile(&[], 0.5), 0.0);
+    }
 
     #[test]
     fn rmse_and_mae_are_normalised_by_the_ranges() {

@@ -6,12 +6,14 @@ use std::path::PathBuf;
 use anyhow::Result;
 use clap::Args;
 
-use crate::control::closed_loop::Observer;
-use crate::control::policy::{GreedyPolicy, shipped_dir};
+use crate::control::policy::GreedyPolicy;
 use crate::eval::estimator_eval::{StartKind, random_action_episodes};
-use crate::eval::metrics::RmseAccumulator;
 use crate::eval::report::evaluate_agent;
+use crate::filter::fit;
 use crate::filter::noise::{self, FilterNoise};
+use crate::metrics::RmseAccumulator;
+use crate::model_io::{Shipped, resolve, resolve_filter_noise};
+use crate::perception::closed_loop::Observer;
 
 #[derive(Args, Debug)]
 pub struct FitFilterArgs {
@@ -76,21 +78,15 @@ impl FitFilterArgs {
 }
 
 pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
-    let model = args
-        .model
-        .clone()
-        .unwrap_or_else(crate::estimator::bundle::shipped_dir);
-    let est = super::control_cmds::streaming_estimator(&model)?;
+    let model = resolve(args.model.as_deref(), Shipped::Estimator);
+    let est = crate::perception::load_estimator(&model)?;
     let observer = Observer::estimated(est);
     let (_, mut ts, observer) =
         random_action_episodes(observer, StartKind::Default, args.seed, args.episodes);
     let (_, targeted, observer) =
         random_action_episodes(observer, StartKind::Targeted, args.seed, args.episodes);
     ts.extend(targeted);
-    let agent = args
-        .agent
-        .clone()
-        .unwrap_or_else(|| shipped_dir("estimated"));
+    let agent = resolve(args.agent.as_deref(), Shipped::EstimatedStateAgent);
     let policy = GreedyPolicy::load(&agent)?;
     let (_, closed) = evaluate_agent(
         &policy,
@@ -98,22 +94,22 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
         args.seed + 1000,
         args.closed_loop_episodes,
     );
-    let random_nees_of = |n: &FilterNoise| noise::replay_figures(&ts, n).1;
+    let random_nees_of = |n: &FilterNoise| fit::replay_figures(&ts, n).1;
     // R's shape from every residual; the Q:R ratio and the joint scale where the filter is used:
     // long closed-loop episodes (in the short random-action ones it hardly leaves its start-up
     // transient).
     let mut all = ts.clone();
     all.extend(closed.iter().cloned());
     let steps: usize = all.iter().map(|t| t.estimate_error().count()).sum();
-    let r = noise::measurement_std(&all);
+    let r = fit::measurement_std(&all);
     // Measured either way (it is printed); the fit uses the part the weight asks for.
-    let measured_correlation = noise::measurement_correlation(&all);
-    let correlation = noise::weighted_correlation(measured_correlation, args.correlation_weight());
-    let (mut fitted, tried) = noise::fit_process_noise(&closed, r, correlation);
+    let measured_correlation = fit::measurement_correlation(&all);
+    let correlation = fit::weighted_correlation(measured_correlation, args.correlation_weight());
+    let (mut fitted, tried) = fit::fit_process_noise(&closed, r, correlation);
     let random_nees = random_nees_of(&fitted);
     let ts = all;
-    let (filtered, nees) = noise::replay_figures(&ts, &fitted);
-    let (_, closed_nees) = noise::replay_figures(&closed, &fitted);
+    let (filtered, nees) = fit::replay_figures(&ts, &fitted);
+    let (_, closed_nees) = fit::replay_figures(&closed, &fitted);
     let raw = ts.iter().fold(RmseAccumulator::default(), |mut a, t| {
         a.merge(&t.estimate_error());
         a
@@ -133,10 +129,7 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
         "raw_rmse_pct": raw.rmse_pct(),
         "filtered_rmse_pct": filtered.rmse_pct(),
     });
-    let out = args
-        .out
-        .clone()
-        .unwrap_or_else(|| model.join("filter.json"));
+    let out = resolve_filter_noise(args.out.as_deref(), &model);
     noise::save(&fitted, &out)?;
     println!(
         "fitted on {} trajectories, {steps} estimated steps",

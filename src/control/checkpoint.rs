@@ -1,15 +1,13 @@
-//! Greedy evaluation on held-out episodes during training, keeping the best checkpoint (what
-//! stable-baselines3's `EvalCallback` with `best_model_save_path` does). DQN's greedy policy
-//! swings between checkpoints by more than it improves late in training, so the last weights
-//! are a draw; the best validated ones are a choice made on episodes `evaluate` never plays.
+//! Checkpoints during training: when to judge one, what a judgement scores, and the hook
+//! training calls (`eval`'s validator plays the episodes, as stable-baselines3's
+//! `EvalCallback` with `best_model_save_path` does). DQN's greedy policy swings between
+//! checkpoints by more than it improves late in training, so the last weights are a draw; the
+//! best validated ones are a choice made on episodes `evaluate` never plays.
 
 use serde::{Deserialize, Serialize};
 
-use super::closed_loop::Observer;
-use super::policy::GreedyPolicy;
 use super::qnet::QNet;
-use crate::eval::report::{PAPER_MAE_FULL_PCT, summarise};
-use crate::eval::rollout::play_episode_range;
+use crate::metrics::PAPER_MAE_FULL_PCT;
 
 /// When and on what to validate; part of the training config.
 #[derive(Debug, Clone, Serialize, Deserialize, clap::Args)]
@@ -79,25 +77,8 @@ impl ValidationScore {
 
     /// So much worse than `best` after a few episodes that the rest would hardly make it the best
     /// (with a best that balanced every time, one fall already rules it out).
-    fn clearly_worse_than(&self, best: &ValidationScore) -> bool {
+    pub fn clearly_worse_than(&self, best: &ValidationScore) -> bool {
         self.success_rate < best.success_rate || self.worst_mae_ratio > 2.0 * best.worst_mae_ratio
-    }
-}
-
-fn score_of(
-    step: usize,
-    observation: &str,
-    ts: &[crate::eval::rollout::Trajectory],
-) -> ValidationScore {
-    let report = summarise(observation, ts);
-    let mae_pct = report.mae_pct.to_array();
-    ValidationScore {
-        step,
-        episodes: ts.len(),
-        success_rate: report.success_rate,
-        mean_length: report.mean_length,
-        mae_pct,
-        worst_mae_ratio: worst_mae_ratio(&mae_pct),
     }
 }
 
@@ -109,79 +90,12 @@ pub fn worst_mae_ratio(mae_pct: &[f64; 4]) -> f64 {
         .fold(0.0, f64::max)
 }
 
-/// Runs the evaluations and remembers the best networks.
-pub struct Validator {
-    cfg: ValidationConfig,
-    /// Its own observer (estimator ring, filter): training's is mid-episode when this runs.
-    observer: Option<Observer>,
-    history: Vec<ValidationScore>,
-    /// The best `eval_keep` checkpoints, best first.
-    best: Vec<(ValidationScore, QNet)>,
-}
-
-impl Validator {
-    pub fn new(cfg: ValidationConfig, observer: Observer) -> Self {
-        Self {
-            cfg,
-            observer: Some(observer),
-            history: Vec::new(),
-            best: Vec::new(),
-        }
-    }
-
-    pub fn due(&self, step: usize) -> bool {
-        self.cfg.eval_every > 0
-            && self.cfg.eval_episodes > 0
-            && step.is_multiple_of(self.cfg.eval_every)
-    }
-
-    /// Evaluates `net` (greedy) on the validation episodes; returns the score and whether it is
-    /// the best so far.
-    pub fn evaluate(&mut self, step: usize, net: &QNet) -> (ValidationScore, bool) {
-        let policy = GreedyPolicy::from_net(net);
-        let observer = self
-            .observer
-            .take()
-            .expect("the observer is put back after each run");
-        let name = observer.name();
-        let (n, seed) = (self.cfg.eval_episodes, self.cfg.eval_seed);
-        let screen = self.cfg.eval_screen.min(n);
-        let (mut ts, mut observer) = play_episode_range(&policy, observer, seed, 0..screen);
-        let screened = score_of(step, name, &ts);
-        let dropped = screen > 0
-            && screen < n
-            && self
-                .best
-                .first()
-                .is_some_and(|(b, _)| screened.clearly_worse_than(b));
-        if !dropped {
-            let (rest, back) = play_episode_range(&policy, observer, seed, screen..n);
-            ts.extend(rest);
-            observer = back;
-        }
-        self.observer = Some(observer);
-        let score = score_of(step, name, &ts);
-        self.history.push(score);
-        let rank = (!dropped).then(|| rank_among(&self.best, &score));
-        if let Some(rank) = rank.filter(|&r| r < usize::from(self.cfg.eval_keep)) {
-            self.best.insert(rank, (score, net.clone()));
-            self.best.truncate(self.cfg.eval_keep.into());
-        }
-        (score, rank == Some(0))
-    }
-
-    /// Every score in order, and the best checkpoints, best first.
-    pub fn finish(self) -> (Vec<ValidationScore>, Vec<(ValidationScore, QNet)>) {
-        (self.history, self.best)
-    }
-}
-
-/// Where `score` goes among `kept` (best first): after every one it does not beat, so a tie
-/// keeps the earlier checkpoint ahead.
-fn rank_among(kept: &[(ValidationScore, QNet)], score: &ValidationScore) -> usize {
-    kept.iter()
-        .position(|(k, _)| score.better_than(k))
-        .unwrap_or(kept.len())
+/// What training calls at each step: `due` says whether to judge the network now, `judge`
+/// plays its greedy policy and keeps it if it is among the best (eval's `Validator`).
+pub trait Checkpoints {
+    fn due(&self, step: usize) -> bool;
+    /// Judges `net` at `step`; returns its score and whether it is the best so far.
+    fn judge(&mut self, step: usize, net: &QNet) -> (ValidationScore, bool);
 }
 
 #[cfg(test)]

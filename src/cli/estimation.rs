@@ -6,9 +6,11 @@ use anyhow::Result;
 use clap::Args;
 
 use super::device::{DeviceKind, device};
-use crate::estimator::bundle::{CONFIG_FILE, WEIGHTS_FILE};
-use crate::estimator::model::EstimateTarget;
+use crate::estimator::model_dir::{CONFIG_FILE, WEIGHTS_FILE};
 use crate::estimator::train::{TrainConfig, train};
+use crate::eval::training_plots::plot_estimator_history;
+use crate::model_io::{Shipped, resolve, resolve_filter_noise};
+use crate::perception::StepKey;
 
 #[derive(Args, Debug)]
 pub struct TrainEstimatorArgs {
@@ -29,12 +31,15 @@ pub fn train_estimator(args: &TrainEstimatorArgs) -> Result<()> {
         .out
         .clone()
         .unwrap_or_else(|| args.train.run_dir.join("model"));
-    let outcome = train(&args.train, &dev)?;
+    let loss_plot = args.train.run_dir.join("loss.png");
+    let outcome = train(&args.train, &dev, &mut |history| {
+        plot_estimator_history(&loss_plot, history)
+    })?;
     std::fs::create_dir_all(&out)?;
     // The best checkpoint, with the run directory's model_config.json beside it.
     let (config, model) =
-        crate::estimator::bundle::load_estimator_and_config(&outcome.model_path, &dev)?;
-    crate::estimator::bundle::save_estimator(&model, &config, &out)?;
+        crate::estimator::model_dir::load_estimator_and_config(&outcome.model_path, &dev)?;
+    crate::estimator::model_dir::save_estimator(&model, &config, &out)?;
     let report = serde_json::json!({
         "train_config": args.train,
         "best": outcome.best,
@@ -65,7 +70,7 @@ pub fn train_estimator(args: &TrainEstimatorArgs) -> Result<()> {
 pub struct EstimateArgs {
     /// The action applied after each frame, comma separated (as many as frames; a model of the
     /// current target does not use the last).
-    #[arg(long, value_parser = crate::cli::sim_cmds::parse_actions)]
+    #[arg(long, value_parser = crate::cli::simulation::parse_actions)]
     pub actions: std::vec::Vec<crate::sim::Action>,
     /// Estimator model directory; default: the shipped one.
     #[arg(long)]
@@ -84,9 +89,10 @@ pub struct EstimateArgs {
     pub frames: Vec<PathBuf>,
 }
 
-/// One JSON line per full window ending at frame k: the estimate of the state of step `step`,
-/// k + 1 (after action k) for a model of the paper's target, k (frame k's own) for one of the
-/// current target, which does not use the action after the newest frame.
+/// One JSON line per estimate, as perception gives it for frames of one episode: the state of
+/// step `step` (k + 1 after action k for a model of the paper's target, k, frame k's own, for
+/// one of the current target, which does not use the action after the newest frame), with the
+/// filtered state and its covariance under `--filter ekf`.
 pub fn estimate(args: &EstimateArgs) -> Result<()> {
     use std::io::Write;
     anyhow::ensure!(
@@ -95,13 +101,9 @@ pub fn estimate(args: &EstimateArgs) -> Result<()> {
         args.actions.len(),
         args.frames.len()
     );
-    let model = args
-        .model
-        .clone()
-        .unwrap_or_else(crate::estimator::bundle::shipped_dir);
-    let mut est = super::control_cmds::streaming_estimator(&model)?;
-    let mut filter =
-        super::control_cmds::make_filter(args.filter, args.filter_noise.as_deref(), &model)?;
+    let model = resolve(args.model.as_deref(), Shipped::Estimator);
+    let mut perception =
+        crate::perception::load(&model, args.filter, args.filter_noise.as_deref())?;
     let mut pre = crate::vision::Preprocessor::new(args.crop);
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
@@ -110,25 +112,16 @@ pub fn estimate(args: &EstimateArgs) -> Result<()> {
         let frame = pre
             .to_frame64(&img)
             .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        // The state estimated, its step, and the action that led to it (for the filter).
-        let (state, step, led_by) = match est.target() {
-            EstimateTarget::Next => (est.push(&frame, a), k + 1, Some(a)),
-            EstimateTarget::Current => {
-                let state = est.observe(&frame);
-                est.apply(a);
-                (state, k, k.checked_sub(1).map(|j| args.actions[j]))
-            }
-        };
-        let line = match (&mut filter, led_by) {
-            (Some(f), Some(led_by)) => f.step(led_by, state).map(|x| {
-                serde_json::json!({"window_end": k, "step": step, "state": state, "filtered": x, "covariance": f.covariance()})
-            }),
-            (Some(_), None) => None,
-            (None, _) => {
-                state.map(|s| serde_json::json!({"window_end": k, "step": step, "state": s}))
-            }
-        };
-        if let Some(line) = line {
+        let key = StepKey::new(0, k as u64);
+        let due = [perception.frame(key, &frame), perception.action(key, a)];
+        for e in due.into_iter().flatten() {
+            let line = match e.covariance {
+                Some(covariance) => serde_json::json!({
+                    "window_end": k, "step": e.key.step, "state": e.learned,
+                    "filtered": e.state, "covariance": covariance,
+                }),
+                None => serde_json::json!({"window_end": k, "step": e.key.step, "state": e.state}),
+            };
             writeln!(out, "{line}")?;
         }
     }
@@ -158,29 +151,24 @@ pub struct EvaluateEstimatorArgs {
     #[arg(long)]
     pub filter_noise: Option<PathBuf>,
     #[command(flatten)]
-    pub corruption: crate::eval::corruption::CorruptionArgs,
+    pub corruption: crate::sim::corruption::CorruptionArgs,
 }
 
 pub fn evaluate_estimator(args: &EvaluateEstimatorArgs) -> Result<()> {
-    use crate::control::closed_loop::Observer;
     use crate::eval::estimator_eval::{StartKind, random_action_episodes};
+    use crate::perception::closed_loop::Observer;
     args.corruption.validate()?;
-    let model = args
-        .model
-        .clone()
-        .unwrap_or_else(crate::estimator::bundle::shipped_dir);
-    let est = super::control_cmds::streaming_estimator(&model)?;
+    let model = resolve(args.model.as_deref(), Shipped::Estimator);
+    let est = crate::perception::load_estimator(&model)?;
     let noise = match args.filter {
         crate::filter::FilterKind::None => None,
-        crate::filter::FilterKind::Ekf => Some(crate::filter::noise::load(
-            &args
-                .filter_noise
-                .clone()
-                .unwrap_or_else(|| model.join("filter.json")),
-        )?),
+        crate::filter::FilterKind::Ekf => Some(crate::filter::noise::load(&resolve_filter_noise(
+            args.filter_noise.as_deref(),
+            &model,
+        ))?),
     };
     let corruption = (!args.corruption.is_clean())
-        .then(|| crate::eval::corruption::FrameCorruption::new(args.corruption, args.seed));
+        .then(|| crate::sim::corruption::FrameCorruption::new(args.corruption, args.seed));
     let mut observer = Observer::estimated(est).with_corruption(corruption);
     if !args.corruption.is_clean() {
         println!(
@@ -212,7 +200,7 @@ pub fn evaluate_estimator(args: &EvaluateEstimatorArgs) -> Result<()> {
         );
         let mut filtered_json = serde_json::Value::Null;
         if let Some(n) = &noise {
-            let (acc, nees) = crate::filter::noise::replay_figures(&ts, n);
+            let (acc, nees) = crate::filter::fit::replay_figures(&ts, n);
             let f = acc.rmse_pct();
             println!(
                 "{:<44} {:>8.2} {:>8.2} {:>8.2} {:>9.2}   (mean NEES {nees:.2})",

@@ -4,8 +4,8 @@ use anyhow::{Context, Result};
 use clap::Subcommand;
 use tokio::sync::watch;
 
-use crate::control::policy::{GreedyPolicy, shipped_dir};
-use crate::estimator::bundle::shipped_dir as estimator_dir;
+use crate::control::policy::GreedyPolicy;
+use crate::model_io::{Shipped, resolve};
 use crate::ros::camera_sim::{self, CameraSimConfig};
 use crate::ros::controller_node::{self, ControllerNodeConfig};
 use crate::ros::estimator_node::{self, EstimatorNodeConfig};
@@ -51,22 +51,14 @@ pub fn run_node(cmd: &NodeCommand) -> Result<()> {
                 serde_json::to_string_pretty(&r)?
             }
             NodeCommand::Estimator(cfg) => {
-                let path = cfg.model.clone().unwrap_or_else(estimator_dir);
-                let est = crate::cli::control_cmds::streaming_estimator(&path)?;
-                let filter = crate::cli::control_cmds::make_filter(
-                    cfg.filter,
-                    cfg.filter_noise.as_deref(),
-                    &path,
-                )?;
-                let report = estimator_node::run(cfg.clone(), est, filter, stop_rx, None).await?;
+                let path = resolve(cfg.model.as_deref(), Shipped::Estimator);
+                let perception =
+                    crate::perception::load(&path, cfg.filter_kind(), cfg.filter_noise.as_deref())?;
+                let report = estimator_node::run(cfg.clone(), perception, stop_rx, None).await?;
                 serde_json::to_string_pretty(&report)?
             }
             NodeCommand::Controller(cfg) => {
-                let path = cfg
-                    .agent
-                    .clone()
-                    .unwrap_or_else(|| shipped_dir("estimated"));
-                let policy = GreedyPolicy::load(&path)?;
+                let policy = GreedyPolicy::load(&cfg.agent_dir())?;
                 serde_json::to_string_pretty(
                     &controller_node::run(cfg.clone(), policy, stop_rx, None).await?,
                 )?
