@@ -40,7 +40,8 @@ fn rust_files(dir: &Path) -> Vec<PathBuf> {
     out
 }
 
-/// The text without `//` and `/* */` comments (doc links name modules without importing them).
+/// The text without comments and string literals (doc links and messages name modules without
+/// importing them).
 fn code_of(text: &str) -> String {
     let mut out = String::with_capacity(text.len());
     let mut rest = text;
@@ -49,6 +50,20 @@ fn code_of(text: &str) -> String {
             rest = r.find('\n').map_or("", |i| &r[i..]);
         } else if let Some(r) = rest.strip_prefix("/*") {
             rest = r.find("*/").map_or("", |i| &r[i + 2..]);
+        } else if let Some(r) = rest.strip_prefix("'\"'") {
+            rest = r; // the quote character itself
+        } else if let Some(r) = rest.strip_prefix('"') {
+            let mut escaped = false;
+            let end = r
+                .char_indices()
+                .find(|&(_, c)| {
+                    let closes = c == '"' && !escaped;
+                    escaped = c == '\\' && !escaped;
+                    closes
+                })
+                .map_or(r.len(), |(i, _)| i + 1);
+            out.push_str("\"\"");
+            rest = &r[end..];
         } else {
             let c = rest.chars().next().unwrap();
             out.push(c);

@@ -8,7 +8,8 @@ use cartpole::control::policy::save_agent;
 use cartpole::estimator::Binning;
 use cartpole::estimator::collect::{CollectConfig, collect};
 use cartpole::estimator::model_dir::load_estimator;
-use cartpole::estimator::train::{TrainConfig, train};
+use cartpole::estimator::train::{EvalPoint, TrainConfig, train};
+use cartpole::eval::training_plots::plot_estimator_history;
 
 fn tiny_dataset(dir: &Path) {
     let cfg = CollectConfig {
@@ -53,7 +54,9 @@ fn estimator_trains_checkpoints_resumes_and_reloads() {
     let (ds, run) = (dir.path().join("ds"), dir.path().join("run"));
     tiny_dataset(&ds);
     let device = Device::flex();
-    let first = train(&train_config(&ds, &run, 128), &device, &mut |_| Ok(())).unwrap();
+    // The CLI's callback: the loss plot redrawn after each evaluation.
+    let mut plot = |h: &[EvalPoint]| plot_estimator_history(&run.join("loss.png"), h);
+    let first = train(&train_config(&ds, &run, 128), &device, &mut plot).unwrap();
     assert_eq!(first.history.len(), 2);
     assert!(first.history.iter().all(|p| p.val_loss.is_finite()));
     let mut cfg = train_config(&ds, &run, 256);

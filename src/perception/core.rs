@@ -385,11 +385,17 @@ mod tests {
     use crate::sim::{State, dynamics};
     use crate::vision::FRAME_BYTES;
 
-    fn stream(target: EstimateTarget, seed: u64) -> StreamingEstimator {
+    /// Two streams over the same random weights (burn's seed is process-wide and tests run in
+    /// parallel, so one model is made and cloned): perception's, and a reference fed by hand.
+    fn streams(target: EstimateTarget) -> (StreamingEstimator, StreamingEstimator) {
         let device = Device::flex();
-        device.seed(seed);
         let model = EstimatorConfig::new().init(&device);
-        StreamingEstimator::new(model, device).with_target(target)
+        let make = |m| StreamingEstimator::new(m, device.clone()).with_target(target);
+        (make(model.clone()), make(model))
+    }
+
+    fn stream(target: EstimateTarget) -> StreamingEstimator {
+        streams(target).0
     }
 
     /// Frames of the states `actions` lead through from `start` (frame k before action k).
@@ -416,8 +422,8 @@ mod tests {
     #[test]
     fn the_current_target_is_due_at_the_frame_and_keyed_to_its_step() {
         let (acts, fs) = (actions(), frames(&actions()));
-        let mut p = Perception::new(stream(EstimateTarget::Current, 1), None);
-        let mut reference = stream(EstimateTarget::Current, 1);
+        let (mine, mut reference) = streams(EstimateTarget::Current);
+        let mut p = Perception::new(mine, None);
         for (k, (f, &a)) in fs.iter().zip(&acts).enumerate() {
             let key = StepKey::new(7, k as u64);
             let got = p.frame(key, f);
@@ -433,8 +439,8 @@ mod tests {
     #[test]
     fn the_next_target_is_due_when_the_pair_completes_in_either_order() {
         let (acts, fs) = (actions(), frames(&actions()));
-        let mut p = Perception::new(stream(EstimateTarget::Next, 2), None);
-        let mut reference = stream(EstimateTarget::Next, 2);
+        let (mine, mut reference) = streams(EstimateTarget::Next);
+        let mut p = Perception::new(mine, None);
         for (k, (f, &a)) in fs.iter().zip(&acts).enumerate() {
             let key = StepKey::new(0, k as u64);
             let want = reference.push(f, a);
@@ -458,7 +464,7 @@ mod tests {
     #[test]
     fn a_new_episode_and_a_jump_restart_the_ring() {
         let (acts, fs) = (actions(), frames(&actions()));
-        let mut p = Perception::new(stream(EstimateTarget::Current, 3), None);
+        let mut p = Perception::new(stream(EstimateTarget::Current), None);
         for k in 0..5 {
             p.frame(StepKey::new(0, k), &fs[k as usize]);
             p.action(StepKey::new(0, k), acts[k as usize]);
@@ -483,7 +489,7 @@ mod tests {
             measurement_std: [10.0; 4],
             ..FilterNoise::default()
         };
-        let mut p = Perception::new(stream(EstimateTarget::Current, 4), Some(Ekf::new(&noise)));
+        let mut p = Perception::new(stream(EstimateTarget::Current), Some(Ekf::new(&noise)));
         let mut last = None;
         for k in 0..5u64 {
             last = p.frame(StepKey::new(1, k), &fs[k as usize]);
@@ -502,7 +508,7 @@ mod tests {
 
     #[test]
     fn a_non_finite_estimate_is_refused_and_counted() {
-        let mut p = Perception::new(stream(EstimateTarget::Current, 5), None);
+        let mut p = Perception::new(stream(EstimateTarget::Current), None);
         assert!(
             p.settle(StepKey::new(0, 3), Some([0.0, f64::NAN, 0.0, 0.0]))
                 .is_none()

@@ -33,9 +33,11 @@ pub fn load_filter(
 }
 
 /// The perception core from the estimator in `estimator_dir` and the filter `kind` asks for.
+/// The estimator is read first, so a broken model directory is reported as such.
 pub fn load(estimator_dir: &Path, kind: FilterKind, noise: Option<&Path>) -> Result<Perception> {
+    let estimator = load_estimator(estimator_dir)?;
     let filter = load_filter(kind, noise, estimator_dir)?;
-    Ok(Perception::new(load_estimator(estimator_dir)?, filter))
+    Ok(Perception::new(estimator, filter))
 }
 
 /// The shipped agent that acts on what `filter` puts out: the one trained on the EKF-filtered
