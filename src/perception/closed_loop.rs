@@ -220,25 +220,14 @@ pub fn to_f32(obs: &[f64; 4]) -> [f32; 4] {
 
 #[cfg(test)]
 mod tests {
-    use burn::prelude::Device;
-
     use super::*;
-    use crate::estimator::model::EstimatorConfig;
-    use crate::sim::camera::{FrameMaker, RenderPath};
-
-    /// Two streams over the same random weights: the loop's, and one fed by hand.
-    fn estimators(target: EstimateTarget) -> (StreamingEstimator, StreamingEstimator) {
-        let device = Device::flex();
-        let model = EstimatorConfig::new().init(&device);
-        let make = |m| StreamingEstimator::new(m, device.clone()).with_target(target);
-        (make(model.clone()), make(model))
-    }
+    use crate::perception::twin_streams;
 
     /// After a_k the current target's estimate comes from the frames of s_{k-2}..s_{k+1}, the
     /// last one taken after the physics step, and is the estimate of s_{k+1}.
     #[test]
     fn the_current_target_estimates_the_state_just_reached() {
-        let (looped, mut reference) = estimators(EstimateTarget::Current);
+        let (looped, mut reference) = twin_streams(EstimateTarget::Current);
         let mut lp = ClosedLoop::new(CartPoleEnv::new(3), Observer::estimated(looped));
         let mut maker = FrameMaker::new(RenderPath::Direct64);
         let mut frame = [0u8; FRAME_BYTES];
@@ -261,7 +250,7 @@ mod tests {
     /// The paper's target: frame k goes in with a_k, before the physics step.
     #[test]
     fn the_next_target_estimates_from_the_frame_before_the_action() {
-        let (looped, mut reference) = estimators(EstimateTarget::Next);
+        let (looped, mut reference) = twin_streams(EstimateTarget::Next);
         let mut lp = ClosedLoop::new(CartPoleEnv::new(3), Observer::estimated(looped));
         let mut maker = FrameMaker::new(RenderPath::Direct64);
         let mut frame = [0u8; FRAME_BYTES];

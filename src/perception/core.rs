@@ -376,26 +376,15 @@ impl Perception {
 
 #[cfg(test)]
 mod tests {
-    use burn::prelude::Device;
-
     use super::*;
-    use crate::estimator::model::EstimatorConfig;
     use crate::filter::FilterNoise;
+    use crate::perception::twin_streams;
     use crate::sim::camera::{FrameMaker, RenderPath};
     use crate::sim::{State, dynamics};
     use crate::vision::FRAME_BYTES;
 
-    /// Two streams over the same random weights (burn's seed is process-wide and tests run in
-    /// parallel, so one model is made and cloned): perception's, and a reference fed by hand.
-    fn streams(target: EstimateTarget) -> (StreamingEstimator, StreamingEstimator) {
-        let device = Device::flex();
-        let model = EstimatorConfig::new().init(&device);
-        let make = |m| StreamingEstimator::new(m, device.clone()).with_target(target);
-        (make(model.clone()), make(model))
-    }
-
     fn stream(target: EstimateTarget) -> StreamingEstimator {
-        streams(target).0
+        twin_streams(target).0
     }
 
     /// Frames of the states `actions` lead through from `start` (frame k before action k).
@@ -422,7 +411,7 @@ mod tests {
     #[test]
     fn the_current_target_is_due_at_the_frame_and_keyed_to_its_step() {
         let (acts, fs) = (actions(), frames(&actions()));
-        let (mine, mut reference) = streams(EstimateTarget::Current);
+        let (mine, mut reference) = twin_streams(EstimateTarget::Current);
         let mut p = Perception::new(mine, None);
         for (k, (f, &a)) in fs.iter().zip(&acts).enumerate() {
             let key = StepKey::new(7, k as u64);
@@ -439,7 +428,7 @@ mod tests {
     #[test]
     fn the_next_target_is_due_when_the_pair_completes_in_either_order() {
         let (acts, fs) = (actions(), frames(&actions()));
-        let (mine, mut reference) = streams(EstimateTarget::Next);
+        let (mine, mut reference) = twin_streams(EstimateTarget::Next);
         let mut p = Perception::new(mine, None);
         for (k, (f, &a)) in fs.iter().zip(&acts).enumerate() {
             let key = StepKey::new(0, k as u64);

@@ -10,3 +10,20 @@ pub mod load;
 pub use crate::estimator::model::EstimateTarget;
 pub use core::{Estimate, Features, Perception, PerceptionCounts, Refusal, StepKey};
 pub use load::{filter_for, load, load_estimator, load_filter, shipped_agent_for};
+
+/// For the tests of this layer: two streams over the same random weights, one for the code under
+/// test and one fed by hand (burn's seed is process-wide and tests run in parallel, so one model
+/// is made and cloned).
+#[cfg(test)]
+pub(crate) fn twin_streams(
+    target: EstimateTarget,
+) -> (
+    crate::estimator::stream::StreamingEstimator,
+    crate::estimator::stream::StreamingEstimator,
+) {
+    use crate::estimator::stream::StreamingEstimator;
+    let device = burn::prelude::Device::flex();
+    let model = crate::estimator::model::EstimatorConfig::new().init(&device);
+    let make = |m| StreamingEstimator::new(m, device.clone()).with_target(target);
+    (make(model.clone()), make(model))
+}
