@@ -18,6 +18,16 @@ where
         .map_err(|_| format!("expected {N} comma-separated numbers, got {n}"))
 }
 
+/// What a flag group parses to when no flag is given (for the tests that check a config's
+/// `Default` against its flags' defaults). `required` holds the flags that have no default.
+pub fn parsed_defaults<T: clap::Args + clap::FromArgMatches>(required: &[&str]) -> T {
+    let command = T::augment_args(clap::Command::new("defaults"));
+    let matches = command
+        .try_get_matches_from(std::iter::once("defaults").chain(required.iter().copied()))
+        .expect("the flags parse");
+    T::from_arg_matches(&matches).expect("the flags make the config")
+}
+
 #[cfg(test)]
 mod tests {
     #[test]

@@ -381,13 +381,7 @@ mod tests {
     /// `Default` is what the flags default to: the CLI parses nothing the library does not know.
     #[test]
     fn the_defaults_are_the_flags_defaults() {
-        use clap::Parser;
-        #[derive(Parser)]
-        struct Flags {
-            #[command(flatten)]
-            dqn: DqnConfig,
-        }
-        let parsed = Flags::parse_from(["dqn"]).dqn;
+        let parsed: DqnConfig = crate::flag_values::parsed_defaults(&[]);
         assert_eq!(
             serde_json::to_value(&parsed).unwrap(),
             serde_json::to_value(DqnConfig::default()).unwrap()

@@ -82,6 +82,29 @@ pub struct CameraSimConfig {
     pub action_topic: String,
 }
 
+/// The flags' defaults (a test checks they agree).
+impl Default for CameraSimConfig {
+    fn default() -> Self {
+        Self {
+            rate: 30.0,
+            width: 600,
+            height: 400,
+            seed: 0,
+            episodes: None,
+            duration: None,
+            lockstep: false,
+            lockstep_timeout_ms: 1000,
+            command_wait_ms: None,
+            missing_command: MissingCommand::Hold,
+            wait_for_peers: 10.0,
+            image_topic: topics::IMAGE.into(),
+            true_state_topic: topics::TRUE_STATE.into(),
+            applied_action_topic: topics::APPLIED_ACTION.into(),
+            action_topic: topics::ACTION.into(),
+        }
+    }
+}
+
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct CameraSimReport {
     pub frames_published: u64,
@@ -434,6 +457,15 @@ impl CommandDesk {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_sim_config_defaults_are_the_flags_defaults() {
+        let parsed: CameraSimConfig = crate::flag_values::parsed_defaults(&[]);
+        assert_eq!(
+            serde_json::to_value(&parsed).unwrap(),
+            serde_json::to_value(CameraSimConfig::default()).unwrap()
+        );
+    }
 
     fn cmd(episode: u32, step: u64, action: u8) -> CartPoleAction {
         CartPoleAction {

@@ -41,6 +41,19 @@ pub struct ControllerNodeConfig {
     pub action_topic: String,
 }
 
+/// The flags' defaults (a test checks they agree).
+impl Default for ControllerNodeConfig {
+    fn default() -> Self {
+        Self {
+            agent: None,
+            paper: false,
+            max_state_age_ms: 100.0,
+            state_topic: topics::ESTIMATED_STATE.into(),
+            action_topic: topics::ACTION.into(),
+        }
+    }
+}
+
 impl ControllerNodeConfig {
     /// The agent's directory: `--agent`, else the shipped one for this loop.
     pub fn agent_dir(&self) -> PathBuf {
@@ -164,6 +177,15 @@ pub async fn run(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_controller_config_defaults_are_the_flags_defaults() {
+        let parsed: ControllerNodeConfig = crate::flag_values::parsed_defaults(&[]);
+        assert_eq!(
+            serde_json::to_value(&parsed).unwrap(),
+            serde_json::to_value(ControllerNodeConfig::default()).unwrap()
+        );
+    }
     use crate::ros::msgs::Header;
 
     fn state(episode: u32, step: u64, x: f64, stamp: Time) -> CartPoleState {

@@ -66,6 +66,23 @@ pub struct EstimatorNodeConfig {
     pub estimated_state_topic: String,
 }
 
+/// The flags' defaults (a test checks they agree).
+impl Default for EstimatorNodeConfig {
+    fn default() -> Self {
+        Self {
+            model: None,
+            crop: None,
+            image_reliability: ReliabilityKind::BestEffort,
+            filter: FilterKind::Ekf,
+            paper: false,
+            filter_noise: None,
+            image_topic: topics::IMAGE.into(),
+            applied_action_topic: topics::APPLIED_ACTION.into(),
+            estimated_state_topic: topics::ESTIMATED_STATE.into(),
+        }
+    }
+}
+
 impl EstimatorNodeConfig {
     /// The filter this node runs (`none` under `--paper`).
     pub fn filter_kind(&self) -> FilterKind {
@@ -275,5 +292,19 @@ impl EstimatePublisher<'_> {
         report.perception = self.perception.counts();
         report.action_to_state = self.latencies.summary();
         report
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_estimator_config_defaults_are_the_flags_defaults() {
+        let parsed: EstimatorNodeConfig = crate::flag_values::parsed_defaults(&[]);
+        assert_eq!(
+            serde_json::to_value(&parsed).unwrap(),
+            serde_json::to_value(EstimatorNodeConfig::default()).unwrap()
+        );
     }
 }

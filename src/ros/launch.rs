@@ -8,8 +8,7 @@ use anyhow::{Context as _, Result, anyhow};
 use serde::Serialize;
 use tokio::sync::{oneshot, watch};
 
-use super::camera_sim::{self, CameraSimConfig, CameraSimReport, MissingCommand};
-use super::context::topics;
+use super::camera_sim::{self, CameraSimConfig, CameraSimReport};
 use super::controller_node::{self, ControllerNodeConfig, ControllerNodeReport};
 use super::estimator_node::{self, EstimatorNodeConfig, EstimatorNodeReport};
 use super::monitor::{self, Snapshot};
@@ -156,8 +155,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
             paper: args.paper,
             // In lockstep the sim waits for every command: age says nothing there.
             max_state_age_ms: if args.lockstep { 0.0 } else { 100.0 },
-            state_topic: topics::ESTIMATED_STATE.into(),
-            action_topic: topics::ACTION.into(),
+            ..Default::default()
         },
         policy,
         stop_rx.clone(),
@@ -167,14 +165,11 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
     let estimator = tokio::spawn(estimator_node::run(
         EstimatorNodeConfig {
             model: args.estimator.clone(),
-            crop: None,
+            // Our sim publishes reliably: repair a lost fragment of a large frame.
             image_reliability: ReliabilityKind::Reliable,
             filter: args.filter_kind(),
-            paper: false,
             filter_noise: args.filter_noise.clone(),
-            image_topic: topics::IMAGE.into(),
-            applied_action_topic: topics::APPLIED_ACTION.into(),
-            estimated_state_topic: topics::ESTIMATED_STATE.into(),
+            ..Default::default()
         },
         perception,
         stop_rx.clone(),
@@ -191,13 +186,8 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
             duration: None,
             lockstep: args.lockstep,
             lockstep_timeout_ms: 2000,
-            command_wait_ms: None,
-            missing_command: MissingCommand::Hold,
             wait_for_peers: args.discovery_timeout,
-            image_topic: topics::IMAGE.into(),
-            true_state_topic: topics::TRUE_STATE.into(),
-            applied_action_topic: topics::APPLIED_ACTION.into(),
-            action_topic: topics::ACTION.into(),
+            ..Default::default()
         },
         stop_rx.clone(),
         Some(go_rx),
