@@ -102,9 +102,15 @@ impl std::fmt::Display for Refusal {
         match self {
             Refusal::NonFinite(e) => write!(f, "estimate {e:?} is not finite; ring restarts"),
             Refusal::StepGap { from, to } => match from {
-                Some(k) => write!(
+                Some(k) if to.step > k.step + 1 => write!(
                     f,
                     "episode {} jumped from step {} to {}; ring restarts",
+                    to.episode, k.step, to.step
+                ),
+                Some(k) => write!(
+                    f,
+                    "episode {} step {}: its frame or applied action never came before step {}; \
+                     ring restarts",
                     to.episode, k.step, to.step
                 ),
                 None => write!(
@@ -465,7 +471,12 @@ mod tests {
             p.action(StepKey::new(0, k), acts[k as usize]);
         }
         assert_eq!(p.counts().step_gaps, 1);
-        assert!(matches!(p.take_refusals()[..], [Refusal::StepGap { .. }]));
+        let refusals = p.take_refusals();
+        assert!(matches!(refusals[..], [Refusal::StepGap { .. }]));
+        assert_eq!(
+            refusals[0].to_string(),
+            "episode 0 jumped from step 4 to 6; ring restarts"
+        );
         // A restarted source numbers from step 0 of episode 0 again: a new episode.
         assert!(p.frame(StepKey::new(0, 0), &fs[0]).is_none());
         assert_eq!(p.counts().episodes, 2);
