@@ -18,14 +18,27 @@ where
         .map_err(|_| format!("expected {N} comma-separated numbers, got {n}"))
 }
 
-/// What a flag group parses to when no flag is given (for the tests that check a config's
-/// `Default` against its flags' defaults). `required` holds the flags that have no default.
-pub fn parsed_defaults<T: clap::Args + clap::FromArgMatches>(required: &[&str]) -> T {
+/// What a flag group parses to when no flag is given; `required` holds the flags that have no
+/// default.
+#[cfg(test)]
+pub(crate) fn parsed_defaults<T: clap::Args + clap::FromArgMatches>(required: &[&str]) -> T {
     let command = T::augment_args(clap::Command::new("defaults"));
     let matches = command
         .try_get_matches_from(std::iter::once("defaults").chain(required.iter().copied()))
         .expect("the flags parse");
     T::from_arg_matches(&matches).expect("the flags make the config")
+}
+
+/// A config's `Default` is what its flags default to (compared as JSON, field by field).
+#[cfg(test)]
+pub(crate) fn assert_default_is_the_flags<T>(required: &[&str])
+where
+    T: clap::Args + clap::FromArgMatches + serde::Serialize + Default,
+{
+    assert_eq!(
+        serde_json::to_value(parsed_defaults::<T>(required)).unwrap(),
+        serde_json::to_value(T::default()).unwrap()
+    );
 }
 
 #[cfg(test)]

@@ -381,10 +381,6 @@ mod tests {
     /// `Default` is what the flags default to: the CLI parses nothing the library does not know.
     #[test]
     fn the_defaults_are_the_flags_defaults() {
-        let parsed: DqnConfig = crate::flag_values::parsed_defaults(&[]);
-        assert_eq!(
-            serde_json::to_value(&parsed).unwrap(),
-            serde_json::to_value(DqnConfig::default()).unwrap()
-        );
+        crate::flag_values::assert_default_is_the_flags::<DqnConfig>(&[]);
     }
 }

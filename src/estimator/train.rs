@@ -524,20 +524,12 @@ mod tests {
     /// `Default` is what the flags default to (the dataset given as collect's default).
     #[test]
     fn the_defaults_are_the_flags_defaults() {
-        #[derive(clap::Parser)]
-        struct Flags {
-            #[command(flatten)]
-            train: TrainConfig,
-        }
-        let parsed =
-            <Flags as clap::Parser>::parse_from(["train-estimator", "--dataset", "data/estimator"])
-                .train;
+        crate::flag_values::assert_default_is_the_flags::<TrainConfig>(&[
+            "--dataset",
+            "data/estimator",
+        ]);
         assert_eq!(
-            serde_json::to_value(&parsed).unwrap(),
-            serde_json::to_value(TrainConfig::default()).unwrap()
-        );
-        assert_eq!(
-            parsed.sizes,
+            TrainConfig::default().sizes,
             paper_sizes(),
             "--sizes defaults to the paper's"
         );

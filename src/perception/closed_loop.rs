@@ -158,11 +158,7 @@ impl ClosedLoop {
     pub fn step(&mut self, action: Action) -> LoopStep {
         let before = self.env.state();
         let k = self.env.steps();
-        let camera = match &mut self.observer {
-            Observer::Estimated(c) => Some(c),
-            Observer::TrueState => None,
-        };
-        let Some(camera) = camera else {
+        let Observer::Estimated(camera) = &mut self.observer else {
             let out = self.env.step(action);
             let truth = Some(out.state.to_array());
             return LoopStep {

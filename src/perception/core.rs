@@ -84,7 +84,7 @@ pub struct PerceptionCounts {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Refusal {
     NonFinite([f64; 4]),
-    StepGap { from: Option<StepKey>, to: StepKey },
+    StepGap { from: StepKey, to: StepKey },
 }
 
 impl Refusal {
@@ -101,24 +101,17 @@ impl std::fmt::Display for Refusal {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Refusal::NonFinite(e) => write!(f, "estimate {e:?} is not finite; ring restarts"),
-            Refusal::StepGap { from, to } => match from {
-                Some(k) if to.step > k.step + 1 => write!(
-                    f,
-                    "episode {} jumped from step {} to {}; ring restarts",
-                    to.episode, k.step, to.step
-                ),
-                Some(k) => write!(
-                    f,
-                    "episode {} step {}: its frame or applied action never came before step {}; \
-                     ring restarts",
-                    to.episode, k.step, to.step
-                ),
-                None => write!(
-                    f,
-                    "episode {} step {}: its predecessor never completed; ring restarts",
-                    to.episode, to.step
-                ),
-            },
+            Refusal::StepGap { from, to } if to.step > from.step + 1 => write!(
+                f,
+                "episode {} jumped from step {} to {}; ring restarts",
+                to.episode, from.step, to.step
+            ),
+            Refusal::StepGap { from, to } => write!(
+                f,
+                "episode {} step {}: its frame or applied action never came before step {}; \
+                 ring restarts",
+                to.episode, from.step, to.step
+            ),
         }
     }
 }
@@ -228,7 +221,7 @@ impl Perception {
             && old < key
             && self.counts.step_gaps == gaps
         {
-            self.gap(Some(old), key);
+            self.gap(old, key);
         }
         let mut due = None;
         if self.target() == EstimateTarget::Current {
@@ -315,13 +308,13 @@ impl Perception {
         } else if let Some(at) = self.at
             && key.step > at.step + 1
         {
-            self.gap(Some(at), key);
+            self.gap(at, key);
         }
         self.at = Some(key);
     }
 
     /// A step inside the episode never completed: the ring restarts.
-    fn gap(&mut self, from: Option<StepKey>, to: StepKey) {
+    fn gap(&mut self, from: StepKey, to: StepKey) {
         self.counts.step_gaps += 1;
         self.refusals.push(Refusal::StepGap { from, to });
         self.estimator.reset();
@@ -330,8 +323,10 @@ impl Perception {
 
     /// Restarts the ring unless its newest pair is the step before `key`.
     fn ring_follows(&mut self, key: StepKey) {
-        if self.ring_at.is_some() && self.ring_at != key.previous() {
-            self.gap(self.ring_at, key);
+        if let Some(newest) = self.ring_at
+            && Some(newest) != key.previous()
+        {
+            self.gap(newest, key);
         }
     }
 

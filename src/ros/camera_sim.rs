@@ -460,11 +460,7 @@ mod tests {
 
     #[test]
     fn the_sim_config_defaults_are_the_flags_defaults() {
-        let parsed: CameraSimConfig = crate::flag_values::parsed_defaults(&[]);
-        assert_eq!(
-            serde_json::to_value(&parsed).unwrap(),
-            serde_json::to_value(CameraSimConfig::default()).unwrap()
-        );
+        crate::flag_values::assert_default_is_the_flags::<CameraSimConfig>(&[]);
     }
 
     fn cmd(episode: u32, step: u64, action: u8) -> CartPoleAction {

@@ -180,11 +180,7 @@ mod tests {
 
     #[test]
     fn the_controller_config_defaults_are_the_flags_defaults() {
-        let parsed: ControllerNodeConfig = crate::flag_values::parsed_defaults(&[]);
-        assert_eq!(
-            serde_json::to_value(&parsed).unwrap(),
-            serde_json::to_value(ControllerNodeConfig::default()).unwrap()
-        );
+        crate::flag_values::assert_default_is_the_flags::<ControllerNodeConfig>(&[]);
     }
     use crate::ros::msgs::Header;
 

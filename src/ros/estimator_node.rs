@@ -301,10 +301,6 @@ mod tests {
 
     #[test]
     fn the_estimator_config_defaults_are_the_flags_defaults() {
-        let parsed: EstimatorNodeConfig = crate::flag_values::parsed_defaults(&[]);
-        assert_eq!(
-            serde_json::to_value(&parsed).unwrap(),
-            serde_json::to_value(EstimatorNodeConfig::default()).unwrap()
-        );
+        crate::flag_values::assert_default_is_the_flags::<EstimatorNodeConfig>(&[]);
     }
 }
