@@ -1,11 +1,13 @@
 //! Property-based fuzzing (proptest, in CI) of what a node takes from the wire: image decoding
-//! plus preprocessing on arbitrary headers and payloads, and CDR deserialisation of every message
-//! type from arbitrary bytes. The property: never a panic; either a value or a typed error.
+//! plus preprocessing on arbitrary headers and payloads, compressed (JPEG, PNG) images mangled,
+//! cut and mislabelled, and CDR deserialisation of every message type from arbitrary bytes. The property: never a panic; either a value or a typed error.
 //! `PROPTEST_CASES` sets the runs per target (default below).
 
 use byteorder::LittleEndian;
-use cartpole::ros::msgs::{CartPoleAction, CartPoleState, Image};
-use cartpole::vision::{Crop, ImageView, Preprocessor, decode};
+use cartpole::ros::msgs::{CameraInfo, CartPoleAction, CartPoleState, CompressedImage, Image};
+use cartpole::vision::{
+    Codec, Crop, ImageView, Preprocessor, decode, decode_compressed, encode_compressed,
+};
 use proptest::prelude::*;
 
 const ENCODINGS: &[&str] = &[
@@ -58,6 +60,37 @@ proptest! {
         let _ = cdr_encoding::from_bytes::<Image, LittleEndian>(&bytes);
         let _ = cdr_encoding::from_bytes::<CartPoleState, LittleEndian>(&bytes);
         let _ = cdr_encoding::from_bytes::<CartPoleAction, LittleEndian>(&bytes);
+        let _ = cdr_encoding::from_bytes::<CompressedImage, LittleEndian>(&bytes);
+        let _ = cdr_encoding::from_bytes::<CameraInfo, LittleEndian>(&bytes);
+        let _ = cartpole::ros::cdr::decode::<Image>(&bytes);
+    }
+
+    /// A valid JPEG or PNG with bytes flipped, cut short, or under another format string: a
+    /// value or a named error, never a panic; and a decoded image goes on through the resize.
+    #[test]
+    fn mangled_compressed_images_never_panic(
+        png in any::<bool>(),
+        w in 1u32..48,
+        h in 1u32..48,
+        flips in proptest::collection::vec((any::<usize>(), any::<u8>()), 0..12),
+        cut in any::<usize>(),
+        format in prop_oneof![Just("jpeg"), Just("png"), Just("rgb8; jpeg compressed bgr8"), Just("theora"), Just("")],
+    ) {
+        let codec = if png { Codec::Png } else { Codec::Jpeg };
+        let pixels: Vec<u8> = (0..w * h * 3).map(|i| (i * 37 % 251) as u8).collect();
+        let mut bytes = encode_compressed(codec, 75, w, h, &pixels).unwrap();
+        for (at, v) in flips {
+            let n = bytes.len();
+            bytes[at % n] = v;
+        }
+        bytes.truncate(cut % (bytes.len() + 1));
+        match decode_compressed(format, &bytes) {
+            Ok(rgb) => {
+                prop_assert_eq!(rgb.data.len(), rgb.width * rgb.height * 3);
+                let _ = Preprocessor::new(None).to_frame64(&rgb);
+            }
+            Err(e) => prop_assert!(!e.reason().is_empty()),
+        }
     }
 
     #[test]

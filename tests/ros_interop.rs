@@ -7,16 +7,7 @@
 
 mod common;
 
-use std::path::PathBuf;
-
-use common::{cartpole_bin, in_netns, repo, run_ok};
-
-fn ros_venv() -> Option<PathBuf> {
-    let dir = std::env::var_os("CARTPOLE_ROS_VENV")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo().join(".venv-ros"));
-    dir.join("bin/python").exists().then_some(dir)
-}
+use common::{cartpole_bin, in_netns, repo, ros_venv, run_ok};
 
 #[test]
 #[ignore = "needs the ROS 2 venv from scripts/setup_ros_venv.sh; scripts/test builds it and runs this"]

@@ -70,8 +70,26 @@ pub fn train_estimator(args: &TrainEstimatorArgs) -> Result<()> {
 pub struct EstimateArgs {
     /// The action applied after each frame, comma separated (as many as frames; a model of the
     /// current target does not use the last).
-    #[arg(long, value_parser = crate::cli::simulation::parse_actions)]
-    pub actions: std::vec::Vec<crate::sim::Action>,
+    #[arg(long, value_parser = crate::cli::simulation::parse_actions, conflicts_with = "bag", required_unless_present = "bag")]
+    pub actions: Option<std::vec::Vec<crate::sim::Action>>,
+    /// Estimate from a bag (an `.mcap` file or a rosbag2 directory) instead of PNG frames:
+    /// images and applied actions pair by stamp as the estimator node pairs them.
+    #[arg(long)]
+    pub bag: Option<PathBuf>,
+    /// The bag's image topic (`sensor_msgs/Image` or `CompressedImage`); default: its only one.
+    #[arg(long, requires = "bag")]
+    pub image_topic: Option<String>,
+    /// The bag's applied-action topic; default: its only one (or the one named
+    /// `*applied_action`).
+    #[arg(long, requires = "bag")]
+    pub action_topic: Option<String>,
+    /// A topic of measured states (`cartpole_msgs/CartPoleState`, e.g. from encoders): score
+    /// each estimate against the state of its step (RMSE % on stderr and in `--json`).
+    #[arg(long, requires = "bag")]
+    pub state_topic: Option<String>,
+    /// With `--bag`: write the summary (counts, RMSE %) as JSON here.
+    #[arg(long, requires = "bag")]
+    pub json: Option<PathBuf>,
     /// Estimator model directory; default: the shipped one.
     #[arg(long)]
     pub model: Option<PathBuf>,
@@ -85,8 +103,83 @@ pub struct EstimateArgs {
     #[arg(long)]
     pub filter_noise: Option<PathBuf>,
     /// Frames in time order (PNG, any size).
-    #[arg(required = true)]
+    #[arg(required_unless_present = "bag", conflicts_with = "bag")]
     pub frames: Vec<PathBuf>,
+}
+
+/// One estimate as a JSON line: the state of step `step` (and `episode`), with the filtered
+/// state and its covariance under `--filter ekf`.
+fn estimate_line(e: &crate::perception::Estimate, extra: serde_json::Value) -> serde_json::Value {
+    let mut line = match e.covariance {
+        Some(covariance) => serde_json::json!({
+            "step": e.key.step, "state": e.learned, "filtered": e.state, "covariance": covariance,
+        }),
+        None => serde_json::json!({"step": e.key.step, "state": e.state}),
+    };
+    if let (Some(l), serde_json::Value::Object(x)) = (line.as_object_mut(), extra) {
+        l.extend(x);
+    }
+    line
+}
+
+fn estimate_from_bag(args: &EstimateArgs, bag: &std::path::Path) -> Result<()> {
+    use std::io::Write;
+    let model = resolve(args.model.as_deref(), Shipped::Estimator);
+    let perception = crate::perception::load(&model, args.filter, args.filter_noise.as_deref())?;
+    let topics = crate::ros::bag_estimate::BagTopics {
+        image: args.image_topic.clone(),
+        action: args.action_topic.clone(),
+        state: args.state_topic.clone(),
+    };
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    let report = crate::ros::bag_estimate::estimate_bag(
+        bag,
+        &topics,
+        args.crop,
+        perception,
+        &mut |due, measured| {
+            let mut extra = serde_json::json!({
+                "episode": due.estimate.key.episode,
+                "stamp_ns": due.stamp.as_nanos(),
+            });
+            if let Some(m) = measured {
+                extra["measured"] = serde_json::json!(m);
+            }
+            writeln!(out, "{}", estimate_line(&due.estimate, extra))?;
+            Ok(())
+        },
+    )?;
+    eprintln!(
+        "{}: {} frames on {}, {} actions on {}, {} estimates ({} pairs; {} frames and {} actions unpaired)",
+        bag.display(),
+        report.frames,
+        report.image_topic,
+        report.actions,
+        report.action_topic,
+        report.estimates,
+        report.pairing.pairs,
+        report.pairing.frames_unpaired,
+        report.pairing.actions_unpaired,
+    );
+    for (reason, n) in &report.rejected {
+        eprintln!("  rejected: {n} x {reason}");
+    }
+    if let Some(r) = report.rmse_pct {
+        eprintln!(
+            "RMSE % of range against {} ({} estimates): x {:.2}  x_dot {:.2}  theta {:.2}  theta_dot {:.2}",
+            report.state_topic.as_deref().unwrap_or("-"),
+            report.scored,
+            r[0],
+            r[1],
+            r[2],
+            r[3]
+        );
+    }
+    if let Some(path) = &args.json {
+        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")?;
+    }
+    Ok(())
 }
 
 /// One JSON line per estimate, as perception gives it for frames of one episode: the state of
@@ -95,10 +188,14 @@ pub struct EstimateArgs {
 /// filtered state and its covariance under `--filter ekf`.
 pub fn estimate(args: &EstimateArgs) -> Result<()> {
     use std::io::Write;
+    if let Some(bag) = &args.bag {
+        return estimate_from_bag(args, bag);
+    }
+    let actions = args.actions.as_deref().unwrap_or_default();
     anyhow::ensure!(
-        args.actions.len() == args.frames.len(),
+        actions.len() == args.frames.len(),
         "{} actions for {} frames: give the action applied after each frame",
-        args.actions.len(),
+        actions.len(),
         args.frames.len()
     );
     let model = resolve(args.model.as_deref(), Shipped::Estimator);
@@ -107,7 +204,7 @@ pub fn estimate(args: &EstimateArgs) -> Result<()> {
     let mut pre = crate::vision::Preprocessor::new(args.crop);
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
-    for (k, (path, &a)) in args.frames.iter().zip(&args.actions).enumerate() {
+    for (k, (path, &a)) in args.frames.iter().zip(actions).enumerate() {
         let img = crate::vision::RgbImage::load_png(path)?;
         let frame = pre
             .to_frame64(&img)
@@ -115,13 +212,7 @@ pub fn estimate(args: &EstimateArgs) -> Result<()> {
         let key = StepKey::new(0, k as u64);
         let due = [perception.frame(key, &frame), perception.action(key, a)];
         for e in due.into_iter().flatten() {
-            let line = match e.covariance {
-                Some(covariance) => serde_json::json!({
-                    "window_end": k, "step": e.key.step, "state": e.learned,
-                    "filtered": e.state, "covariance": covariance,
-                }),
-                None => serde_json::json!({"window_end": k, "step": e.key.step, "state": e.state}),
-            };
+            let line = estimate_line(&e, serde_json::json!({"window_end": k}));
             writeln!(out, "{line}")?;
         }
     }

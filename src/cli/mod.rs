@@ -1,6 +1,7 @@
 //! The `cartpole` command line: argument structs and dispatch into the library.
 
 pub mod agents;
+pub mod bench_codec;
 pub mod bench_inference;
 pub mod bench_pipeline;
 pub mod bench_sim;
@@ -45,7 +46,7 @@ pub enum Command {
     Collect(collect::CollectArgs),
     /// Train the CNN-GRU state estimator on a collected dataset.
     TrainEstimator(estimation::TrainEstimatorArgs),
-    /// Estimate states from a recorded sequence of frames; one JSON line per full window.
+    /// Estimate states from frames (PNG files) or a bag; one JSON line per estimate.
     Estimate(estimation::EstimateArgs),
     /// The estimator's RMSE on held-out random-action episodes; JSON and plots.
     EvaluateEstimator(estimation::EvaluateEstimatorArgs),
@@ -60,6 +61,8 @@ pub enum Command {
     /// The closed loop over ROS 2: camera-sim, estimator and controller nodes over DDS with the
     /// shipped models, a live status line and a summary.
     Launch(crate::ros::launch::LaunchArgs),
+    /// Record the pipeline's topics into an MCAP bag (what `ros2 bag record` is).
+    Record(crate::ros::recorder::RecorderConfig),
     /// Run one ROS 2 node on its own (to mix with rclpy tools or a real camera).
     #[command(subcommand)]
     Node(nodes::NodeCommand),
@@ -78,6 +81,8 @@ pub enum BenchCommand {
     },
     /// The three nodes over DDS at 30 Hz: latency, frames lost, CPU, RSS; lockstep steps/s.
     Pipeline(bench_pipeline::BenchPipelineArgs),
+    /// Encode and decode cost and size of compressed camera frames (JPEG, PNG).
+    Codec(bench_codec::BenchCodecArgs),
     /// Where an estimator training step spends its time (whole step and per block).
     TrainStep(bench_train::BenchTrainArgs),
     /// Streaming estimator and policy latency per frame (median, p99).
@@ -103,6 +108,7 @@ pub const SUBCOMMANDS: &[&str] = &[
     "evaluate",
     "reproduce",
     "launch",
+    "record",
     "node",
     "bench",
 ];
@@ -120,10 +126,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Evaluate(a) => agents::evaluate(&a).map(|_| ()),
         Command::Reproduce(a) => reproduce::run(&a),
         Command::Launch(a) => nodes::run_launch(&a),
+        Command::Record(a) => nodes::run_record(&a),
         Command::Node(n) => nodes::run_node(&n),
         Command::Bench(BenchCommand::Sim { frames }) => bench_sim::run(frames),
         Command::Bench(BenchCommand::Pipeline(a)) => bench_pipeline::run(&a),
         Command::Bench(BenchCommand::TrainStep(a)) => bench_train::run(&a),
+        Command::Bench(BenchCommand::Codec(a)) => bench_codec::run(&a),
         Command::Bench(BenchCommand::Estimator { model, frames }) => bench_inference::run(
             &crate::model_io::resolve(model.as_deref(), crate::model_io::Shipped::Estimator),
             frames,

@@ -1,4 +1,5 @@
-//! `cartpole launch` and `cartpole node camera-sim|estimator|controller`.
+//! `cartpole launch`, `cartpole record` and `cartpole node camera-sim|estimator|controller|
+//! replay|foxglove-bridge`.
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
@@ -9,7 +10,10 @@ use crate::model_io::{Shipped, resolve};
 use crate::ros::camera_sim::{self, CameraSimConfig};
 use crate::ros::controller_node::{self, ControllerNodeConfig};
 use crate::ros::estimator_node::{self, EstimatorNodeConfig};
+use crate::ros::foxglove_bridge::{self, FoxgloveBridgeConfig};
 use crate::ros::launch::{LaunchArgs, launch};
+use crate::ros::recorder::{self, RecorderConfig};
+use crate::ros::replay::{self, ReplayConfig};
 
 #[derive(Subcommand, Debug)]
 pub enum NodeCommand {
@@ -19,6 +23,10 @@ pub enum NodeCommand {
     Estimator(EstimatorNodeConfig),
     /// Estimated state in, DQN command out.
     Controller(ControllerNodeConfig),
+    /// Publish a bag's camera and actuator topics with their recorded timing.
+    Replay(ReplayConfig),
+    /// Foxglove WebSocket live view of the pipeline's topics.
+    FoxgloveBridge(FoxgloveBridgeConfig),
 }
 
 fn runtime() -> Result<tokio::runtime::Runtime> {
@@ -33,17 +41,57 @@ pub fn run_launch(args: &LaunchArgs) -> Result<()> {
     runtime()?.block_on(launch(args)).map(|_| ())
 }
 
+/// Stops on Ctrl-C or SIGTERM (what `docker stop` and process managers send).
+fn stop_on_signal(stop_tx: watch::Sender<bool>) {
+    tokio::spawn(async move {
+        #[cfg(unix)]
+        let term = async {
+            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                Ok(mut s) => {
+                    s.recv().await;
+                }
+                Err(_) => std::future::pending::<()>().await,
+            }
+        };
+        #[cfg(not(unix))]
+        let term = std::future::pending::<()>();
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => tracing::info!("Ctrl-C: stopping"),
+            _ = term => tracing::info!("SIGTERM: stopping"),
+        }
+        let _ = stop_tx.send(true);
+    });
+}
+
+/// `cartpole record`: records until Ctrl-C, SIGTERM or `--duration`, then prints its report.
+pub fn run_record(cfg: &RecorderConfig) -> Result<()> {
+    runtime()?.block_on(async {
+        let (stop_tx, stop_rx) = watch::channel(false);
+        stop_on_signal(stop_tx);
+        let report = recorder::run(cfg.clone(), stop_rx, None).await?;
+        eprintln!(
+            "{:<40} {:<36} {:>8} {:>10}",
+            "topic", "type", "messages", "MB"
+        );
+        for (topic, c) in &report.topics {
+            eprintln!(
+                "{topic:<40} {:<36} {:>8} {:>10.2}",
+                c.ty,
+                c.messages,
+                c.bytes as f64 / 1e6
+            );
+        }
+        println!("{}", serde_json::to_string_pretty(&report)?);
+        Ok(())
+    })
+}
+
 /// Runs one node until Ctrl-C (or, for the sim, `--episodes`), then prints its report as JSON.
 pub fn run_node(cmd: &NodeCommand) -> Result<()> {
     let rt = runtime()?;
     rt.block_on(async {
         let (stop_tx, stop_rx) = watch::channel(false);
-        tokio::spawn(async move {
-            if tokio::signal::ctrl_c().await.is_ok() {
-                tracing::info!("Ctrl-C: stopping");
-                let _ = stop_tx.send(true);
-            }
-        });
+        stop_on_signal(stop_tx);
         let json = match cmd {
             NodeCommand::CameraSim(cfg) => {
                 let mut r = camera_sim::run(cfg.clone(), stop_rx, None).await?;
@@ -63,6 +111,12 @@ pub fn run_node(cmd: &NodeCommand) -> Result<()> {
                     &controller_node::run(cfg.clone(), policy, stop_rx, None).await?,
                 )?
             }
+            NodeCommand::Replay(cfg) => {
+                serde_json::to_string_pretty(&replay::run(cfg.clone(), stop_rx, None).await?)?
+            }
+            NodeCommand::FoxgloveBridge(cfg) => serde_json::to_string_pretty(
+                &foxglove_bridge::run(cfg.clone(), stop_rx, None).await?,
+            )?,
         };
         println!("{json}");
         Ok(())

@@ -7,6 +7,7 @@ pub mod closed_loop;
 pub mod core;
 pub mod load;
 
+pub use crate::estimator::dataset::WINDOW;
 pub use crate::estimator::model::EstimateTarget;
 pub use core::{Estimate, Features, Perception, PerceptionCounts, Refusal, StepKey};
 pub use load::{filter_for, load, load_estimator, load_filter, shipped_agent_for};

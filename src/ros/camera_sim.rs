@@ -1,4 +1,5 @@
 //! The camera-sim node: steps CartPole-v1, publishes each frame as `sensor_msgs/Image` (rgb8),
+//! (or `sensor_msgs/CompressedImage`, jpeg or png) with its `sensor_msgs/CameraInfo`,
 //! the true state and the action it applied, and applies the controller's command for each step.
 //!
 //! Per tick k: render s_k -> publish image k and true state k -> pick a_k (random during the
@@ -16,12 +17,15 @@ use futures::StreamExt;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 
-use super::context::{RosNode, topics, until_matched};
-use super::msgs::{CartPoleAction, CartPoleState, Header, Image, Time, type_names};
+use super::context::{ImageTransport, RosNode, compressed_topic, topics, until_matched};
+use super::msgs::{
+    CameraInfo, CartPoleAction, CartPoleState, CompressedImage, Header, Image, Time, type_names,
+};
 use super::qos;
 use super::stats::{Latencies, LatencySummary, Rejections};
 use crate::sim::episode::{EpisodeRecord, WARMUP_STEPS, episode_seed, warmup_action};
 use crate::sim::{Action, CartPoleEnv, Renderer};
+use crate::vision::{Codec, encode_compressed};
 
 /// What the sim applies when no command for the step has arrived.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
@@ -72,8 +76,25 @@ pub struct CameraSimConfig {
     /// Seconds to wait at start for a subscriber of the images and a commander (0: don't wait).
     #[arg(long, default_value_t = 10.0)]
     pub wait_for_peers: f64,
+    /// `raw` (`sensor_msgs/Image`, rgb8) or `compressed` (`sensor_msgs/CompressedImage` on
+    /// `<image-topic>/compressed`, as image_transport names it).
+    #[arg(long, value_enum, default_value = "raw")]
+    #[serde(default)]
+    pub image_transport: ImageTransport,
+    /// The codec of compressed images.
+    #[arg(long, value_enum, default_value = "jpeg")]
+    #[serde(default = "default_codec")]
+    pub codec: Codec,
+    /// JPEG quality (1..=100) of compressed images.
+    #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
+    #[serde(default = "default_quality")]
+    pub jpeg_quality: u8,
     #[arg(long, default_value = topics::IMAGE)]
     pub image_topic: String,
+    /// `sensor_msgs/CameraInfo` beside each frame: the renderer's pinhole model.
+    #[arg(long, default_value = topics::CAMERA_INFO)]
+    #[serde(default = "default_camera_info_topic")]
+    pub camera_info_topic: String,
     #[arg(long, default_value = topics::TRUE_STATE)]
     pub true_state_topic: String,
     #[arg(long, default_value = topics::APPLIED_ACTION)]
@@ -97,10 +118,97 @@ impl Default for CameraSimConfig {
             command_wait_ms: None,
             missing_command: MissingCommand::Hold,
             wait_for_peers: 10.0,
+            image_transport: ImageTransport::Raw,
+            codec: Codec::Jpeg,
+            jpeg_quality: 90,
             image_topic: topics::IMAGE.into(),
+            camera_info_topic: topics::CAMERA_INFO.into(),
             true_state_topic: topics::TRUE_STATE.into(),
             applied_action_topic: topics::APPLIED_ACTION.into(),
             action_topic: topics::ACTION.into(),
+        }
+    }
+}
+
+fn default_codec() -> Codec {
+    Codec::Jpeg
+}
+
+fn default_quality() -> u8 {
+    90
+}
+
+fn default_camera_info_topic() -> String {
+    topics::CAMERA_INFO.into()
+}
+
+/// The renderer's `sensor_msgs/CameraInfo`: an ideal pinhole (see `Renderer::pinhole_k`), no
+/// distortion, identity rectification, P = [K | 0].
+fn camera_info(renderer: &Renderer, stamp: Time) -> CameraInfo {
+    let k = renderer.pinhole_k();
+    CameraInfo {
+        header: Header::new(stamp),
+        height: renderer.height() as u32,
+        width: renderer.width() as u32,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k,
+        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: [
+            k[0], 0.0, k[2], 0.0, 0.0, k[4], k[5], 0.0, 0.0, 0.0, 1.0, 0.0,
+        ],
+        binning_x: 0,
+        binning_y: 0,
+        roi: Default::default(),
+    }
+}
+
+/// The image publisher of the chosen transport.
+enum ImagePublisher {
+    Raw(ros2_client::Publisher<Image>),
+    Compressed(ros2_client::Publisher<CompressedImage>, Codec, u8),
+}
+
+impl ImagePublisher {
+    fn subscription_count(&self, node: &ros2_client::Node) -> usize {
+        match self {
+            ImagePublisher::Raw(p) => p.get_subscription_count(node),
+            ImagePublisher::Compressed(p, ..) => p.get_subscription_count(node),
+        }
+    }
+
+    /// Publishes one rgb8 frame, compressing it first for the compressed transport.
+    async fn publish(
+        &self,
+        stamp: Time,
+        width: usize,
+        height: usize,
+        frame: Vec<u8>,
+    ) -> Result<()> {
+        match self {
+            ImagePublisher::Raw(p) => p
+                .async_publish(Image {
+                    header: Header::new(stamp),
+                    height: height as u32,
+                    width: width as u32,
+                    encoding: "rgb8".into(),
+                    is_bigendian: 0,
+                    step: (width * 3) as u32,
+                    data: frame,
+                })
+                .await
+                .map_err(|e| anyhow!("{e:?}")),
+            ImagePublisher::Compressed(p, codec, quality) => {
+                let data =
+                    encode_compressed(*codec, *quality, width as u32, height as u32, &frame)?;
+                p.async_publish(CompressedImage {
+                    header: Header::new(stamp),
+                    format: codec.format_string().into(),
+                    data,
+                })
+                .await
+                .map_err(|e| anyhow!("{e:?}"))
+            }
         }
     }
 }
@@ -221,8 +329,27 @@ pub async fn run(
     let mut renderer = Renderer::new(cfg.width, cfg.height)
         .map_err(|e| anyhow!("cannot render {}x{}: {e}", cfg.width, cfg.height))?;
     let mut ros = RosNode::open("camera_sim")?;
-    let image_pub =
-        ros.publisher::<Image>(&cfg.image_topic, type_names::IMAGE, qos::image_publisher())?;
+    let image_pub = match cfg.image_transport {
+        ImageTransport::Raw => ImagePublisher::Raw(ros.publisher(
+            &cfg.image_topic,
+            type_names::IMAGE,
+            qos::image_publisher(),
+        )?),
+        ImageTransport::Compressed => ImagePublisher::Compressed(
+            ros.publisher(
+                &compressed_topic(&cfg.image_topic),
+                type_names::COMPRESSED_IMAGE,
+                qos::image_publisher(),
+            )?,
+            cfg.codec,
+            cfg.jpeg_quality,
+        ),
+    };
+    let info_pub = ros.publisher::<CameraInfo>(
+        &cfg.camera_info_topic,
+        type_names::CAMERA_INFO,
+        qos::state_and_action(),
+    )?;
     let true_pub = ros.publisher::<CartPoleState>(
         &cfg.true_state_topic,
         type_names::STATE,
@@ -249,7 +376,7 @@ pub async fn run(
     // Publishing before the readers are matched would lose the first frames and commands.
     if cfg.wait_for_peers > 0.0 {
         let matched = until_matched(|| {
-            image_pub.get_subscription_count(&ros.node) > 0
+            image_pub.subscription_count(&ros.node) > 0
                 && applied_pub.get_subscription_count(&ros.node) > 0
                 && cmd_sub.get_publisher_count(&ros.node) > 0
         });
@@ -305,18 +432,12 @@ pub async fn run(
         // Rendered straight into the message's buffer: no per-frame copy.
         let mut frame = vec![0u8; cfg.width * cfg.height * 3];
         renderer.render_into(&state, &mut frame);
-        let image = Image {
-            header: Header::new(stamp),
-            height: cfg.height as u32,
-            width: cfg.width as u32,
-            encoding: "rgb8".into(),
-            is_bigendian: 0,
-            step: (cfg.width * 3) as u32,
-            data: frame,
-        };
         desk.sent(stamp);
-        if let Err(e) = image_pub.async_publish(image).await {
-            tracing::warn!(node = "camera_sim", "image not sent: {e:?}");
+        if let Err(e) = image_pub.publish(stamp, cfg.width, cfg.height, frame).await {
+            tracing::warn!(node = "camera_sim", "image not sent: {e:#}");
+        }
+        if let Err(e) = info_pub.async_publish(camera_info(&renderer, stamp)).await {
+            tracing::warn!(node = "camera_sim", "camera info not sent: {e:?}");
         }
         desk.report.frames_published += 1;
         let truth = CartPoleState::new(Header::new(stamp), ep.step, ep.index, state.to_array());
@@ -390,6 +511,7 @@ pub async fn run(
     drop(commands);
     drop(cmd_sub);
     drop(image_pub);
+    drop(info_pub);
     drop(true_pub);
     drop(applied_pub);
     ros.close().await;

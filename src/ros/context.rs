@@ -17,6 +17,9 @@ pub const NAMESPACE: &str = "/cartpole";
 /// Default topic names (relative ones resolve under the node's namespace).
 pub mod topics {
     pub const IMAGE: &str = "/cartpole/image_raw";
+    /// image_transport's name for the compressed stream of `IMAGE`.
+    pub const COMPRESSED_IMAGE: &str = "/cartpole/image_raw/compressed";
+    pub const CAMERA_INFO: &str = "/cartpole/camera_info";
     pub const APPLIED_ACTION: &str = "/cartpole/applied_action";
     pub const ESTIMATED_STATE: &str = "/cartpole/estimated_state";
     pub const ACTION: &str = "/cartpole/action";
@@ -50,6 +53,32 @@ pub fn topic_name(full: &str) -> Result<Name> {
         None => ("", full),
     };
     Name::new(ns, base).map_err(|e| anyhow!("bad topic name {full:?}: {e:?}"))
+}
+
+/// image_transport's transports the nodes speak.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    Eq,
+    clap::ValueEnum,
+    serde::Serialize,
+    serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum ImageTransport {
+    /// `sensor_msgs/Image` on the image topic.
+    #[default]
+    Raw,
+    /// `sensor_msgs/CompressedImage` (jpeg or png) on `<image topic>/compressed`.
+    Compressed,
+}
+
+/// image_transport's topic of the compressed stream of an image topic.
+pub fn compressed_topic(image_topic: &str) -> String {
+    format!("{}/compressed", image_topic.trim_end_matches('/'))
 }
 
 /// Resolves once `matched()` holds (give it the match counts of a node's publishers and

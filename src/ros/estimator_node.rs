@@ -23,17 +23,17 @@ use ros2_client::Publisher;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 
-use super::context::{RosNode, topics, until_matched};
-use super::msgs::{CartPoleAction, CartPoleState, Header, Image, Time, type_names};
-use super::pairing::{Pairer, PairingCounts};
+use super::context::{ImageTransport, RosNode, compressed_topic, topics, until_matched};
+use super::estimate_stream::{Due, EstimateStream};
+use super::msgs::{
+    CartPoleAction, CartPoleState, CompressedImage, Header, Image, Time, type_names,
+};
+use super::pairing::PairingCounts;
 use super::qos::{self, ReliabilityKind};
 use super::stats::{Latencies, LatencySummary, Rejections};
 use crate::filter::FilterKind;
-use crate::perception::{
-    Estimate, EstimateTarget, Features, Perception, PerceptionCounts, StepKey,
-};
-use crate::sim::Action;
-use crate::vision::{Crop, FRAME_BYTES, Preprocessor, decode};
+use crate::perception::{Perception, PerceptionCounts};
+use crate::vision::{Crop, FRAME_BYTES, ImageError, Preprocessor, decode, decode_compressed};
 
 #[derive(clap::Args, Debug, Clone, Serialize, Deserialize)]
 pub struct EstimatorNodeConfig {
@@ -58,6 +58,12 @@ pub struct EstimatorNodeConfig {
     /// The EKF's noise model; default: `filter.json` beside the estimator model.
     #[arg(long)]
     pub filter_noise: Option<PathBuf>,
+    /// How images arrive (image_transport's names): `raw` (`sensor_msgs/Image` on
+    /// `--image-topic`) or `compressed` (`sensor_msgs/CompressedImage`, jpeg or png, on
+    /// `<image-topic>/compressed`).
+    #[arg(long, value_enum, default_value = "raw")]
+    #[serde(default)]
+    pub image_transport: ImageTransport,
     #[arg(long, default_value = topics::IMAGE)]
     pub image_topic: String,
     #[arg(long, default_value = topics::APPLIED_ACTION)]
@@ -76,6 +82,7 @@ impl Default for EstimatorNodeConfig {
             filter: FilterKind::Ekf,
             paper: false,
             filter_noise: None,
+            image_transport: ImageTransport::Raw,
             image_topic: topics::IMAGE.into(),
             applied_action_topic: topics::APPLIED_ACTION.into(),
             estimated_state_topic: topics::ESTIMATED_STATE.into(),
@@ -116,11 +123,21 @@ pub async fn run(
     ready: Option<oneshot::Sender<()>>,
 ) -> Result<EstimatorNodeReport> {
     let mut ros = RosNode::open(NODE)?;
-    let image_sub = ros.subscription::<Image>(
-        &cfg.image_topic,
-        type_names::IMAGE,
-        qos::image_subscription(cfg.image_reliability),
-    )?;
+    let image_qos = qos::image_subscription(cfg.image_reliability);
+    let (raw_sub, compressed_sub) = match cfg.image_transport {
+        ImageTransport::Raw => (
+            Some(ros.subscription::<Image>(&cfg.image_topic, type_names::IMAGE, image_qos)?),
+            None,
+        ),
+        ImageTransport::Compressed => (
+            None,
+            Some(ros.subscription::<CompressedImage>(
+                &compressed_topic(&cfg.image_topic),
+                type_names::COMPRESSED_IMAGE,
+                image_qos,
+            )?),
+        ),
+    };
     let action_sub = ros.subscription::<CartPoleAction>(
         &cfg.applied_action_topic,
         type_names::ACTION,
@@ -131,29 +148,53 @@ pub async fn run(
         type_names::STATE,
         qos::state_and_action(),
     )?;
-    let mut images = Box::pin(image_sub.async_stream());
+    // One stream of images whichever transport: raw ones as they are, compressed ones as their
+    // bytes, decoded below.
+    let raw_images = raw_sub.as_ref().map(|s| {
+        s.async_stream()
+            .map(|m| {
+                m.map(|(img, _)| Incoming::Raw(img))
+                    .map_err(|e| format!("{e:?}"))
+            })
+            .boxed()
+    });
+    let compressed_images = compressed_sub.as_ref().map(|s| {
+        s.async_stream()
+            .map(|m| {
+                m.map(|(img, _)| Incoming::Compressed(img))
+                    .map_err(|e| format!("{e:?}"))
+            })
+            .boxed()
+    });
+    let mut images = raw_images.or(compressed_images).expect("one transport");
     let mut actions = Box::pin(action_sub.async_stream());
     let mut ready = ready;
 
     let mut pre = Preprocessor::new(cfg.crop);
     let mut frame = [0u8; FRAME_BYTES];
-    let mut pairer: Pairer<Features> = Pairer::default();
     let mut publisher = EstimatePublisher {
         state_pub: &state_pub,
-        perception,
+        stream: EstimateStream::new(perception),
         report: EstimatorNodeReport::default(),
         rejections: Rejections::default(),
         latencies: Latencies::default(),
-        newest_pair: None,
     };
-    let current = publisher.perception.target() == EstimateTarget::Current;
+    let image_publishers = || {
+        raw_sub
+            .as_ref()
+            .map_or(0, |s| s.get_publisher_count(&ros.node))
+            + compressed_sub
+                .as_ref()
+                .map_or(0, |s| s.get_publisher_count(&ros.node))
+    };
     let mut matched = Box::pin(until_matched(|| {
-        image_sub.get_publisher_count(&ros.node) > 0
+        image_publishers() > 0
             && action_sub.get_publisher_count(&ros.node) > 0
             && state_pub.get_subscription_count(&ros.node) > 0
     }));
     tracing::info!(
         node = NODE,
+        transport = ?cfg.image_transport,
         "estimating {} + {} -> {}",
         cfg.image_topic,
         cfg.applied_action_topic,
@@ -161,135 +202,122 @@ pub async fn run(
     );
 
     loop {
-        let pairs = tokio::select! {
+        tokio::select! {
             Some(msg) = images.next() => {
+                let received = Instant::now();
                 publisher.report.frames_received += 1;
                 let img = match msg {
-                    Ok((img, _)) => img,
+                    Ok(img) => img,
                     Err(e) => {
-                        publisher.rejections.reject(NODE, "undecodable image message", &format_args!("{e:?}"));
+                        publisher.rejections.reject(NODE, "undecodable image message", &e);
                         continue;
                     }
                 };
-                if img.is_bigendian > 1 {
-                    publisher.rejections.reject(NODE, "bad is_bigendian flag", &format_args!("is_bigendian = {}", img.is_bigendian));
+                if let Incoming::Raw(raw) = &img && raw.is_bigendian > 1 {
+                    publisher.rejections.reject(NODE, "bad is_bigendian flag", &format_args!("is_bigendian = {}", raw.is_bigendian));
                     continue;
                 }
-                match decode(&img.view()).and_then(|rgb| pre.to_frame64_into(&rgb, &mut frame)) {
+                let stamp = img.stamp();
+                match img.to_rgb().and_then(|rgb| pre.to_frame64_into(&rgb, &mut frame)) {
                     Ok(()) => {
-                        let features = publisher.perception.encode(&frame);
-                        pairer.push_frame(img.header.stamp, features)
+                        let features = publisher.stream.perception.encode(&frame);
+                        let due = publisher.stream.frame(stamp, features);
+                        publisher.publish(due, received).await;
                     }
-                    Err(e) => {
-                        publisher.rejections.reject(NODE, e.reason(), &e);
-                        continue;
-                    }
+                    Err(e) => publisher.rejections.reject(NODE, e.reason(), &e),
                 }
             }
             Some(msg) = actions.next() => {
+                let received = Instant::now();
                 publisher.report.actions_received += 1;
                 match msg {
-                    Ok((a, _)) if a.action <= 1 => pairer.push_action(a),
                     Ok((a, _)) => {
-                        publisher.rejections.reject(NODE, "action out of range", &format_args!("applied action {} at step {}", a.action, a.step));
-                        continue;
+                        let (step, action) = (a.step, a.action);
+                        match publisher.stream.action(a) {
+                            Some(due) => publisher.publish(due, received).await,
+                            None => publisher.rejections.reject(NODE, "action out of range", &format_args!("applied action {action} at step {step}")),
+                        }
                     }
-                    Err(e) => {
-                        publisher.rejections.reject(NODE, "undecodable action message", &format_args!("{e:?}"));
-                        continue;
-                    }
+                    Err(e) => publisher.rejections.reject(NODE, "undecodable action message", &format_args!("{e:?}")),
                 }
             }
             _ = &mut matched, if ready.is_some() => {
                 let _ = ready.take().expect("checked").send(());
-                continue;
             }
             _ = shutdown.changed() => break,
-        };
-        for (stamp, features, applied) in pairs {
-            publisher.pair(stamp, features, &applied).await;
-        }
-        // The current target: the frame after the newest pair stands for the next step; with
-        // the 3 pairs before it, it gives that step's state as soon as it is here.
-        if current
-            && let Some(next) = publisher
-                .newest_pair
-                .map(|k| StepKey::new(k.episode, k.step + 1))
-            && let Some((stamp, features)) = pairer.next_unpaired_frame()
-        {
-            let (stamp, features) = (*stamp, features.clone());
-            publisher.frame(next, stamp, features).await;
         }
     }
-    let mut report = publisher.finish();
-    report.pairing = pairer.counts;
+    let report = publisher.finish();
     drop(matched);
     drop(images);
     drop(actions);
-    drop(image_sub);
+    drop(raw_sub);
+    drop(compressed_sub);
     drop(action_sub);
     drop(state_pub);
     ros.close().await;
     Ok(report)
 }
 
+/// An image as it came off the wire.
+enum Incoming {
+    Raw(Image),
+    Compressed(CompressedImage),
+}
+
+impl Incoming {
+    fn stamp(&self) -> Time {
+        match self {
+            Incoming::Raw(i) => i.header.stamp,
+            Incoming::Compressed(c) => c.header.stamp,
+        }
+    }
+
+    fn to_rgb(&self) -> Result<crate::vision::RgbImage, ImageError> {
+        match self {
+            Incoming::Raw(img) => decode(&img.view()),
+            Incoming::Compressed(c) => decode_compressed(&c.format, &c.data),
+        }
+    }
+}
+
 /// Perception behind the publisher, and the node's books on what it did.
 struct EstimatePublisher<'a> {
     state_pub: &'a Publisher<CartPoleState>,
-    perception: Perception,
+    stream: EstimateStream,
     report: EstimatorNodeReport,
     rejections: Rejections,
     latencies: Latencies,
-    /// The step of the newest frame-and-action pair given to perception.
-    newest_pair: Option<StepKey>,
 }
 
 impl EstimatePublisher<'_> {
-    /// A frame and the action applied after it: both go to perception under the action's step.
-    async fn pair(&mut self, stamp: Time, features: Features, applied: &CartPoleAction) {
-        let received = Instant::now();
-        let key = StepKey::new(applied.episode, applied.step);
-        let action = Action::from_index(applied.action).expect("checked on arrival");
-        let at_frame = self.perception.frame_features(key, features);
-        self.publish(at_frame, stamp, received).await;
-        let at_action = self.perception.action(key, action);
-        self.publish(at_action, stamp, received).await;
-        self.newest_pair = Some(key);
-    }
-
-    /// A frame on its own (its step inferred from the newest pair).
-    async fn frame(&mut self, key: StepKey, stamp: Time, features: Features) {
-        let received = Instant::now();
-        let estimate = self.perception.frame_features(key, features);
-        self.publish(estimate, stamp, received).await;
-    }
-
     /// Publishes what perception made due, stamped with the newest frame it used; logs what it
     /// refused.
-    async fn publish(&mut self, estimate: Option<Estimate>, stamp: Time, received: Instant) {
-        for refusal in self.perception.take_refusals() {
+    async fn publish(&mut self, due: Vec<Due>, received: Instant) {
+        for refusal in self.stream.perception.take_refusals() {
             self.rejections.reject(NODE, refusal.reason(), &refusal);
         }
-        let Some(e) = estimate else {
-            return;
-        };
-        let mut msg = CartPoleState::new(Header::new(stamp), e.key.step, e.key.episode, e.state);
-        msg.covariance = e.covariance.unwrap_or([0.0; 16]);
-        if self.report.frames_before_first_estimate.is_none() {
-            self.report.frames_before_first_estimate = Some(self.report.frames_received);
+        for Due { estimate: e, stamp } in due {
+            let mut msg =
+                CartPoleState::new(Header::new(stamp), e.key.step, e.key.episode, e.state);
+            msg.covariance = e.covariance.unwrap_or([0.0; 16]);
+            if self.report.frames_before_first_estimate.is_none() {
+                self.report.frames_before_first_estimate = Some(self.report.frames_received);
+            }
+            match self.state_pub.async_publish(msg).await {
+                Ok(()) => self.report.states_published += 1,
+                Err(e) => tracing::warn!(node = NODE, "estimate not sent: {e:?}"),
+            }
+            self.latencies.add(received.elapsed());
         }
-        match self.state_pub.async_publish(msg).await {
-            Ok(()) => self.report.states_published += 1,
-            Err(e) => tracing::warn!(node = NODE, "estimate not sent: {e:?}"),
-        }
-        self.latencies.add(received.elapsed());
     }
 
     /// The report, with the rejection counts, perception's counts and latencies filled in.
     fn finish(self) -> EstimatorNodeReport {
         let mut report = self.report;
         report.rejected = self.rejections.counts();
-        report.perception = self.perception.counts();
+        report.pairing = self.stream.pairing_counts();
+        report.perception = self.stream.perception.counts();
         report.action_to_state = self.latencies.summary();
         report
     }

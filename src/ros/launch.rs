@@ -9,10 +9,13 @@ use serde::Serialize;
 use tokio::sync::{oneshot, watch};
 
 use super::camera_sim::{self, CameraSimConfig, CameraSimReport};
+use super::context::ImageTransport;
 use super::controller_node::{self, ControllerNodeConfig, ControllerNodeReport};
 use super::estimator_node::{self, EstimatorNodeConfig, EstimatorNodeReport};
+use super::foxglove_bridge::{self, FoxgloveBridgeConfig, FoxgloveBridgeReport};
 use super::monitor::{self, Snapshot};
 use super::qos::ReliabilityKind;
+use super::recorder::{self, RecorderConfig, RecorderReport};
 use super::stats::LatencySummary;
 use crate::control::policy::GreedyPolicy;
 use crate::filter::FilterKind;
@@ -69,6 +72,26 @@ pub struct LaunchArgs {
     /// Seconds to wait for the nodes to discover each other.
     #[arg(long, default_value_t = 30.0)]
     pub discovery_timeout: f64,
+    /// Record every `/cartpole` topic into this MCAP bag (rosbag2's layout).
+    #[arg(long, value_name = "RUN.mcap")]
+    #[serde(default)]
+    pub record: Option<PathBuf>,
+    /// Serve a Foxglove live view (WebSocket) on this address (default 127.0.0.1:8765).
+    #[arg(long, value_name = "ADDR", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    #[serde(default)]
+    pub foxglove: Option<std::net::SocketAddr>,
+    /// How the camera sends frames: `raw` or `compressed` (image_transport's names).
+    #[arg(long, value_enum, default_value = "raw")]
+    #[serde(default)]
+    pub image_transport: ImageTransport,
+    /// JPEG quality of compressed frames.
+    #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
+    #[serde(default = "default_quality")]
+    pub jpeg_quality: u8,
+}
+
+fn default_quality() -> u8 {
+    90
 }
 
 #[derive(Debug, Serialize)]
@@ -99,6 +122,10 @@ pub struct LaunchReport {
     pub camera_sim: CameraSimReport,
     pub estimator: EstimatorNodeReport,
     pub controller: ControllerNodeReport,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub recorder: Option<RecorderReport>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub foxglove: Option<FoxgloveBridgeReport>,
 }
 
 impl LaunchArgs {
@@ -167,6 +194,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
             model: args.estimator.clone(),
             // Our sim publishes reliably: repair a lost fragment of a large frame.
             image_reliability: ReliabilityKind::Reliable,
+            image_transport: args.image_transport,
             filter: args.filter_kind(),
             filter_noise: args.filter_noise.clone(),
             ..Default::default()
@@ -187,16 +215,59 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
             lockstep: args.lockstep,
             lockstep_timeout_ms: 2000,
             wait_for_peers: args.discovery_timeout,
+            image_transport: args.image_transport,
+            jpeg_quality: args.jpeg_quality,
             ..Default::default()
         },
         stop_rx.clone(),
         Some(go_rx),
     ));
 
+    // The recorder waits for the loop's six topics (one image transport, camera info, true
+    // state, applied action, estimate, command) to have their publishers.
+    let (rec_ready, rec_ready_rx) = oneshot::channel();
+    let recorder = args.record.as_ref().map(|out| {
+        tokio::spawn(recorder::run(
+            RecorderConfig {
+                out: out.clone(),
+                topics: None,
+                duration: None,
+            },
+            stop_rx.clone(),
+            Some((rec_ready, 6)),
+        ))
+    });
+    let (fox_ready, fox_ready_rx) = oneshot::channel();
+    let foxglove = args.foxglove.map(|addr| {
+        tokio::spawn(foxglove_bridge::run(
+            FoxgloveBridgeConfig { addr, topics: None },
+            stop_rx.clone(),
+            Some(fox_ready),
+        ))
+    });
     let started = async {
         ready_or_timeout(est_ready_rx, "estimator", timeout).await?;
         ready_or_timeout(ctl_ready_rx, "controller", timeout).await?;
-        ready_or_timeout(mon_ready_rx, "monitor", timeout).await
+        ready_or_timeout(mon_ready_rx, "monitor", timeout).await?;
+        if recorder.is_some() {
+            ready_or_timeout(rec_ready_rx, "recorder", timeout).await?;
+        }
+        if foxglove.is_some() {
+            let port = tokio::time::timeout(timeout, fox_ready_rx)
+                .await
+                .map_err(|_| {
+                    anyhow!(
+                        "the Foxglove bridge did not start within {} s",
+                        timeout.as_secs_f64()
+                    )
+                })?
+                .map_err(|_| anyhow!("the Foxglove bridge stopped before it was ready"))?;
+            eprintln!(
+                "Foxglove live view: open ws://{}:{port} in Foxglove (layout: docs/foxglove_layout.json)",
+                args.foxglove.expect("checked").ip()
+            );
+        }
+        Ok::<(), anyhow::Error>(())
     };
     if let Err(e) = started.await {
         let _ = stop_tx.send(true);
@@ -222,6 +293,14 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
     let est_report = estimator.await.context("estimator task")??;
     let ctl_report = controller.await.context("controller task")??;
     let mon_report = monitor.await.context("monitor task")??;
+    let rec_report = match recorder {
+        Some(r) => Some(r.await.context("recorder task")??),
+        None => None,
+    };
+    let fox_report = match foxglove {
+        Some(f) => Some(f.await.context("Foxglove bridge task")??),
+        None => None,
+    };
     if let Some(s) = status {
         s.abort();
         eprintln!();
@@ -262,8 +341,18 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
         camera_sim: strip_episodes(&sim_report, args.trajectories),
         estimator: est_report,
         controller: ctl_report,
+        recorder: rec_report,
+        foxglove: fox_report,
     };
     print!("{}", summary_table(&report));
+    if let Some(r) = &report.recorder {
+        println!(
+            "recorded {} messages ({:.1} MB) into {}",
+            r.messages,
+            r.file_bytes as f64 / 1e6,
+            r.path.display()
+        );
+    }
     if let Some(path) = &args.json {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir)

@@ -1,14 +1,24 @@
-//! The ROS 2 side: message structs mirroring `msgs/`, QoS per topic, the three nodes
-//! (camera_sim, estimator, controller) as thin adapters around the core, and the all-in-one
-//! launcher. Everything speaks real DDS through `ros2-client`.
+//! The ROS 2 side: message structs mirroring `msgs/`, QoS per topic, the nodes (camera_sim,
+//! estimator, controller, recorder, replay, Foxglove bridge) as thin adapters around the core,
+//! MCAP bags in rosbag2's layout, and the all-in-one launcher. Everything speaks real DDS
+//! through `ros2-client`.
 
+pub mod bag;
+pub mod bag_estimate;
 pub mod camera_sim;
+pub mod cdr;
 pub mod context;
 pub mod controller_node;
+pub mod estimate_stream;
 pub mod estimator_node;
+pub mod foxglove_bridge;
 pub mod launch;
 pub mod monitor;
 pub mod msgs;
 pub mod pairing;
 pub mod qos;
+pub mod recorder;
+pub mod replay;
 pub mod stats;
+pub mod tap;
+pub mod types;

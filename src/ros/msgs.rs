@@ -27,6 +27,14 @@ impl Time {
         }
     }
 
+    /// Nanoseconds since the epoch to a stamp (whole seconds down, nanoseconds up).
+    pub fn from_nanos(ns: i64) -> Self {
+        Self {
+            sec: ns.div_euclid(1_000_000_000) as i32,
+            nanosec: ns.rem_euclid(1_000_000_000) as u32,
+        }
+    }
+
     pub fn as_nanos(self) -> i64 {
         self.sec as i64 * 1_000_000_000 + self.nanosec as i64
     }
@@ -84,6 +92,46 @@ impl Image {
     }
 }
 
+/// `sensor_msgs/CompressedImage`: what image_transport's `compressed` plugin publishes on
+/// `<image_topic>/compressed`. `format` names the codec (`jpeg` or `png`, alone or in
+/// image_transport's `rgb8; jpeg compressed bgr8` form).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct CompressedImage {
+    pub header: Header,
+    pub format: String,
+    #[serde(with = "serde_bytes")]
+    pub data: Vec<u8>,
+}
+
+/// `sensor_msgs/RegionOfInterest`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct RegionOfInterest {
+    pub x_offset: u32,
+    pub y_offset: u32,
+    pub height: u32,
+    pub width: u32,
+    pub do_rectify: bool,
+}
+
+/// `sensor_msgs/CameraInfo`: the pinhole model of the camera beside each image.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct CameraInfo {
+    pub header: Header,
+    pub height: u32,
+    pub width: u32,
+    pub distortion_model: String,
+    pub d: Vec<f64>,
+    /// Intrinsics, 3x3 row-major.
+    pub k: [f64; 9],
+    /// Rectification rotation, 3x3 row-major.
+    pub r: [f64; 9],
+    /// Projection, 3x4 row-major.
+    pub p: [f64; 12],
+    pub binning_x: u32,
+    pub binning_y: u32,
+    pub roi: RegionOfInterest,
+}
+
 /// `cartpole_msgs/CartPoleState`: an estimated or true state of step `step` of `episode`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct CartPoleState {
@@ -138,6 +186,8 @@ impl CartPoleAction {
 /// ROS package and type name of each message, as `MessageTypeName` wants them.
 pub mod type_names {
     pub const IMAGE: (&str, &str) = ("sensor_msgs", "Image");
+    pub const COMPRESSED_IMAGE: (&str, &str) = ("sensor_msgs", "CompressedImage");
+    pub const CAMERA_INFO: (&str, &str) = ("sensor_msgs", "CameraInfo");
     pub const STATE: (&str, &str) = ("cartpole_msgs", "CartPoleState");
     pub const ACTION: (&str, &str) = ("cartpole_msgs", "CartPoleAction");
 }

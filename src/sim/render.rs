@@ -74,6 +74,19 @@ impl Renderer {
         self.pixmap.height() as usize
     }
 
+    /// The renderer as a pinhole camera (OpenCV convention: x right, y down, z forward), row-
+    /// major K (3x3). The scene is planar, so a distortion-free pinhole looking straight at the
+    /// plane of motion from a distance Z images it exactly as drawn: u = fx X / Z + cx, with fx =
+    /// pixels per metre times Z. We take Z = 1 m, so fx and fy are pixels per metre along each
+    /// axis (125 at 600x400; other sizes scale each axis), and the principal point is the image
+    /// centre, where the optical axis meets the plane (x = 0, the height of the image's middle).
+    pub fn pinhole_k(&self) -> [f64; 9] {
+        let fx = SCALE * self.sx as f64;
+        let fy = SCALE * self.sy as f64;
+        let (cx, cy) = (self.width() as f64 / 2.0, self.height() as f64 / 2.0);
+        [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0]
+    }
+
     pub fn render(&mut self, state: &State) -> RgbImage {
         let mut data = vec![0; self.width() * self.height() * 3];
         self.render_into(state, &mut data);

@@ -66,6 +66,10 @@ pub enum ImageError {
         step: u32,
         height: u32,
     },
+    #[error("unsupported compressed format {0:?} (supported: jpeg, png)")]
+    UnsupportedFormat(String),
+    #[error("corrupt compressed image ({codec}): {message}")]
+    CorruptCompressed { codec: String, message: String },
     #[error("crop {crop:?} does not fit in the {width}x{height} image")]
     CropOutside {
         crop: Crop,
@@ -84,6 +88,8 @@ impl ImageError {
             ImageError::StepTooSmall { .. } => "row step too small",
             ImageError::DataLength { .. } => "data length mismatch",
             ImageError::CropOutside { .. } => "crop outside the image",
+            ImageError::UnsupportedFormat(_) => "unsupported compressed format",
+            ImageError::CorruptCompressed { .. } => "corrupt compressed image",
         }
     }
 }

@@ -14,6 +14,25 @@ pub fn cartpole_bin() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_cartpole"))
 }
 
+/// The Python venv with ROS 2 and the bag and Foxglove readers (`scripts/setup_ros_venv.sh`):
+/// `.venv-ros`, or `$CARTPOLE_ROS_VENV`.
+pub fn ros_venv() -> Option<PathBuf> {
+    let dir = std::env::var_os("CARTPOLE_ROS_VENV")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo().join(".venv-ros"));
+    dir.join("bin/python").exists().then_some(dir)
+}
+
+/// The venv's Python; panics with the way to make it when it is missing.
+pub fn venv_python() -> PathBuf {
+    ros_venv()
+        .expect(
+            "no ROS 2 venv at .venv-ros or $CARTPOLE_ROS_VENV: run scripts/setup_ros_venv.sh \
+             (scripts/test does)",
+        )
+        .join("bin/python")
+}
+
 /// `program args...` inside a fresh loopback-only network namespace.
 pub fn in_netns(program: &str, args: &[&str]) -> Command {
     let mut c = Command::new(repo().join("launch_scripts/netns-run"));
@@ -54,7 +73,13 @@ pub fn rerun_in_netns(name: &str) -> bool {
     let exe = std::env::current_exe().unwrap();
     let out = in_netns(
         exe.to_str().unwrap(),
-        &[name, "--exact", "--nocapture", "--test-threads=1"],
+        &[
+            name,
+            "--exact",
+            "--include-ignored",
+            "--nocapture",
+            "--test-threads=1",
+        ],
     )
     .output()
     .expect("spawn the test in a namespace");
@@ -106,7 +131,13 @@ impl NodeProcess {
     }
 
     /// Ctrl-C, then its JSON report; panics if it had crashed or does not stop.
-    pub fn stop(mut self) -> serde_json::Value {
+    pub fn stop(self) -> serde_json::Value {
+        let text = self.stop_text();
+        serde_json::from_str(&text).unwrap_or_else(|e| panic!("report is not JSON ({e}): {text}"))
+    }
+
+    /// Ctrl-C, then what it printed; panics if it had crashed or does not stop.
+    pub fn stop_text(mut self) -> String {
         assert!(self.alive(), "node crashed:\n{}", tail(&self.log(), 40));
         Command::new("kill")
             .args(["-INT", &self.pid().to_string()])
@@ -126,8 +157,7 @@ impl NodeProcess {
             "node exited {status}:\n{}",
             tail(&self.log(), 40)
         );
-        let text = std::fs::read_to_string(&self.stdout).unwrap();
-        serde_json::from_str(&text).unwrap_or_else(|e| panic!("report is not JSON ({e}): {text}"))
+        std::fs::read_to_string(&self.stdout).unwrap()
     }
 
     /// Kills it hard (a crash, as far as its peers can tell).

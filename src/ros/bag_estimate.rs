@@ -1,0 +1,219 @@
+//! Offline estimation from a bag: the bag's images (raw or compressed) and applied actions go,
+//! in log-time order, through the same pairing and perception as the estimator node
+//! ([`EstimateStream`]); with a topic of measured states, each estimate is scored against the
+//! state of its (episode, step).
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+
+use anyhow::{Result, bail};
+use serde::Serialize;
+
+use super::bag::{BagMessage, read_messages};
+use super::estimate_stream::{Due, EstimateStream};
+use super::msgs::{CartPoleAction, CartPoleState, CompressedImage, Image};
+use super::pairing::PairingCounts;
+use super::types::RosType;
+use crate::metrics::RmseAccumulator;
+use crate::perception::{Perception, PerceptionCounts};
+use crate::vision::{Crop, FRAME_BYTES, Preprocessor, decode, decode_compressed};
+
+/// Which topics of the bag to read; `None` picks the bag's only topic of the kind.
+#[derive(Debug, Clone, Default)]
+pub struct BagTopics {
+    pub image: Option<String>,
+    pub action: Option<String>,
+    pub state: Option<String>,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct BagEstimateReport {
+    pub bag: PathBuf,
+    pub image_topic: String,
+    pub action_topic: String,
+    pub state_topic: Option<String>,
+    pub frames: u64,
+    pub actions: u64,
+    pub estimates: u64,
+    pub pairing: PairingCounts,
+    pub perception: PerceptionCounts,
+    /// Images or actions refused, by reason.
+    pub rejected: BTreeMap<String, u64>,
+    /// With a state topic: estimates that had a measured state of their step.
+    pub scored: usize,
+    /// RMSE of the published estimate (filtered where a filter runs) against the measured
+    /// states, % of the state ranges.
+    pub rmse_pct: Option<[f64; 4]>,
+}
+
+/// The topic of a kind: the one named (it must be in the bag), else the only one of the
+/// types, else one whose name ends as `hint` does.
+fn pick(
+    messages: &[BagMessage],
+    named: &Option<String>,
+    types: &[RosType],
+    hint: &str,
+    what: &str,
+) -> Result<String> {
+    let mut found: Vec<&str> = Vec::new();
+    for m in messages {
+        if m.ty().is_some_and(|t| types.contains(&t)) && !found.contains(&m.topic.as_str()) {
+            found.push(&m.topic);
+        }
+    }
+    if let Some(n) = named {
+        if found.contains(&n.as_str()) {
+            return Ok(n.clone());
+        }
+        bail!("the bag has no {what} topic {n:?} (its {what} topics: {found:?})");
+    }
+    match found[..] {
+        [one] => Ok(one.to_string()),
+        [] => bail!("the bag has no {what} topic"),
+        _ => match found
+            .iter()
+            .filter(|t| t.ends_with(hint))
+            .collect::<Vec<_>>()[..]
+        {
+            [one] => Ok(one.to_string()),
+            _ => bail!("the bag has several {what} topics {found:?}: name one"),
+        },
+    }
+}
+
+/// Estimates every window of the bag; calls `on_estimate` with each (and the measured state of
+/// its step, when there is one), in order.
+pub fn estimate_bag(
+    bag: &Path,
+    topics: &BagTopics,
+    crop: Option<Crop>,
+    perception: Perception,
+    on_estimate: &mut dyn FnMut(&Due, Option<[f64; 4]>) -> Result<()>,
+) -> Result<BagEstimateReport> {
+    let messages = read_messages(bag, &[])?;
+    let image_topic = pick(
+        &messages,
+        &topics.image,
+        &[RosType::Image, RosType::CompressedImage],
+        "image_raw",
+        "image",
+    )?;
+    let action_topic = pick(
+        &messages,
+        &topics.action,
+        &[RosType::CartPoleAction],
+        "applied_action",
+        "applied-action",
+    )?;
+    let state_topic = match &topics.state {
+        Some(_) => Some(pick(
+            &messages,
+            &topics.state,
+            &[RosType::CartPoleState],
+            "",
+            "state",
+        )?),
+        None => None,
+    };
+    let mut truth: HashMap<(u32, u64), [f64; 4]> = HashMap::new();
+    if let Some(t) = &state_topic {
+        for m in messages.iter().filter(|m| m.topic == *t) {
+            let s: CartPoleState = m.decode()?;
+            truth.insert((s.episode, s.step), s.to_array());
+        }
+    }
+    let mut report = BagEstimateReport {
+        bag: bag.to_path_buf(),
+        image_topic: image_topic.clone(),
+        action_topic: action_topic.clone(),
+        state_topic: state_topic.clone(),
+        ..Default::default()
+    };
+    let mut reject = |reason: &str, detail: String| {
+        tracing::warn!("{reason}: {detail}");
+        *report.rejected.entry(reason.to_string()).or_default() += 1;
+    };
+    let mut stream = EstimateStream::new(perception);
+    let mut pre = Preprocessor::new(crop);
+    let mut frame = [0u8; FRAME_BYTES];
+    let mut rmse = RmseAccumulator::default();
+    let (mut frames, mut actions, mut estimates, mut scored) = (0u64, 0u64, 0u64, 0usize);
+    for m in &messages {
+        let due = if m.topic == image_topic {
+            frames += 1;
+            let decoded = match m.ty() {
+                Some(RosType::Image) => m
+                    .decode::<Image>()
+                    .map(|i| (i.header.stamp, decode(&i.view()))),
+                _ => m
+                    .decode::<CompressedImage>()
+                    .map(|c| (c.header.stamp, decode_compressed(&c.format, &c.data))),
+            };
+            match decoded {
+                Ok((stamp, Ok(rgb))) => match pre.to_frame64_into(&rgb, &mut frame) {
+                    Ok(()) => {
+                        let features = stream.perception.encode(&frame);
+                        stream.frame(stamp, features)
+                    }
+                    Err(e) => {
+                        reject(e.reason(), e.to_string());
+                        continue;
+                    }
+                },
+                Ok((_, Err(e))) => {
+                    reject(e.reason(), e.to_string());
+                    continue;
+                }
+                Err(e) => {
+                    reject("undecodable image message", format!("{e:#}"));
+                    continue;
+                }
+            }
+        } else if m.topic == action_topic {
+            actions += 1;
+            match m.decode::<CartPoleAction>() {
+                Ok(a) => {
+                    let (step, action) = (a.step, a.action);
+                    match stream.action(a) {
+                        Some(due) => due,
+                        None => {
+                            reject(
+                                "action out of range",
+                                format!("applied action {action} at step {step}"),
+                            );
+                            continue;
+                        }
+                    }
+                }
+                Err(e) => {
+                    reject("undecodable action message", format!("{e:#}"));
+                    continue;
+                }
+            }
+        } else {
+            continue;
+        };
+        for refusal in stream.perception.take_refusals() {
+            reject(refusal.reason(), refusal.to_string());
+        }
+        for d in &due {
+            estimates += 1;
+            let measured = truth
+                .get(&(d.estimate.key.episode, d.estimate.key.step))
+                .copied();
+            if let Some(t) = measured {
+                rmse.add(&t, &d.estimate.state);
+                scored += 1;
+            }
+            on_estimate(d, measured)?;
+        }
+    }
+    report.frames = frames;
+    report.actions = actions;
+    report.estimates = estimates;
+    report.scored = scored;
+    report.pairing = stream.pairing_counts();
+    report.perception = stream.perception.counts();
+    report.rmse_pct = (scored > 0).then(|| rmse.rmse_pct());
+    Ok(report)
+}

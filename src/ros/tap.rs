@@ -1,0 +1,144 @@
+//! Listening to topics for the recorder and the Foxglove bridge: a subscription per topic, each
+//! message re-serialized to the CDR bytes it arrived as (plain CDR is deterministic, so these
+//! are the publisher's bytes) and handed on with its publish and receive times.
+
+use futures::StreamExt;
+use ros2_client::Subscription;
+use serde::Serialize;
+use serde::de::DeserializeOwned;
+use tokio::sync::{mpsc, watch};
+
+use super::context::RosNode;
+use super::msgs::{CameraInfo, CartPoleAction, CartPoleState, CompressedImage, Image};
+use super::qos;
+use super::types::{RosType, TopicSpec};
+
+/// One message as it arrived.
+#[derive(Debug)]
+pub struct Tapped {
+    pub topic: String,
+    pub ty: RosType,
+    /// Encapsulation header and plain CDR body.
+    pub cdr: Vec<u8>,
+    /// The publisher's source timestamp (ns since the epoch), else the receive time.
+    pub publish_time: u64,
+    pub receive_time: u64,
+}
+
+pub fn now_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// The subscription QoS for a tapped topic: best effort for images (so any camera driver
+/// matches; a reliable writer serves a best-effort reader), reliable for the rest.
+fn tap_qos(ty: RosType) -> ros2_client::QosProfile {
+    if ty.is_image() {
+        qos::image_subscription(qos::ReliabilityKind::BestEffort)
+    } else {
+        qos::state_and_action()
+    }
+}
+
+/// Subscribes every topic on `ros` and forwards what arrives to `tx` until `shutdown`. Returns
+/// the tasks (each ends with the number of messages it could not decode) and a function that
+/// says how many of the topics have a matched publisher.
+pub struct Taps {
+    tasks: Vec<tokio::task::JoinHandle<u64>>,
+    publisher_counts: Vec<Box<dyn Fn(&ros2_client::Node) -> usize + Send + Sync>>,
+}
+
+impl Taps {
+    pub fn open(
+        ros: &mut RosNode,
+        topics: &[TopicSpec],
+        tx: mpsc::Sender<Tapped>,
+        shutdown: watch::Receiver<bool>,
+    ) -> anyhow::Result<Self> {
+        let mut taps = Taps {
+            tasks: Vec::new(),
+            publisher_counts: Vec::new(),
+        };
+        for spec in topics {
+            match spec.ty {
+                RosType::Image => taps.add::<Image>(ros, spec, &tx, &shutdown)?,
+                RosType::CompressedImage => {
+                    taps.add::<CompressedImage>(ros, spec, &tx, &shutdown)?
+                }
+                RosType::CameraInfo => taps.add::<CameraInfo>(ros, spec, &tx, &shutdown)?,
+                RosType::CartPoleState => taps.add::<CartPoleState>(ros, spec, &tx, &shutdown)?,
+                RosType::CartPoleAction => taps.add::<CartPoleAction>(ros, spec, &tx, &shutdown)?,
+            }
+        }
+        Ok(taps)
+    }
+
+    fn add<M: Serialize + DeserializeOwned + Send + Sync + 'static>(
+        &mut self,
+        ros: &mut RosNode,
+        spec: &TopicSpec,
+        tx: &mpsc::Sender<Tapped>,
+        shutdown: &watch::Receiver<bool>,
+    ) -> anyhow::Result<()> {
+        let sub: Subscription<M> =
+            ros.subscription(&spec.topic, spec.ty.type_name(), tap_qos(spec.ty))?;
+        let sub = std::sync::Arc::new(sub);
+        let counter = sub.clone();
+        self.publisher_counts
+            .push(Box::new(move |node| counter.get_publisher_count(node)));
+        let (topic, ty, tx, mut shutdown) =
+            (spec.topic.clone(), spec.ty, tx.clone(), shutdown.clone());
+        self.tasks.push(tokio::spawn(async move {
+            let mut undecodable = 0;
+            let mut stream = Box::pin(sub.async_stream());
+            loop {
+                let msg = tokio::select! {
+                    Some(m) = stream.next() => m,
+                    _ = shutdown.changed() => break,
+                };
+                let receive_time = now_ns();
+                let Ok((msg, info)) = msg else {
+                    undecodable += 1;
+                    tracing::warn!(topic, "undecodable message on a tapped topic");
+                    continue;
+                };
+                let Ok(cdr) = super::cdr::encode(&msg) else {
+                    undecodable += 1;
+                    continue;
+                };
+                let publish_time = info
+                    .source_timestamp()
+                    .map(|t| t.to_nanos().max(0) as u64)
+                    .unwrap_or(receive_time);
+                let tapped = Tapped {
+                    topic: topic.clone(),
+                    ty,
+                    cdr,
+                    publish_time,
+                    receive_time,
+                };
+                if tx.send(tapped).await.is_err() {
+                    break;
+                }
+            }
+            undecodable
+        }));
+        Ok(())
+    }
+
+    /// How many topics have at least one matched publisher now.
+    pub fn topics_with_publishers(&self, node: &ros2_client::Node) -> usize {
+        self.publisher_counts.iter().filter(|c| c(node) > 0).count()
+    }
+
+    /// Waits for the tasks; returns the messages they could not decode.
+    pub async fn join(self) -> u64 {
+        let mut undecodable = 0;
+        for t in self.tasks {
+            undecodable += t.await.unwrap_or(0);
+        }
+        undecodable
+    }
+}

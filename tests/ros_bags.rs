@@ -1,0 +1,231 @@
+//! Bags, end to end. `cartpole launch --record` writes an MCAP bag that two readers we did not
+//! write (Python's mcap + mcap-ros2-support, and rosbags) read back with the run's counts and
+//! values; `cartpole estimate --bag` reads a bag that rosbags wrote (other topics, a driver's
+//! stamps) and gives the estimates the live node gave; `cartpole node replay` feeds the
+//! recording to the estimator and controller nodes, which answer as they did live. Needs the
+//! venv of `scripts/setup_ros_venv.sh` (ignored by a plain `cargo test`; `scripts/test` runs it).
+
+mod common;
+
+use std::collections::HashMap;
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use cartpole::ros::bag::read_messages;
+use cartpole::ros::msgs::{CartPoleAction, CartPoleState};
+use common::{NodeProcess, cartpole_bin, repo, rerun_in_netns, run_ok, tail, venv_python};
+
+/// (episode, step) -> state, of one topic of a bag.
+fn states(bag: &Path, topic: &str) -> HashMap<(u32, u64), CartPoleState> {
+    read_messages(bag, &[topic.to_string()])
+        .unwrap()
+        .iter()
+        .map(|m| {
+            let s: CartPoleState = m.decode().unwrap();
+            ((s.episode, s.step), s)
+        })
+        .collect()
+}
+
+fn actions(bag: &Path, topic: &str) -> HashMap<(u32, u64), u8> {
+    read_messages(bag, &[topic.to_string()])
+        .unwrap()
+        .iter()
+        .map(|m| {
+            let a: CartPoleAction = m.decode().unwrap();
+            ((a.episode, a.step), a.action)
+        })
+        .collect()
+}
+
+fn cartpole(args: &[&str]) -> Command {
+    let mut c = Command::new(cartpole_bin());
+    c.args(args).current_dir(repo());
+    c
+}
+
+#[test]
+#[ignore = "needs the ROS 2 venv from scripts/setup_ros_venv.sh; scripts/test builds it and runs this"]
+fn a_recorded_run_reads_back_estimates_offline_and_replays() {
+    if rerun_in_netns("a_recorded_run_reads_back_estimates_offline_and_replays") {
+        return;
+    }
+    let python = venv_python();
+    let dir = tempfile::tempdir().unwrap();
+    let d = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+
+    // 1. Record the default loop, two episodes in lockstep.
+    run_ok(cartpole(&[
+        "launch",
+        "--lockstep",
+        "--episodes",
+        "2",
+        "--width",
+        "128",
+        "--height",
+        "128",
+        "--quiet",
+        "--trajectories",
+        "--json",
+        &d("launch.json"),
+        "--record",
+        &d("run.mcap"),
+    ]));
+    let launch: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d("launch.json")).unwrap()).unwrap();
+    let frames = launch["frames_published"].as_u64().unwrap();
+    assert!(frames >= 200, "{launch}");
+    assert_eq!(
+        launch["recorder"]["topics"]["/cartpole/image_raw"]["messages"],
+        frames
+    );
+
+    // 2. Two foreign readers check it; rosbags writes a bag of its own.
+    let out = run_ok({
+        let mut c = Command::new(&python);
+        c.arg(repo().join("tests/interop/bag_check.py"))
+            .args([d("run.mcap"), d("launch.json")])
+            .arg(repo().join("msgs/msg"))
+            .arg(d("rosbags_bag"));
+        c
+    });
+    let summary: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
+    eprintln!("foreign readers: {summary}");
+    assert_eq!(summary["rosbags_bag_frames"], frames);
+
+    // 3. Offline estimation of the rosbags bag gives what the node gave live.
+    let out = run_ok(cartpole(&[
+        "estimate",
+        "--bag",
+        &d("rosbags_bag"),
+        "--image-topic",
+        "/camera/image_raw",
+        "--action-topic",
+        "/rig/applied_action",
+        "--state-topic",
+        "/rig/encoders",
+        "--filter",
+        "ekf",
+        "--json",
+        &d("estimate.json"),
+    ]));
+    let live = states(&dir.path().join("run.mcap"), "/cartpole/estimated_state");
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    let mut same = 0;
+    for l in &lines {
+        let key = (
+            l["episode"].as_u64().unwrap() as u32,
+            l["step"].as_u64().unwrap(),
+        );
+        let filtered: Vec<f64> = serde_json::from_value(l["filtered"].clone()).unwrap();
+        if let Some(s) = live.get(&key) {
+            let diff = filtered
+                .iter()
+                .zip(s.to_array())
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0, f64::max);
+            assert!(
+                diff < 1e-9,
+                "step {key:?}: offline {filtered:?} vs live {:?}",
+                s.to_array()
+            );
+            same += 1;
+        }
+    }
+    assert!(
+        same as f64 >= 0.99 * live.len() as f64,
+        "{same} of {} live estimates matched",
+        live.len()
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d("estimate.json")).unwrap()).unwrap();
+    let rmse: Vec<f64> = serde_json::from_value(report["rmse_pct"].clone()).unwrap();
+    eprintln!("estimate --bag: {} estimates, RMSE % {rmse:?}", lines.len());
+    assert!(
+        rmse.iter()
+            .zip([1.0, 5.0, 3.0, 5.0])
+            .all(|(r, max)| *r < max),
+        "{report}"
+    );
+
+    // 4. Replay drives the estimator and controller nodes; they answer as they did live.
+    let est = NodeProcess::start(
+        dir.path(),
+        "estimator",
+        &["node", "estimator", "--image-reliability", "reliable"],
+    );
+    // The recording's stamps are from when it was made: no age limit.
+    let ctl = NodeProcess::start(
+        dir.path(),
+        "controller",
+        &["node", "controller", "--max-state-age-ms", "0"],
+    );
+    let rec = NodeProcess::start(
+        dir.path(),
+        "recorder",
+        &[
+            "record",
+            "--out",
+            &d("replayed.mcap"),
+            "--topics",
+            "/cartpole/estimated_state,/cartpole/action",
+        ],
+    );
+    let mut replay = NodeProcess::start(
+        dir.path(),
+        "replay",
+        &["node", "replay", "--bag", &d("run.mcap"), "--rate", "0"],
+    );
+    let deadline = Instant::now() + Duration::from_secs(120);
+    while replay.alive() {
+        assert!(
+            Instant::now() < deadline,
+            "replay did not finish:\n{}",
+            tail(&replay.log(), 30)
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(
+        replay.child.wait().unwrap().success(),
+        "{}",
+        tail(&replay.log(), 30)
+    );
+    let replay_report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&replay.stdout).unwrap()).unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let est_report = est.stop();
+    ctl.stop();
+    rec.stop();
+    eprintln!("replay: {replay_report}\nestimator: {est_report}");
+    assert_eq!(replay_report["frames"], frames);
+    let replayed = dir.path().join("replayed.mcap");
+    let again = states(&replayed, "/cartpole/estimated_state");
+    let mut same = 0;
+    for (key, s) in &again {
+        if let Some(l) = live.get(key) {
+            assert_eq!(s.to_array(), l.to_array(), "estimate of {key:?}");
+            same += 1;
+        }
+    }
+    assert!(
+        same as f64 >= 0.99 * live.len() as f64,
+        "{same} of {} live estimates replayed",
+        live.len()
+    );
+    let live_cmds = actions(&dir.path().join("run.mcap"), "/cartpole/action");
+    let cmds = actions(&replayed, "/cartpole/action");
+    let agree = cmds
+        .iter()
+        .filter(|(k, a)| live_cmds.get(k) == Some(a))
+        .count();
+    assert!(
+        agree as f64 >= 0.99 * live_cmds.len() as f64,
+        "{agree} of {} commands agree",
+        live_cmds.len()
+    );
+}
