@@ -229,3 +229,115 @@ fn a_recorded_run_reads_back_estimates_offline_and_replays() {
         live_cmds.len()
     );
 }
+
+/// The compressed transport end to end: the camera sends JPEG (`image_raw/compressed`), the
+/// estimator decodes it, the loop balances; the bag holds the JPEGs, which `estimate --bag`
+/// and a replay into an estimator on the compressed transport both estimate.
+#[test]
+fn a_compressed_camera_runs_records_and_replays() {
+    if rerun_in_netns("a_compressed_camera_runs_records_and_replays") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    run_ok(cartpole(&[
+        "launch",
+        "--lockstep",
+        "--episodes",
+        "1",
+        "--width",
+        "160",
+        "--height",
+        "120",
+        "--quiet",
+        "--image-transport",
+        "compressed",
+        "--jpeg-quality",
+        "75",
+        "--json",
+        &d("launch.json"),
+        "--record",
+        &d("jpeg.mcap"),
+    ]));
+    let launch: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d("launch.json")).unwrap()).unwrap();
+    assert_eq!(launch["episodes_balanced_to_500"], 1, "{launch}");
+    let rmse: Vec<f64> = serde_json::from_value(launch["estimate_rmse_pct"].clone()).unwrap();
+    assert!(
+        rmse.iter().all(|r| *r < 5.0),
+        "estimate RMSE % on JPEG q75 frames: {rmse:?}"
+    );
+    let bag = dir.path().join("jpeg.mcap");
+    let jpegs = read_messages(&bag, &["/cartpole/image_raw/compressed".into()]).unwrap();
+    assert_eq!(
+        jpegs.len() as u64,
+        launch["frames_published"].as_u64().unwrap()
+    );
+    let first: cartpole::ros::msgs::CompressedImage = jpegs[0].decode().unwrap();
+    assert_eq!(first.format, "rgb8; jpeg compressed bgr8");
+    assert_eq!(&first.data[..2], &[0xFF, 0xD8], "a JPEG starts with SOI");
+    assert!(
+        read_messages(&bag, &["/cartpole/image_raw".into()])
+            .unwrap()
+            .is_empty()
+    );
+
+    let out = run_ok(cartpole(&[
+        "estimate",
+        "--bag",
+        &d("jpeg.mcap"),
+        "--state-topic",
+        "/cartpole/true_state",
+        "--filter",
+        "ekf",
+        "--json",
+        &d("estimate.json"),
+    ]));
+    let offline = String::from_utf8_lossy(&out.stdout).lines().count();
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d("estimate.json")).unwrap()).unwrap();
+    assert_eq!(report["image_topic"], "/cartpole/image_raw/compressed");
+    assert_eq!(
+        offline as u64,
+        launch["estimator"]["states_published"].as_u64().unwrap()
+    );
+
+    let est = NodeProcess::start(
+        dir.path(),
+        "estimator",
+        &[
+            "node",
+            "estimator",
+            "--image-transport",
+            "compressed",
+            "--image-reliability",
+            "reliable",
+        ],
+    );
+    let mut replay = NodeProcess::start(
+        dir.path(),
+        "replay",
+        &["node", "replay", "--bag", &d("jpeg.mcap"), "--rate", "0"],
+    );
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while replay.alive() {
+        assert!(
+            Instant::now() < deadline,
+            "replay did not finish:\n{}",
+            tail(&replay.log(), 30)
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(
+        replay.child.wait().unwrap().success(),
+        "{}",
+        tail(&replay.log(), 30)
+    );
+    std::thread::sleep(Duration::from_millis(300));
+    let est_report = est.stop();
+    assert_eq!(
+        est_report["states_published"], launch["estimator"]["states_published"],
+        "{est_report}"
+    );
+    assert_eq!(est_report["rejected"], serde_json::json!({}));
+}

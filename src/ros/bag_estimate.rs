@@ -81,6 +81,9 @@ fn pick(
     }
 }
 
+/// Called with each estimate and the measured state of its step, when there is one.
+pub type OnEstimate<'a> = &'a mut dyn FnMut(&Due, Option<[f64; 4]>) -> Result<()>;
+
 /// Estimates every window of the bag; calls `on_estimate` with each (and the measured state of
 /// its step, when there is one), in order.
 pub fn estimate_bag(
@@ -88,7 +91,7 @@ pub fn estimate_bag(
     topics: &BagTopics,
     crop: Option<Crop>,
     perception: Perception,
-    on_estimate: &mut dyn FnMut(&Due, Option<[f64; 4]>) -> Result<()>,
+    on_estimate: OnEstimate<'_>,
 ) -> Result<BagEstimateReport> {
     let messages = read_messages(bag, &[])?;
     let image_topic = pick(

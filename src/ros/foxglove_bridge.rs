@@ -136,12 +136,13 @@ pub async fn run(
         };
         channels[&m.topic].log_with_meta(&m.cdr, meta);
         *report.forwarded.entry(m.topic.clone()).or_default() += 1;
-        if m.ty == RosType::CartPoleAction && m.topic == topics::ACTION {
-            if let Ok(cmd) = super::cdr::decode::<CartPoleAction>(&m.cdr) {
-                let ms = (m.receive_time as i64 - cmd.header.stamp.as_nanos()) as f64 * 1e-6;
-                let json = serde_json::json!({"episode": cmd.episode, "step": cmd.step, "image_to_action_ms": ms});
-                latency.log_with_meta(json.to_string().as_bytes(), meta);
-            }
+        if m.ty == RosType::CartPoleAction
+            && m.topic == topics::ACTION
+            && let Ok(cmd) = super::cdr::decode::<CartPoleAction>(&m.cdr)
+        {
+            let ms = (m.receive_time as i64 - cmd.header.stamp.as_nanos()) as f64 * 1e-6;
+            let json = serde_json::json!({"episode": cmd.episode, "step": cmd.step, "image_to_action_ms": ms});
+            latency.log_with_meta(json.to_string().as_bytes(), meta);
         }
     }
     let _ = stop_taps_tx.send(true);

@@ -191,11 +191,11 @@ impl AnyPublisher {
     }
 }
 
+/// The bag's topics to publish, with their types, in order of first appearance.
+type BagTopics = Vec<(String, RosType)>;
+
 /// The bag's messages to publish, and which topics they go out on.
-fn select(
-    cfg: &ReplayConfig,
-    all: Vec<BagMessage>,
-) -> Result<(Vec<BagMessage>, Vec<(String, RosType)>)> {
+fn select(cfg: &ReplayConfig, all: Vec<BagMessage>) -> Result<(Vec<BagMessage>, BagTopics)> {
     let wanted: Option<Vec<String>> = cfg.topics.as_ref().map(|t| {
         t.split(',')
             .map(|s| s.trim().to_string())
@@ -221,7 +221,7 @@ fn select(
             wanted.map_or(String::new(), |w| format!(" among {w:?}"))
         );
     }
-    let mut topics: Vec<(String, RosType)> = Vec::new();
+    let mut topics: BagTopics = Vec::new();
     for m in &picked {
         if !topics.iter().any(|(t, _)| *t == m.topic) {
             topics.push((m.topic.clone(), m.ty().expect("filtered")));

@@ -42,15 +42,18 @@ fn tap_qos(ty: RosType) -> ros2_client::QosProfile {
     }
 }
 
-/// Subscribes every topic on `ros` and forwards what arrives to `tx` until `shutdown`. Returns
-/// the tasks (each ends with the number of messages it could not decode) and a function that
-/// says how many of the topics have a matched publisher.
+/// How many publishers one tapped topic has matched.
+type PublisherCount = Box<dyn Fn(&ros2_client::Node) -> usize + Send + Sync>;
+
+/// A subscription per topic, each a task that forwards what arrives until told to stop (and
+/// ends with the number of messages it could not decode).
 pub struct Taps {
     tasks: Vec<tokio::task::JoinHandle<u64>>,
-    publisher_counts: Vec<Box<dyn Fn(&ros2_client::Node) -> usize + Send + Sync>>,
+    publisher_counts: Vec<PublisherCount>,
 }
 
 impl Taps {
+    /// Subscribes every topic on `ros` and forwards what arrives to `tx` until `shutdown`.
     pub fn open(
         ros: &mut RosNode,
         topics: &[TopicSpec],
