@@ -70,7 +70,7 @@ fn a_recorded_run_reads_back_estimates_offline_and_replays() {
         "--json",
         &d("launch.json"),
         "--record",
-        &d("run.mcap"),
+        &d("run"),
     ]));
     let launch: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d("launch.json")).unwrap()).unwrap();
@@ -85,7 +85,7 @@ fn a_recorded_run_reads_back_estimates_offline_and_replays() {
     let out = run_ok({
         let mut c = Command::new(&python);
         c.arg(repo().join("tests/interop/bag_check.py"))
-            .args([d("run.mcap"), d("launch.json")])
+            .args([d("run"), d("launch.json")])
             .arg(repo().join("msgs/msg"))
             .arg(d("rosbags_bag"));
         c
@@ -111,7 +111,7 @@ fn a_recorded_run_reads_back_estimates_offline_and_replays() {
         "--json",
         &d("estimate.json"),
     ]));
-    let live = states(&dir.path().join("run.mcap"), "/cartpole/estimated_state");
+    let live = states(&dir.path().join("run"), "/cartpole/estimated_state");
     let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
@@ -179,7 +179,7 @@ fn a_recorded_run_reads_back_estimates_offline_and_replays() {
     let mut replay = NodeProcess::start(
         dir.path(),
         "replay",
-        &["node", "replay", "--bag", &d("run.mcap"), "--rate", "0"],
+        &["node", "replay", "--bag", &d("run"), "--rate", "0"],
     );
     let deadline = Instant::now() + Duration::from_secs(120);
     while replay.alive() {
@@ -217,7 +217,7 @@ fn a_recorded_run_reads_back_estimates_offline_and_replays() {
         "{same} of {} live estimates replayed",
         live.len()
     );
-    let live_cmds = actions(&dir.path().join("run.mcap"), "/cartpole/action");
+    let live_cmds = actions(&dir.path().join("run"), "/cartpole/action");
     let cmds = actions(&replayed, "/cartpole/action");
     let agree = cmds
         .iter()

@@ -1,7 +1,8 @@
 //! MCAP bags in rosbag2's layout: the `ros2` profile, one `ros2msg` schema per type (its full
 //! definition), `cdr` messages as DDS carried them, log and publish times, channel metadata
-//! `offered_qos_profiles` in rosbag2's YAML, zstd chunks. Readers take a `.mcap` file or a
-//! rosbag2 directory (every `.mcap` in it, as `ros2 bag record` and rosbags write them).
+//! `offered_qos_profiles` in rosbag2's YAML, zstd chunks. A path ending in `.mcap` is written as
+//! that one file; any other path as a rosbag2 directory (`DIR/DIR_0.mcap` and `metadata.yaml`,
+//! version 9, what `ros2 bag record` writes). Readers take either.
 
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
@@ -31,12 +32,24 @@ pub fn offered_qos_yaml(reliable: bool, depth: usize) -> String {
     )
 }
 
-/// The QoS our publishers offer on a topic of this type (see `qos.rs`).
+/// The same profile as `metadata.yaml` version 9 lists it (structured, not a string).
+fn offered_qos_value(reliable: bool, depth: usize) -> serde_json::Value {
+    let infinite = serde_json::json!({"sec": 2147483647u32, "nsec": 4294967295u32});
+    serde_json::json!([{
+        "history": 1, "depth": depth, "reliability": if reliable { 1 } else { 2 },
+        "durability": 2, "deadline": infinite, "lifespan": infinite, "liveliness": 1,
+        "liveliness_lease_duration": infinite, "avoid_ros_namespace_conventions": false,
+    }])
+}
+
+/// History depth our publishers offer on a topic of this type (see `qos.rs`; all reliable).
+fn our_depth(ty: RosType) -> usize {
+    if ty.is_image() { 2 } else { 10 }
+}
+
+/// The QoS our publishers offer on a topic of this type, in rosbag2's YAML.
 pub fn our_offered_qos(ty: RosType) -> String {
-    match ty {
-        RosType::Image | RosType::CompressedImage => offered_qos_yaml(true, 2),
-        _ => offered_qos_yaml(true, 10),
-    }
+    offered_qos_yaml(true, our_depth(ty))
 }
 
 /// What a bag holds per topic.
@@ -52,18 +65,46 @@ pub struct TopicCount {
 /// its data but no index, which `mcap recover` repairs).
 pub struct BagWriter {
     writer: mcap::Writer<BufWriter<File>>,
+    /// The `.mcap` file.
     path: PathBuf,
+    /// The rosbag2 directory, when writing one.
+    directory: Option<PathBuf>,
     schemas: HashMap<RosType, u16>,
     channels: HashMap<String, (u16, u32)>,
     pub topics: BTreeMap<String, TopicCount>,
+    /// First and last log time (ns).
+    span: Option<(u64, u64)>,
 }
 
 impl BagWriter {
+    /// A `.mcap` file, or a rosbag2 directory (which must not exist yet, as with `ros2 bag
+    /// record`).
     pub fn create(path: &Path) -> Result<Self> {
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("cannot create {}", dir.display()))?;
-        }
+        let directory = (path.extension().is_none_or(|e| e != "mcap")).then(|| path.to_path_buf());
+        let file_path = match &directory {
+            Some(dir) => {
+                if dir.exists() {
+                    bail!(
+                        "{} exists already: a bag directory is never overwritten",
+                        dir.display()
+                    );
+                }
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("cannot create {}", dir.display()))?;
+                let name = dir
+                    .file_name()
+                    .ok_or_else(|| anyhow!("{} has no directory name", dir.display()))?;
+                dir.join(format!("{}_0.mcap", name.to_string_lossy()))
+            }
+            None => {
+                if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+                    std::fs::create_dir_all(dir)
+                        .with_context(|| format!("cannot create {}", dir.display()))?;
+                }
+                path.to_path_buf()
+            }
+        };
+        let path = file_path.as_path();
         let file =
             File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
         let writer = mcap::WriteOptions::new()
@@ -76,9 +117,11 @@ impl BagWriter {
         Ok(Self {
             writer,
             path: path.to_path_buf(),
+            directory,
             schemas: HashMap::new(),
             channels: HashMap::new(),
             topics: BTreeMap::new(),
+            span: None,
         })
     }
 
@@ -140,16 +183,74 @@ impl BagWriter {
             .expect("declared with the channel");
         count.messages += 1;
         count.bytes += cdr.len() as u64;
+        self.span = Some(match self.span {
+            None => (log_time, log_time),
+            Some((a, b)) => (a.min(log_time), b.max(log_time)),
+        });
         Ok(())
     }
 
-    /// Writes the summary and index; returns the file's size in bytes.
+    /// Writes the summary and index (and a directory's `metadata.yaml`); returns the size of
+    /// the `.mcap` file in bytes.
     pub fn finish(mut self) -> Result<u64> {
         self.writer
             .finish()
             .with_context(|| format!("cannot finish {}", self.path.display()))?;
-        drop(self.writer);
-        Ok(std::fs::metadata(&self.path)?.len())
+        if let Some(dir) = &self.directory {
+            let metadata = self.rosbag2_metadata();
+            // JSON is YAML (1.2): rosbag2's yaml-cpp and rosbags read it as written.
+            let path = dir.join("metadata.yaml");
+            std::fs::write(&path, serde_json::to_string_pretty(&metadata)? + "\n")
+                .with_context(|| format!("cannot write {}", path.display()))?;
+        }
+        let path = self.path.clone();
+        drop(self);
+        Ok(std::fs::metadata(&path)?.len())
+    }
+
+    /// rosbag2's `metadata.yaml`, version 9.
+    fn rosbag2_metadata(&self) -> serde_json::Value {
+        let (start, end) = self.span.unwrap_or((0, 0));
+        let total: u64 = self.topics.values().map(|c| c.messages).sum();
+        let file = self
+            .path
+            .file_name()
+            .map(|f| f.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let topics: Vec<serde_json::Value> = self
+            .topics
+            .iter()
+            .map(|(name, c)| {
+                let ty = RosType::parse(&c.ty).expect("declared from a RosType");
+                serde_json::json!({
+                    "topic_metadata": {
+                        "name": name, "type": c.ty, "serialization_format": "cdr",
+                        "offered_qos_profiles": offered_qos_value(true, our_depth(ty)),
+                        "type_description_hash": "",
+                    },
+                    "message_count": c.messages,
+                })
+            })
+            .collect();
+        serde_json::json!({"rosbag2_bagfile_information": {
+            "version": 9,
+            "storage_identifier": "mcap",
+            "duration": {"nanoseconds": end - start},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": total,
+            "topics_with_message_count": topics,
+            "compression_format": "",
+            "compression_mode": "",
+            "relative_file_paths": [file],
+            "files": [{
+                "path": file,
+                "starting_time": {"nanoseconds_since_epoch": start},
+                "duration": {"nanoseconds": end - start},
+                "message_count": total,
+            }],
+            "custom_data": null,
+            "ros_distro": "cartpole",
+        }})
     }
 }
 
@@ -282,8 +383,35 @@ mod tests {
         assert_eq!((back[3].log_time, back[3].publish_time), (13, 8));
         assert_eq!(back[3].decode::<CartPoleAction>().unwrap().step, 3);
         assert_eq!(topic_counts(&path).unwrap()["/a"].messages, 5);
-        // A directory bag reads the .mcap files inside.
-        assert_eq!(read_messages(dir.path(), &["/a".into()]).unwrap().len(), 5);
         assert!(read_messages(&dir.path().join("missing.mcap"), &[]).is_err());
+
+        // A rosbag2 directory: DIR/DIR_0.mcap and metadata.yaml; never overwritten.
+        let bag_dir = dir.path().join("run");
+        let mut w = BagWriter::create(&bag_dir).unwrap();
+        w.add_topic(
+            "/a",
+            RosType::CartPoleAction,
+            &our_offered_qos(RosType::CartPoleAction),
+        )
+        .unwrap();
+        let msg = CartPoleAction::default();
+        w.write("/a", 100, 100, &crate::ros::cdr::encode(&msg).unwrap())
+            .unwrap();
+        w.write("/a", 250, 250, &crate::ros::cdr::encode(&msg).unwrap())
+            .unwrap();
+        w.finish().unwrap();
+        assert!(bag_dir.join("run_0.mcap").exists());
+        let meta: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(bag_dir.join("metadata.yaml")).unwrap())
+                .unwrap();
+        let info = &meta["rosbag2_bagfile_information"];
+        assert_eq!(info["message_count"], 2);
+        assert_eq!(info["duration"]["nanoseconds"], 150);
+        assert_eq!(
+            info["topics_with_message_count"][0]["topic_metadata"]["type"],
+            "cartpole_msgs/msg/CartPoleAction"
+        );
+        assert_eq!(read_messages(&bag_dir, &["/a".into()]).unwrap().len(), 2);
+        assert!(BagWriter::create(&bag_dir).is_err());
     }
 }

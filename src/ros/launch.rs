@@ -72,8 +72,9 @@ pub struct LaunchArgs {
     /// Seconds to wait for the nodes to discover each other.
     #[arg(long, default_value_t = 30.0)]
     pub discovery_timeout: f64,
-    /// Record every `/cartpole` topic into this MCAP bag (rosbag2's layout).
-    #[arg(long, value_name = "RUN.mcap")]
+    /// Record every `/cartpole` topic into this bag: `RUN.mcap` (one MCAP file) or a rosbag2
+    /// directory (any other name).
+    #[arg(long, value_name = "RUN.mcap|DIR")]
     #[serde(default)]
     pub record: Option<PathBuf>,
     /// Serve a Foxglove live view (WebSocket) on this address (default 127.0.0.1:8765).

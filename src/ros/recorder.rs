@@ -36,7 +36,8 @@ pub fn default_topics() -> Vec<TopicSpec> {
 
 #[derive(clap::Args, Debug, Clone, Serialize, Deserialize)]
 pub struct RecorderConfig {
-    /// The bag to write (MCAP, rosbag2's `ros2` profile).
+    /// The bag to write (MCAP, rosbag2's `ros2` profile): `RUN.mcap` is one file; any other
+    /// name a rosbag2 directory (`RUN/RUN_0.mcap` + `metadata.yaml`, as `ros2 bag record`).
     #[arg(long)]
     pub out: PathBuf,
     /// Comma-separated topics, each `NAME` or `NAME:pkg/msg/Type` (default: every `/cartpole`

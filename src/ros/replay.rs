@@ -54,7 +54,7 @@ pub struct ReplayConfig {
     /// With `--rate 0`: the longest wait for an estimate before the next frame goes anyway.
     #[arg(long, default_value_t = 500)]
     pub lockstep_timeout_ms: u64,
-    /// Seconds to wait at start for a subscriber of the images (0: don't wait).
+    /// Seconds to wait at start for a subscriber of each image and action topic (0: don't wait).
     #[arg(long, default_value_t = 10.0)]
     pub wait_for_peers: f64,
 }
@@ -288,18 +288,18 @@ pub async fn run(
     let mut estimate_stream = Box::pin(estimates.async_stream());
 
     if cfg.wait_for_peers > 0.0 {
+        // Every topic the estimator needs (images, actions) has its reader before the first
+        // message; camera info may have none.
         let matched = until_matched(|| {
             publishers
                 .values()
-                .filter(|(_, p)| {
-                    matches!(p, AnyPublisher::Image(_) | AnyPublisher::CompressedImage(_))
-                })
+                .filter(|(_, p)| !matches!(p, AnyPublisher::CameraInfo(_)))
                 .all(|(_, p)| p.subscription_count(&ros.node) > 0)
                 && (cfg.rate > 0.0 || estimates.get_publisher_count(&ros.node) > 0)
         });
         tokio::select! {
             r = tokio::time::timeout(Duration::from_secs_f64(cfg.wait_for_peers), matched) => if r.is_err() {
-                tracing::warn!(node = NODE, "no subscriber of the images within {} s; replaying anyway", cfg.wait_for_peers);
+                tracing::warn!(node = NODE, "not every image and action topic has a subscriber after {} s; replaying anyway", cfg.wait_for_peers);
             },
             _ = shutdown.changed() => return Ok(ReplayReport::default()),
         }

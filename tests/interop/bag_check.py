@@ -1,9 +1,10 @@
-"""Reads a bag that `cartpole launch --record` wrote with two readers we did not write (mcap +
-mcap-ros2-support, and rosbags), checks counts and values against the launch's JSON report, and
-then writes a rosbag2 bag of its own with rosbags (other topics, a driver's stamps) for
-`cartpole estimate --bag` to read.
+"""Reads a bag that `cartpole launch --record DIR` wrote (a rosbag2 directory) with two readers
+we did not write (mcap + mcap-ros2-support on its .mcap file; rosbags on the directory, through
+its metadata.yaml, and on the bare .mcap file), checks counts and values against the launch's
+JSON report, and then writes a rosbag2 bag of its own with rosbags (other topics, a driver's
+stamps) for `cartpole estimate --bag` to read.
 
-usage: bag_check.py RUN.mcap LAUNCH.json MSG_DIR OUT_BAG_DIR  -> prints a JSON summary
+usage: bag_check.py BAG_DIR LAUNCH.json MSG_DIR OUT_BAG_DIR  -> prints a JSON summary
 """
 import json
 import sys
@@ -17,7 +18,8 @@ from rosbags.highlevel import AnyReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-bag, launch_json, msg_dir, out_dir = (Path(a) for a in sys.argv[1:5])
+bag_dir, launch_json, msg_dir, out_dir = (Path(a) for a in sys.argv[1:5])
+bag = next(bag_dir.glob("*.mcap"))
 launch = json.loads(launch_json.read_text())
 frames = launch["frames_published"]
 truth = {(e["episode"], k): s for e in launch["camera_sim"]["episodes"] for k, s in enumerate(e["states"])}
@@ -84,8 +86,11 @@ check("each image shows the cart where camera_info puts its true x (within 1 px)
 
 # --- reader 2: rosbags ------------------------------------------------------------------------
 typestore = get_typestore(Stores.ROS2_JAZZY)
-rb_counts = {}
 with AnyReader([bag], default_typestore=typestore) as reader:
+    file_counts = {c.topic: c.msgcount for c in reader.connections}
+rb_counts = {}
+with AnyReader([bag_dir], default_typestore=typestore) as reader:
+    meta_counts = {c.topic: c.msgcount for c in reader.connections}
     estimates = {}
     for conn, t, raw in reader.messages():
         rb_counts[conn.topic] = rb_counts.get(conn.topic, 0) + 1
@@ -96,6 +101,8 @@ with AnyReader([bag], default_typestore=typestore) as reader:
             m = reader.deserialize(raw, conn.msgtype)
             check("rosbags decodes an image", m.encoding == "rgb8" and len(m.data) == m.step * m.height)
 check("rosbags counts what mcap counts", rb_counts == counts, (rb_counts, counts))
+check("metadata.yaml counts what the file holds", {t: n for t, n in meta_counts.items() if n} == counts, meta_counts)
+check("rosbags reads the bare .mcap file too", {t: n for t, n in file_counts.items() if n} == counts, file_counts)
 errs = np.array([[e.x - truth[k][0], e.theta - truth[k][2]] for k, e in estimates.items() if k in truth])
 check("recorded estimates track the truth", np.abs(errs).mean(axis=0).max() < 0.05, errs.mean(axis=0))
 
