@@ -39,6 +39,25 @@ fn actions(bag: &Path, topic: &str) -> HashMap<(u32, u64), u8> {
         .collect()
 }
 
+/// Waits for a node that ends on its own; its JSON report.
+fn finished(mut node: NodeProcess, within: Duration) -> serde_json::Value {
+    let deadline = Instant::now() + within;
+    while node.alive() {
+        assert!(
+            Instant::now() < deadline,
+            "did not finish:\n{}",
+            tail(&node.log(), 30)
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(
+        node.child.wait().unwrap().success(),
+        "{}",
+        tail(&node.log(), 30)
+    );
+    serde_json::from_str(&std::fs::read_to_string(&node.stdout).unwrap()).unwrap()
+}
+
 fn cartpole(args: &[&str]) -> Command {
     let mut c = Command::new(cartpole_bin());
     c.args(args).current_dir(repo());
@@ -176,27 +195,12 @@ fn a_recorded_run_reads_back_estimates_offline_and_replays() {
             "/cartpole/estimated_state,/cartpole/action",
         ],
     );
-    let mut replay = NodeProcess::start(
+    let replay = NodeProcess::start(
         dir.path(),
         "replay",
         &["node", "replay", "--bag", &d("run"), "--rate", "0"],
     );
-    let deadline = Instant::now() + Duration::from_secs(120);
-    while replay.alive() {
-        assert!(
-            Instant::now() < deadline,
-            "replay did not finish:\n{}",
-            tail(&replay.log(), 30)
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    assert!(
-        replay.child.wait().unwrap().success(),
-        "{}",
-        tail(&replay.log(), 30)
-    );
-    let replay_report: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&replay.stdout).unwrap()).unwrap();
+    let replay_report = finished(replay, Duration::from_secs(120));
     std::thread::sleep(Duration::from_millis(500));
     let est_report = est.stop();
     ctl.stop();
@@ -314,30 +318,77 @@ fn a_compressed_camera_runs_records_and_replays() {
             "reliable",
         ],
     );
-    let mut replay = NodeProcess::start(
+    let replay = NodeProcess::start(
         dir.path(),
         "replay",
         &["node", "replay", "--bag", &d("jpeg.mcap"), "--rate", "0"],
     );
-    let deadline = Instant::now() + Duration::from_secs(60);
-    while replay.alive() {
-        assert!(
-            Instant::now() < deadline,
-            "replay did not finish:\n{}",
-            tail(&replay.log(), 30)
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    assert!(
-        replay.child.wait().unwrap().success(),
-        "{}",
-        tail(&replay.log(), 30)
-    );
+    let once = finished(replay, Duration::from_secs(60));
     std::thread::sleep(Duration::from_millis(300));
     let est_report = est.stop();
-    assert_eq!(
-        est_report["states_published"], launch["estimator"]["states_published"],
+    let per_pass = launch["estimator"]["states_published"].as_u64().unwrap();
+    assert_eq!(est_report["states_published"], per_pass, "{est_report}");
+    assert_eq!(est_report["rejected"], serde_json::json!({}));
+
+    // --loop: every pass is stamped after the one before, so the estimator takes them all.
+    let est = NodeProcess::start(
+        dir.path(),
+        "estimator_loop",
+        &[
+            "node",
+            "estimator",
+            "--image-transport",
+            "compressed",
+            "--image-reliability",
+            "reliable",
+        ],
+    );
+    let looping = NodeProcess::start(
+        dir.path(),
+        "replay_loop",
+        &[
+            "node",
+            "replay",
+            "--bag",
+            &d("jpeg.mcap"),
+            "--rate",
+            "0",
+            "--loop",
+        ],
+    );
+    std::thread::sleep(Duration::from_secs_f64(
+        2.0 + 2.5 * once["seconds"].as_f64().unwrap(),
+    ));
+    let looped = looping.stop();
+    std::thread::sleep(Duration::from_millis(300));
+    let est_report = est.stop();
+    assert!(looped["passes"].as_u64().unwrap() >= 2, "{looped}");
+    assert_eq!(est_report["pairing"]["frames_stale"], 0, "{est_report}");
+    assert!(
+        est_report["states_published"].as_u64().unwrap() >= 2 * per_pass,
         "{est_report}"
     );
-    assert_eq!(est_report["rejected"], serde_json::json!({}));
+
+    // --rate R keeps the recorded timing, R times faster.
+    let recorded_s = launch["seconds"].as_f64().unwrap();
+    let paced = NodeProcess::start(
+        dir.path(),
+        "replay_paced",
+        &[
+            "node",
+            "replay",
+            "--bag",
+            &d("jpeg.mcap"),
+            "--rate",
+            "4",
+            "--wait-for-peers",
+            "0",
+        ],
+    );
+    let paced = finished(paced, Duration::from_secs(60));
+    let took = paced["seconds"].as_f64().unwrap() - 0.3; // its final settling pause
+    assert!(
+        (took - recorded_s / 4.0).abs() < 0.15 * recorded_s / 4.0 + 0.1,
+        "a {recorded_s:.2} s recording at rate 4 took {took:.2} s"
+    );
 }
