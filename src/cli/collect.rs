@@ -42,6 +42,10 @@ pub struct CollectArgs {
     /// How 64x64 frames are made.
     #[arg(long, value_enum, default_value = "direct64")]
     pub render: RenderPath,
+    /// Draw a camera per episode from these ranges (TOML, e.g. docs/cameras/randomize.toml):
+    /// pose, background, light, blur, noise, JPEG. Frames then render at 600x400 through it.
+    #[arg(long)]
+    pub camera_randomize: Option<PathBuf>,
     /// Play the episodes with this DQN agent (a model directory) on the true state instead of
     /// random actions: windows from where a balancing controller keeps the pole.
     #[arg(long)]
@@ -91,6 +95,11 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         targeted_fraction: args.targeted_fraction,
         targeted_ranges: args.targeted_ranges,
         render: args.render,
+        camera_ranges: args
+            .camera_randomize
+            .as_deref()
+            .map(crate::sim::CameraRanges::load)
+            .transpose()?,
         agent: args.policy.as_ref().map(|policy| AgentBehaviour {
             policy: policy.clone(),
             epsilon: args.epsilon,

@@ -243,6 +243,10 @@ pub struct EvaluateEstimatorArgs {
     pub filter_noise: Option<PathBuf>,
     #[command(flatten)]
     pub corruption: crate::sim::corruption::CorruptionArgs,
+    /// Look through this camera (`docs/cameras.md`): pose, background, light, blur, noise,
+    /// JPEG. Frames are rendered at 600x400 through it and area-resized.
+    #[arg(long)]
+    pub camera: Option<PathBuf>,
 }
 
 pub fn evaluate_estimator(args: &EvaluateEstimatorArgs) -> Result<()> {
@@ -260,7 +264,17 @@ pub fn evaluate_estimator(args: &EvaluateEstimatorArgs) -> Result<()> {
     };
     let corruption = (!args.corruption.is_clean())
         .then(|| crate::sim::corruption::FrameCorruption::new(args.corruption, args.seed));
-    let mut observer = Observer::estimated(est).with_corruption(corruption);
+    let camera = args
+        .camera
+        .as_deref()
+        .map(crate::sim::CameraModel::load)
+        .transpose()?;
+    if let Some(path) = &args.camera {
+        println!("camera: {}", path.display());
+    }
+    let mut observer = Observer::estimated(est)
+        .with_corruption(corruption)
+        .with_camera(camera.clone(), args.seed);
     if !args.corruption.is_clean() {
         println!(
             "camera: {:.0} % of frames dropped, pixel noise sigma {} levels",
@@ -319,6 +333,7 @@ pub fn evaluate_estimator(args: &EvaluateEstimatorArgs) -> Result<()> {
             serde_json::to_string_pretty(&serde_json::json!({
                 "random_action": results,
                 "corruption": args.corruption,
+                "camera": camera,
             }))? + "\n",
         )?;
     }

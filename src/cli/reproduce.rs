@@ -49,6 +49,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         targeted_fraction: 0.4,
         targeted_ranges: ResetRanges::TARGETED,
         render: crate::sim::camera::RenderPath::Direct64,
+        camera_randomize: None,
         policy: None,
         epsilon: 0.0,
         out: data.clone(),

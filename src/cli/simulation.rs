@@ -104,12 +104,31 @@ pub struct RenderArgs {
     /// Output PNG.
     #[arg(long)]
     pub out: PathBuf,
+    /// Through this camera (TOML: pose, background, light, blur, noise, JPEG; docs/cameras.md).
+    #[arg(long)]
+    pub camera: Option<PathBuf>,
+    /// Seed of the camera's sensor noise.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 pub fn render(args: &RenderArgs) -> Result<()> {
+    use rand::SeedableRng;
     let mut r = Renderer::new(args.width, args.height)?;
-    r.render(&args.state)
-        .save_png(&args.out)
+    let camera = args
+        .camera
+        .as_deref()
+        .map(crate::sim::CameraModel::load)
+        .transpose()?;
+    if let Some(c) = &camera {
+        c.configure(&mut r);
+    }
+    let mut img = r.render(&args.state);
+    if let Some(c) = &camera {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(args.seed);
+        c.develop(&mut img.data, img.width, img.height, &mut rng);
+    }
+    img.save_png(&args.out)
         .with_context(|| format!("rendering {:?}", args.state))
 }
 

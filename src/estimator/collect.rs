@@ -83,6 +83,10 @@ pub struct CollectConfig {
     pub render: RenderPath,
     /// Episodes played by this agent instead of random actions.
     pub agent: Option<AgentBehaviour>,
+    /// A camera drawn per episode from these ranges (frames then go through it at 600x400
+    /// and are area-resized, whatever `render` says).
+    #[serde(default)]
+    pub camera_ranges: Option<crate::sim::CameraRanges>,
 }
 
 impl Default for CollectConfig {
@@ -95,6 +99,7 @@ impl Default for CollectConfig {
             targeted_ranges: ResetRanges::TARGETED,
             render: RenderPath::Direct64,
             agent: None,
+            camera_ranges: None,
         }
     }
 }
@@ -181,6 +186,8 @@ pub fn collect(
 
     // Frames to store: the union of each episode's windows, as contiguous runs.
     let mut frame_states: Vec<State> = Vec::new();
+    // The planned episode of each stored frame (its camera, under --camera-randomize).
+    let mut frame_episode: Vec<u32> = Vec::new();
     let mut window_start = Vec::with_capacity(accepted);
     let mut window_actions = Vec::with_capacity(accepted);
     let mut targets = Vec::with_capacity(accepted);
@@ -192,11 +199,13 @@ pub fn collect(
             if k >= stored_until {
                 base = frame_states.len();
                 frame_states.extend_from_slice(&p.states[k..k + WINDOW]);
+                frame_episode.resize(frame_states.len(), ep as u32);
                 stored_until = k + WINDOW;
                 window_start.push((base) as u32);
                 base += WINDOW;
             } else {
                 frame_states.extend_from_slice(&p.states[stored_until..k + WINDOW]);
+                frame_episode.resize(frame_states.len(), ep as u32);
                 base += k + WINDOW - stored_until;
                 stored_until = k + WINDOW;
                 window_start.push((base - WINDOW) as u32);
@@ -211,16 +220,34 @@ pub fn collect(
         frame_states.len() < u32::MAX as usize,
         "too many frames for a u32 index"
     );
+    // One camera per episode, drawn from its own stream so the windows do not depend on it.
+    let cameras: Vec<Option<crate::sim::CameraModel>> = {
+        let mut cam_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xCA_3E_7A_00);
+        (0..planned.len())
+            .map(|_| cfg.camera_ranges.as_ref().map(|r| r.sample(&mut cam_rng)))
+            .collect()
+    };
 
     let bar = progress_bar(progress, frame_states.len() as u64, "rendering frames");
     let mut frames = vec![0u8; frame_states.len() * FRAME_BYTES];
     frames
         .par_chunks_mut(FRAME_BYTES * 256)
-        .zip(frame_states.par_chunks(256))
+        .zip(
+            frame_states
+                .par_chunks(256)
+                .zip(frame_episode.par_chunks(256)),
+        )
         .for_each_init(
-            || FrameMaker::new(cfg.render),
-            |maker, (out, states)| {
-                for (slot, s) in out.chunks_exact_mut(FRAME_BYTES).zip(states) {
+            || (FrameMaker::new(cfg.render), None::<u32>),
+            |(maker, camera_of), (out, (states, eps))| {
+                // Each chunk draws its noise afresh: the frames do not depend on how rayon
+                // splits the work.
+                *camera_of = None;
+                for ((slot, s), &ep) in out.chunks_exact_mut(FRAME_BYTES).zip(states).zip(eps) {
+                    if cfg.camera_ranges.is_some() && *camera_of != Some(ep) {
+                        maker.set_camera(cameras[ep as usize].clone(), cfg.seed ^ ep as u64);
+                        *camera_of = Some(ep);
+                    }
                     maker.make_into(s, slot);
                 }
                 bar.inc(states.len() as u64);
@@ -238,8 +265,12 @@ pub fn collect(
             binning: cfg.binning.clone(),
             targeted_fraction: cfg.targeted_fraction,
             targeted_ranges: cfg.targeted_ranges,
-            render: cfg.render.name().to_string(),
+            render: match cfg.camera_ranges {
+                Some(_) => "camera600x400".to_string(),
+                None => cfg.render.name().to_string(),
+            },
             bin_counts: counts,
+            camera_ranges: cfg.camera_ranges.clone(),
             agent: cfg.agent.clone(),
             crate_version: env!("CARGO_PKG_VERSION").to_string(),
         },
@@ -284,6 +315,24 @@ mod tests {
             },
             ..CollectConfig::default()
         }
+    }
+
+    #[test]
+    fn a_randomised_camera_changes_the_frames_but_not_the_windows() {
+        let plain = collect(&small(5), None, false).unwrap();
+        let cfg = CollectConfig {
+            camera_ranges: Some(crate::sim::CameraRanges::default()),
+            ..small(5)
+        };
+        let seen = collect(&cfg, None, false).unwrap();
+        assert_eq!(seen.frame_states, plain.frame_states);
+        assert_eq!(seen.targets, plain.targets);
+        assert_ne!(seen.frames, plain.frames);
+        assert_eq!(seen.manifest.render, "camera600x400");
+        assert!(seen.manifest.camera_ranges.is_some());
+        // Frames of one episode share a camera: the same state looks the same within it.
+        let again = collect(&cfg, None, false).unwrap();
+        assert_eq!(again.frames, seen.frames, "seeded: the same cameras again");
     }
 
     #[test]

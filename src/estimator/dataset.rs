@@ -40,13 +40,17 @@ pub struct Manifest {
     pub binning: Binning,
     pub targeted_fraction: f64,
     pub targeted_ranges: ResetRanges,
-    /// How frames were made: "direct64" (rendered at 64x64) or "resize600x400".
+    /// How frames were made: "direct64" (rendered at 64x64), "resize600x400", or
+    /// "camera600x400" (through a camera drawn per episode, see `camera_ranges`).
     pub render: String,
     /// Windows per cell, row-major over the 4 dimensions.
     pub bin_counts: Vec<usize>,
     /// The agent that played the episodes; absent: random actions (the paper).
     #[serde(default)]
     pub agent: Option<super::collect::AgentBehaviour>,
+    /// The ranges each episode's camera was drawn from; absent: gymnasium's camera.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera_ranges: Option<crate::sim::CameraRanges>,
     pub crate_version: String,
 }
 

@@ -70,6 +70,14 @@ impl Observer {
         self
     }
 
+    /// Looks through another camera than gymnasium's (no effect on `TrueState`).
+    pub fn with_camera(mut self, camera: Option<crate::sim::CameraModel>, seed: u64) -> Self {
+        if let Observer::Estimated(c) = &mut self {
+            c.frames.set_camera(camera, seed);
+        }
+        self
+    }
+
     /// Degrades the camera (no effect on `TrueState`).
     pub fn with_corruption(mut self, corruption: Option<FrameCorruption>) -> Self {
         if let Observer::Estimated(c) = &mut self {

@@ -1,8 +1,8 @@
-//! The camera-sim node: steps CartPole-v1, publishes each frame as `sensor_msgs/Image` (rgb8),
-//! (or `sensor_msgs/CompressedImage`, jpeg or png) with its `sensor_msgs/CameraInfo`,
-//! the true state and the action it applied, and applies the controller's command for each step.
+//! The camera-sim node: steps CartPole-v1, publishes each frame as `sensor_msgs/Image` (rgb8;
+//! or `sensor_msgs/CompressedImage`, jpeg or png) with its `sensor_msgs/CameraInfo`, the true
+//! state and the action it applied, and applies the controller's command for each step.
 //!
-//! Per tick k: render s_k -> publish image k and true state k -> pick a_k (random during the
+//! Per tick k: render s_k -> publish image k, camera info k and true state k -> pick a_k (random during the
 //! 4 warm-up steps, else the command for step k, waited for up to `--command-wait-ms`; a late or
 //! missing one holds the fallback and is counted) -> publish applied action k (stamped with
 //! frame k) -> step the physics. A new episode starts on termination or truncation, seeded like
@@ -24,8 +24,10 @@ use super::msgs::{
 use super::qos;
 use super::stats::{Latencies, LatencySummary, Rejections};
 use crate::sim::episode::{EpisodeRecord, WARMUP_STEPS, episode_seed, warmup_action};
-use crate::sim::{Action, CartPoleEnv, Renderer};
+use crate::sim::{Action, CameraModel, CameraRanges, CartPoleEnv, Renderer};
 use crate::vision::{Codec, encode_compressed};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 
 /// What the sim applies when no command for the step has arrived.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
@@ -89,6 +91,16 @@ pub struct CameraSimConfig {
     #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
     #[serde(default = "default_quality")]
     pub jpeg_quality: u8,
+    /// Look through this camera (TOML; docs/cameras.md): pose, background, light, blur, noise,
+    /// JPEG.
+    #[arg(long, conflicts_with = "camera_randomize")]
+    #[serde(default)]
+    pub camera: Option<std::path::PathBuf>,
+    /// Draw a camera per episode from these ranges (TOML; docs/cameras.md), seeded by the
+    /// episode's seed.
+    #[arg(long)]
+    #[serde(default)]
+    pub camera_randomize: Option<std::path::PathBuf>,
     #[arg(long, default_value = topics::IMAGE)]
     pub image_topic: String,
     /// `sensor_msgs/CameraInfo` beside each frame: the renderer's pinhole model.
@@ -121,6 +133,8 @@ impl Default for CameraSimConfig {
             image_transport: ImageTransport::Raw,
             codec: Codec::Jpeg,
             jpeg_quality: 90,
+            camera: None,
+            camera_randomize: None,
             image_topic: topics::IMAGE.into(),
             camera_info_topic: topics::CAMERA_INFO.into(),
             true_state_topic: topics::TRUE_STATE.into(),
@@ -144,8 +158,8 @@ fn default_camera_info_topic() -> String {
 
 /// The renderer's `sensor_msgs/CameraInfo`: an ideal pinhole (see `Renderer::pinhole_k`), no
 /// distortion, identity rectification, P = [K | 0].
-fn camera_info(renderer: &Renderer, stamp: Time) -> CameraInfo {
-    let k = renderer.pinhole_k();
+fn camera_info(renderer: &Renderer, lens: &Lens, stamp: Time) -> CameraInfo {
+    let k = lens.k(renderer);
     CameraInfo {
         header: Header::new(stamp),
         height: renderer.height() as u32,
@@ -160,6 +174,67 @@ fn camera_info(renderer: &Renderer, stamp: Time) -> CameraInfo {
         binning_x: 0,
         binning_y: 0,
         roi: Default::default(),
+    }
+}
+
+/// The camera the sim looks through: gymnasium's, a fixed model, or one drawn per episode.
+struct Lens {
+    fixed: Option<CameraModel>,
+    ranges: Option<CameraRanges>,
+    current: Option<CameraModel>,
+    rng: ChaCha8Rng,
+}
+
+impl Lens {
+    fn from_config(cfg: &CameraSimConfig) -> Result<Self> {
+        Ok(Self {
+            fixed: cfg.camera.as_deref().map(CameraModel::load).transpose()?,
+            ranges: cfg
+                .camera_randomize
+                .as_deref()
+                .map(CameraRanges::load)
+                .transpose()?,
+            current: None,
+            rng: ChaCha8Rng::seed_from_u64(cfg.seed),
+        })
+    }
+
+    /// Points the renderer for an episode (a new draw from the ranges, seeded by its seed).
+    fn start_episode(&mut self, renderer: &mut Renderer, episode_seed: u64) {
+        self.rng = ChaCha8Rng::seed_from_u64(episode_seed ^ 0xCA_3E_7A);
+        self.current = match (&self.fixed, &self.ranges) {
+            (Some(m), _) => Some(m.clone()),
+            (None, Some(r)) => Some(r.sample(&mut self.rng)),
+            (None, None) => None,
+        };
+        CameraModel::configure(
+            self.current.as_ref().unwrap_or(&CameraModel::default()),
+            renderer,
+        );
+    }
+
+    fn develop(&mut self, frame: &mut [u8], width: usize, height: usize) {
+        if let Some(m) = &self.current {
+            m.develop(frame, width, height, &mut self.rng);
+        }
+    }
+
+    /// The renderer's pinhole through this camera's pose: zoom scales the focal lengths, the
+    /// shift moves the principal point (roll is left out of K).
+    fn k(&self, renderer: &Renderer) -> [f64; 9] {
+        let mut k = renderer.pinhole_k();
+        if let Some(m) = &self.current {
+            let p = &m.pose;
+            let (sx, sy) = (
+                renderer.width() as f64 / 600.0,
+                renderer.height() as f64 / 400.0,
+            );
+            k[0] *= p.zoom;
+            k[4] *= p.zoom;
+            k[2] += p.offset_x_px * sx;
+            k[5] += p.offset_y_px * sy;
+        }
+        k
     }
 }
 
@@ -328,6 +403,7 @@ pub async fn run(
     };
     let mut renderer = Renderer::new(cfg.width, cfg.height)
         .map_err(|e| anyhow!("cannot render {}x{}: {e}", cfg.width, cfg.height))?;
+    let mut lens = Lens::from_config(&cfg)?;
     let mut ros = RosNode::open("camera_sim")?;
     let image_pub = match cfg.image_transport {
         ImageTransport::Raw => ImagePublisher::Raw(ros.publisher(
@@ -402,6 +478,7 @@ pub async fn run(
     let t0 = Instant::now();
     let mut desk = CommandDesk::default();
     let mut ep = Episode::start(cfg.seed, 0);
+    lens.start_episode(&mut renderer, ep.record.seed);
     let mut last_action = Action::PushLeft;
     let period = Duration::from_secs_f64(1.0 / cfg.rate);
     let mut ticker = tokio::time::interval(period);
@@ -432,11 +509,15 @@ pub async fn run(
         // Rendered straight into the message's buffer: no per-frame copy.
         let mut frame = vec![0u8; cfg.width * cfg.height * 3];
         renderer.render_into(&state, &mut frame);
+        lens.develop(&mut frame, cfg.width, cfg.height);
         desk.sent(stamp);
         if let Err(e) = image_pub.publish(stamp, cfg.width, cfg.height, frame).await {
             tracing::warn!(node = "camera_sim", "image not sent: {e:#}");
         }
-        if let Err(e) = info_pub.async_publish(camera_info(&renderer, stamp)).await {
+        if let Err(e) = info_pub
+            .async_publish(camera_info(&renderer, &lens, stamp))
+            .await
+        {
             tracing::warn!(node = "camera_sim", "camera info not sent: {e:?}");
         }
         desk.report.frames_published += 1;
@@ -498,6 +579,7 @@ pub async fn run(
             );
             let next = ep.index + 1;
             let done = std::mem::replace(&mut ep, Episode::start(cfg.seed, next));
+            lens.start_episode(&mut renderer, ep.record.seed);
             desk.report.episodes.push(done.record);
             desk.pending.clear();
             if cfg

@@ -10,7 +10,8 @@
 //! published for the step after an episode's last is not meaningful; the sim discards the
 //! command that answers it, as it discards any command for an ended episode.
 //!
-//! It takes any supported encoding and size (`--crop` picks the region a real camera sees the
+//! It takes raw images of any supported encoding and size, or compressed ones (JPEG, PNG) with
+//! `--image-transport compressed` (`--crop` picks the region a real camera sees the
 //! cart in) and rejects bad images and actions with a counted, rate-limited warning.
 
 use std::collections::BTreeMap;

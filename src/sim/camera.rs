@@ -4,7 +4,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{Renderer, State};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+use super::{CameraModel, Renderer, State};
 use crate::vision::{FRAME_BYTES, FRAME_SIDE, Preprocessor};
 
 /// How 64x64 frames are made.
@@ -26,11 +29,20 @@ impl RenderPath {
     }
 }
 
-/// Makes 64x64 frames from states along one render path.
+/// Makes 64x64 frames from states along one render path, or through a camera model.
 pub struct FrameMaker {
     path: RenderPath,
     renderer: Renderer,
     pre: Preprocessor,
+    /// A camera other than gymnasium's: frames are rendered at 600x400 through it, developed
+    /// (light, blur, noise, JPEG) and area-resized, whatever the path.
+    camera: Option<Camera>,
+}
+
+struct Camera {
+    model: CameraModel,
+    renderer: Renderer,
+    rng: ChaCha8Rng,
 }
 
 impl FrameMaker {
@@ -43,12 +55,36 @@ impl FrameMaker {
             path,
             renderer: Renderer::new(w, h).expect("valid size"),
             pre: Preprocessor::new(None),
+            camera: None,
         }
+    }
+
+    /// Looks through `model` from now on (None or gymnasium's camera: the plain path); `seed`
+    /// drives its sensor noise.
+    pub fn set_camera(&mut self, model: Option<CameraModel>, seed: u64) {
+        self.camera = model.filter(|m| !m.is_gymnasium()).map(|model| {
+            let mut renderer = Renderer::new(600, 400).expect("valid size");
+            model.configure(&mut renderer);
+            Camera {
+                model,
+                renderer,
+                rng: ChaCha8Rng::seed_from_u64(seed ^ 0xCA_3E_7A),
+            }
+        });
     }
 
     /// Writes the 64x64 RGB8 frame of `state` into `out` (64 x 64 x 3 bytes).
     pub fn make_into(&mut self, state: &State, out: &mut [u8]) {
         let out: &mut [u8; FRAME_BYTES] = out.try_into().expect("a 64x64x3 slot");
+        if let Some(cam) = &mut self.camera {
+            let mut img = cam.renderer.render(state);
+            cam.model
+                .develop(&mut img.data, img.width, img.height, &mut cam.rng);
+            self.pre
+                .to_frame64_into(&img, out)
+                .expect("rendered frames are valid");
+            return;
+        }
         match self.path {
             RenderPath::Direct64 => self.renderer.render_into(state, out),
             RenderPath::Resize600x400 => {

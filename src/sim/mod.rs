@@ -3,6 +3,7 @@
 //! degradations).
 
 pub mod camera;
+pub mod camera_model;
 pub mod corruption;
 pub mod dynamics;
 pub mod env;
@@ -11,8 +12,9 @@ pub mod policy;
 pub mod render;
 pub mod reward;
 
+pub use camera_model::{CameraModel, CameraRanges};
 pub use dynamics::{Action, State};
 pub use env::{CartPoleEnv, MAX_EPISODE_STEPS, ResetRanges, StepOutcome};
 pub use policy::Policy;
-pub use render::{Renderer, RgbImage};
+pub use render::{Backdrop, Renderer, RgbImage};
 pub use reward::ShapedReward;

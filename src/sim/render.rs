@@ -44,6 +44,20 @@ pub struct Renderer {
     pixmap: Pixmap,
     sx: f32,
     sy: f32,
+    /// Where the camera looks from (identity: gymnasium's view).
+    view: Transform,
+    /// What is behind the cart (gymnasium's white by default).
+    background: Backdrop,
+}
+
+/// What the renderer paints before the scene, in 600x400 canvas units.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Backdrop {
+    Solid([u8; 3]),
+    /// Top row to bottom row.
+    Gradient([u8; 3], [u8; 3]),
+    /// A checkerboard of square cells `cell` canvas pixels wide.
+    Checker([u8; 3], [u8; 3], f64),
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -63,7 +77,25 @@ impl Renderer {
             pixmap,
             sx: (width as f64 / SCREEN_WIDTH) as f32,
             sy: (height as f64 / SCREEN_HEIGHT) as f32,
+            view: Transform::identity(),
+            background: Backdrop::Solid([255, 255, 255]),
         })
+    }
+
+    /// Moves the camera: zoom and roll (degrees, counter-clockwise) about the image centre,
+    /// then a shift of the image by `dx`, `dy` canvas pixels (right, down). Identity for
+    /// (0, 0, 1, 0).
+    pub fn set_view(&mut self, dx: f64, dy: f64, zoom: f64, roll_deg: f64) {
+        let (w, h) = (self.width() as f32, self.height() as f32);
+        self.view =
+            Transform::from_translate(w / 2.0 + dx as f32 * self.sx, h / 2.0 + dy as f32 * self.sy)
+                .pre_rotate(-roll_deg as f32)
+                .pre_scale(zoom as f32, zoom as f32)
+                .pre_translate(-w / 2.0, -h / 2.0);
+    }
+
+    pub fn set_backdrop(&mut self, backdrop: Backdrop) {
+        self.background = backdrop;
     }
 
     pub fn width(&self) -> usize {
@@ -110,8 +142,36 @@ impl Renderer {
         }
     }
 
+    fn paint_backdrop(&mut self) {
+        let (w, h) = (self.width(), self.height());
+        let (sx, sy) = (self.sx as f64, self.sy as f64);
+        let colour_at: Box<dyn Fn(usize, usize) -> [u8; 3]> = match self.background.clone() {
+            Backdrop::Solid(c) => {
+                self.pixmap.fill(Color::from_rgba8(c[0], c[1], c[2], 255));
+                return;
+            }
+            Backdrop::Gradient(top, bottom) => Box::new(move |_, y| {
+                let t = y as f64 / (h.max(2) - 1) as f64;
+                std::array::from_fn(|i| {
+                    (top[i] as f64 * (1.0 - t) + bottom[i] as f64 * t).round() as u8
+                })
+            }),
+            Backdrop::Checker(a, b, cell) => Box::new(move |x, y| {
+                let (i, j) = (
+                    (x as f64 / (cell * sx)) as usize,
+                    (y as f64 / (cell * sy)) as usize,
+                );
+                if (i + j) % 2 == 0 { a } else { b }
+            }),
+        };
+        for (i, px) in self.pixmap.data_mut().chunks_exact_mut(4).enumerate() {
+            let c = colour_at(i % w, i / w);
+            px.copy_from_slice(&[c[0], c[1], c[2], 255]);
+        }
+    }
+
     fn draw(&mut self, state: &State) {
-        self.pixmap.fill(Color::WHITE);
+        self.paint_backdrop();
         let cart_x = state.x * SCALE + SCREEN_WIDTH / 2.0;
 
         let (l, r, t, b) = (
@@ -156,12 +216,18 @@ impl Renderer {
             }
         }
 
-        // gfxdraw.hline(0, 600, 100): one pixel row, which the flip puts at row 299.
+        // gfxdraw.hline(0, 600, 100): one pixel row, which the flip puts at row 299. A moved
+        // camera sees the track go on past gymnasium's canvas.
         let row = SCREEN_HEIGHT - CART_Y - 1.0;
+        let (left, right) = if self.view.is_identity() {
+            (0.0, SCREEN_WIDTH)
+        } else {
+            (-SCREEN_WIDTH, 2.0 * SCREEN_WIDTH)
+        };
         if let Some(rect) = Rect::from_ltrb(
-            0.0,
+            left as f32 * self.sx,
             row as f32 * self.sy,
-            SCREEN_WIDTH as f32 * self.sx,
+            right as f32 * self.sx,
             (row + 1.0) as f32 * self.sy,
         ) {
             self.fill(&PathBuilder::from_rect(rect), TRACK_RGB);
@@ -193,7 +259,7 @@ impl Renderer {
         paint.set_color_rgba8(rgb[0], rgb[1], rgb[2], 255);
         paint.anti_alias = true;
         self.pixmap
-            .fill_path(path, &paint, FillRule::Winding, Transform::identity(), None);
+            .fill_path(path, &paint, FillRule::Winding, self.view, None);
     }
 }
 
