@@ -392,3 +392,91 @@ fn a_compressed_camera_runs_records_and_replays() {
         "a {recorded_s:.2} s recording at rate 4 took {took:.2} s"
     );
 }
+
+/// Calibration from a recording: a loop through a moved, zoomed camera is recorded with its
+/// true states; `cartpole calibrate` finds the track's centre and scale from 5 s of it, and
+/// `estimate --bag --camera` through the calibrated window is far better than without.
+#[test]
+fn a_moved_camera_is_calibrated_from_a_recording() {
+    if rerun_in_netns("a_moved_camera_is_calibrated_from_a_recording") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    // Zoomed out 8 %, 20 px right, 12 px down (600x400 canvas pixels), seen at 300x200.
+    std::fs::write(
+        d("cam.toml"),
+        "[pose]\noffset_x_px = 20\noffset_y_px = 12\nzoom = 0.92\n",
+    )
+    .unwrap();
+    // The true-state agent balances whatever the camera: the recording's states are real.
+    run_ok(cartpole(&[
+        "launch",
+        "--lockstep",
+        "--episodes",
+        "1",
+        "--width",
+        "300",
+        "--height",
+        "200",
+        "--quiet",
+        "--camera",
+        &d("cam.toml"),
+        "--record",
+        &d("moved.mcap"),
+    ]));
+    let out = run_ok(cartpole(&[
+        "calibrate",
+        "--bag",
+        &d("moved.mcap"),
+        "--state-topic",
+        "/cartpole/true_state",
+        "--seconds",
+        "5",
+        "--camera",
+        &d("cam.toml"),
+    ]));
+    eprintln!("{}", String::from_utf8_lossy(&out.stdout));
+    let cal = cartpole::perception::calibration::load(&dir.path().join("cam.toml"))
+        .unwrap()
+        .unwrap();
+    // 300x200 is half the canvas: 62.5 px per metre, zoomed; x = 0 at 150 + 10 px.
+    let (scale, centre) = (
+        cal.track.px_per_m / (62.5 * 0.92),
+        cal.track.centre_px - 160.0,
+    );
+    assert!(
+        (scale - 1.0).abs() < 0.01,
+        "scale off by {:.2} %",
+        100.0 * (scale - 1.0)
+    );
+    assert!(centre.abs() < 0.5, "centre off by {centre:.2} px");
+
+    let rmse = |extra: &[&str]| -> Vec<f64> {
+        let json = d(&format!("est{}.json", extra.len()));
+        let bag = d("moved.mcap");
+        let mut args = vec![
+            "estimate",
+            "--bag",
+            &bag,
+            "--state-topic",
+            "/cartpole/true_state",
+            "--json",
+            &json,
+        ];
+        args.extend_from_slice(extra);
+        run_ok(cartpole(&args));
+        let r: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+        serde_json::from_value(r["rmse_pct"].clone()).unwrap()
+    };
+    let before = rmse(&[]);
+    let camera = d("cam.toml");
+    let after = rmse(&["--camera", &camera]);
+    eprintln!("RMSE % through the moved camera: {before:?}; calibrated: {after:?}");
+    assert!(
+        after[0] < 0.5 && after[2] < 2.5,
+        "calibrated RMSE % {after:?}"
+    );
+    assert!(after[0] < before[0] / 3.0, "{before:?} -> {after:?}");
+}

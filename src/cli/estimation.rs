@@ -87,6 +87,9 @@ pub struct EstimateArgs {
     /// each estimate against the state of its step (RMSE % on stderr and in `--json`).
     #[arg(long, requires = "bag")]
     pub state_topic: Option<String>,
+    /// A calibrated camera file (`cartpole calibrate`): frames are cut through its window.
+    #[arg(long, conflicts_with = "crop")]
+    pub camera: Option<PathBuf>,
     /// With `--bag`: write the summary (counts, RMSE %) as JSON here.
     #[arg(long, requires = "bag")]
     pub json: Option<PathBuf>,
@@ -122,6 +125,27 @@ fn estimate_line(e: &crate::perception::Estimate, extra: serde_json::Value) -> s
     line
 }
 
+/// A crop, or a calibrated camera's window.
+pub fn preprocessor(
+    crop: Option<crate::vision::Crop>,
+    camera: Option<&std::path::Path>,
+) -> Result<crate::vision::Preprocessor> {
+    let window = match camera {
+        Some(path) => Some(
+            crate::perception::calibration::load(path)?
+                .ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "{} has no [calibration]: run cartpole calibrate",
+                        path.display()
+                    )
+                })?
+                .window,
+        ),
+        None => None,
+    };
+    Ok(crate::vision::Preprocessor::new(crop).with_window(window))
+}
+
 fn estimate_from_bag(args: &EstimateArgs, bag: &std::path::Path) -> Result<()> {
     use std::io::Write;
     let model = resolve(args.model.as_deref(), Shipped::Estimator);
@@ -136,7 +160,7 @@ fn estimate_from_bag(args: &EstimateArgs, bag: &std::path::Path) -> Result<()> {
     let report = crate::ros::bag_estimate::estimate_bag(
         bag,
         &topics,
-        args.crop,
+        preprocessor(args.crop, args.camera.as_deref())?,
         perception,
         &mut |due, measured| {
             let mut extra = serde_json::json!({
@@ -201,7 +225,7 @@ pub fn estimate(args: &EstimateArgs) -> Result<()> {
     let model = resolve(args.model.as_deref(), Shipped::Estimator);
     let mut perception =
         crate::perception::load(&model, args.filter, args.filter_noise.as_deref())?;
-    let mut pre = crate::vision::Preprocessor::new(args.crop);
+    let mut pre = preprocessor(args.crop, args.camera.as_deref())?;
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
     for (k, (path, &a)) in args.frames.iter().zip(actions).enumerate() {

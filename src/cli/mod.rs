@@ -6,6 +6,7 @@ pub mod bench_inference;
 pub mod bench_pipeline;
 pub mod bench_sim;
 pub mod bench_train;
+pub mod calibrate;
 pub mod collect;
 pub mod config;
 pub mod device;
@@ -46,6 +47,9 @@ pub enum Command {
     Collect(collect::CollectArgs),
     /// Train the CNN-GRU state estimator on a collected dataset.
     TrainEstimator(estimation::TrainEstimatorArgs),
+    /// Find the track's centre and scale in a camera's image from a recording with measured
+    /// states; writes them into the camera file.
+    Calibrate(calibrate::CalibrateArgs),
     /// Estimate states from frames (PNG files) or a bag; one JSON line per estimate.
     Estimate(estimation::EstimateArgs),
     /// The estimator's RMSE on held-out random-action episodes; JSON and plots.
@@ -101,6 +105,7 @@ pub const SUBCOMMANDS: &[&str] = &[
     "render",
     "collect",
     "train-estimator",
+    "calibrate",
     "estimate",
     "evaluate-estimator",
     "fit-filter",
@@ -119,6 +124,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Render(a) => simulation::render(&a),
         Command::Collect(a) => collect::run(&a),
         Command::TrainEstimator(a) => estimation::train_estimator(&a),
+        Command::Calibrate(a) => calibrate::run(&a),
         Command::Estimate(a) => estimation::estimate(&a),
         Command::EvaluateEstimator(a) => estimation::evaluate_estimator(&a),
         Command::FitFilter(a) => filtering::fit_filter(&a),

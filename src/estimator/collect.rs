@@ -319,10 +319,15 @@ mod tests {
 
     #[test]
     fn a_randomised_camera_changes_the_frames_but_not_the_windows() {
-        let plain = collect(&small(5), None, false).unwrap();
+        // Few windows: every frame is rendered at 600x400 and developed (JPEG included).
+        let tiny = CollectConfig {
+            samples: 40,
+            ..small(5)
+        };
+        let plain = collect(&tiny, None, false).unwrap();
         let cfg = CollectConfig {
             camera_ranges: Some(crate::sim::CameraRanges::default()),
-            ..small(5)
+            ..tiny
         };
         let seen = collect(&cfg, None, false).unwrap();
         assert_eq!(seen.frame_states, plain.frame_states);

@@ -3,6 +3,7 @@
 //! [`closed_loop`], the estimator node and `cartpole estimate` all go through it, so what is
 //! measured offline is what runs on the wire.
 
+pub mod calibration;
 pub mod closed_loop;
 pub mod core;
 pub mod load;

@@ -16,7 +16,7 @@ use super::pairing::PairingCounts;
 use super::types::RosType;
 use crate::metrics::RmseAccumulator;
 use crate::perception::{Perception, PerceptionCounts};
-use crate::vision::{Crop, FRAME_BYTES, Preprocessor, decode, decode_compressed};
+use crate::vision::{FRAME_BYTES, Preprocessor, decode, decode_compressed};
 
 /// Which topics of the bag to read; `None` picks the bag's only topic of the kind.
 #[derive(Debug, Clone, Default)]
@@ -89,7 +89,7 @@ pub type OnEstimate<'a> = &'a mut dyn FnMut(&Due, Option<[f64; 4]>) -> Result<()
 pub fn estimate_bag(
     bag: &Path,
     topics: &BagTopics,
-    crop: Option<Crop>,
+    mut pre: Preprocessor,
     perception: Perception,
     on_estimate: OnEstimate<'_>,
 ) -> Result<BagEstimateReport> {
@@ -137,7 +137,6 @@ pub fn estimate_bag(
         *report.rejected.entry(reason.to_string()).or_default() += 1;
     };
     let mut stream = EstimateStream::new(perception);
-    let mut pre = Preprocessor::new(crop);
     let mut frame = [0u8; FRAME_BYTES];
     let mut rmse = RmseAccumulator::default();
     let (mut frames, mut actions, mut estimates, mut scored) = (0u64, 0u64, 0u64, 0usize);

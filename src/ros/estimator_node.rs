@@ -44,6 +44,11 @@ pub struct EstimatorNodeConfig {
     /// Region of interest `X,Y,W,H` in pixels, cut before resizing to 64x64.
     #[arg(long)]
     pub crop: Option<Crop>,
+    /// A calibrated camera file (`cartpole calibrate`): frames are cut through its window
+    /// (where the track lies and how many pixels make a metre) instead of `--crop`.
+    #[arg(long, conflicts_with = "crop")]
+    #[serde(default)]
+    pub camera: Option<PathBuf>,
     /// Image subscription reliability: best effort matches every camera driver; reliable
     /// repairs lost fragments (our sim publishes reliably).
     #[arg(long, value_enum, default_value = "best-effort")]
@@ -79,6 +84,7 @@ impl Default for EstimatorNodeConfig {
         Self {
             model: None,
             crop: None,
+            camera: None,
             image_reliability: ReliabilityKind::BestEffort,
             filter: FilterKind::Ekf,
             paper: false,
@@ -123,6 +129,20 @@ pub async fn run(
     mut shutdown: watch::Receiver<bool>,
     ready: Option<oneshot::Sender<()>>,
 ) -> Result<EstimatorNodeReport> {
+    // A bad camera file fails here, before any DDS traffic.
+    let window = match &cfg.camera {
+        Some(path) => Some(
+            crate::perception::calibration::load(path)?
+                .ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "{} has no [calibration]: run cartpole calibrate",
+                        path.display()
+                    )
+                })?
+                .window,
+        ),
+        None => None,
+    };
     let mut ros = RosNode::open(NODE)?;
     let image_qos = qos::image_subscription(cfg.image_reliability);
     let (raw_sub, compressed_sub) = match cfg.image_transport {
@@ -171,7 +191,7 @@ pub async fn run(
     let mut actions = Box::pin(action_sub.async_stream());
     let mut ready = ready;
 
-    let mut pre = Preprocessor::new(cfg.crop);
+    let mut pre = Preprocessor::new(cfg.crop).with_window(window);
     let mut frame = [0u8; FRAME_BYTES];
     let mut publisher = EstimatePublisher {
         state_pub: &state_pub,

@@ -85,6 +85,11 @@ pub struct LaunchArgs {
     #[arg(long, value_enum, default_value = "raw")]
     #[serde(default)]
     pub image_transport: ImageTransport,
+    /// The camera the sim looks through (TOML; docs/cameras.md); with a `[calibration]`, the
+    /// estimator cuts its frames through the calibrated window.
+    #[arg(long)]
+    #[serde(default)]
+    pub camera: Option<PathBuf>,
     /// JPEG quality of compressed frames.
     #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
     #[serde(default = "default_quality")]
@@ -196,6 +201,10 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
             // Our sim publishes reliably: repair a lost fragment of a large frame.
             image_reliability: ReliabilityKind::Reliable,
             image_transport: args.image_transport,
+            camera: args
+                .camera
+                .clone()
+                .filter(|c| crate::perception::calibration::load(c).is_ok_and(|cal| cal.is_some())),
             filter: args.filter_kind(),
             filter_noise: args.filter_noise.clone(),
             ..Default::default()
@@ -218,6 +227,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
             wait_for_peers: args.discovery_timeout,
             image_transport: args.image_transport,
             jpeg_quality: args.jpeg_quality,
+            camera: args.camera.clone(),
             ..Default::default()
         },
         stop_rx.clone(),

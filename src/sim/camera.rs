@@ -8,7 +8,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::{CameraModel, Renderer, State};
-use crate::vision::{FRAME_BYTES, FRAME_SIDE, Preprocessor};
+use crate::vision::{FRAME_BYTES, FRAME_SIDE, Preprocessor, Window};
 
 /// How 64x64 frames are made.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -62,6 +62,18 @@ impl FrameMaker {
     /// Looks through `model` from now on (None or gymnasium's camera: the plain path); `seed`
     /// drives its sensor noise.
     pub fn set_camera(&mut self, model: Option<CameraModel>, seed: u64) {
+        self.set_camera_through(model, None, seed);
+    }
+
+    /// As [`set_camera`](Self::set_camera), the frames then cut through a calibrated window
+    /// (see `perception::calibration`) before the resize.
+    pub fn set_camera_through(
+        &mut self,
+        model: Option<CameraModel>,
+        window: Option<Window>,
+        seed: u64,
+    ) {
+        self.pre = Preprocessor::new(None).with_window(window);
         self.camera = model.filter(|m| !m.is_gymnasium()).map(|model| {
             let mut renderer = Renderer::new(600, 400).expect("valid size");
             model.configure(&mut renderer);

@@ -146,6 +146,10 @@ pub struct CameraModel {
     pub noise_sigma: f64,
     /// JPEG quality of the link (absent: uncompressed).
     pub jpeg_quality: Option<u8>,
+    /// What `cartpole calibrate` found for this camera (perception reads it; the world
+    /// ignores it).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub calibration: Option<toml::Table>,
 }
 
 impl CameraModel {
@@ -194,7 +198,10 @@ impl CameraModel {
 
     /// Gymnasium's camera: identity pose, white, perfect light, sharp, clean.
     pub fn is_gymnasium(&self) -> bool {
-        *self == CameraModel::default()
+        CameraModel {
+            calibration: None,
+            ..self.clone()
+        } == CameraModel::default()
     }
 
     /// Points the renderer: pose and background.
@@ -379,6 +386,7 @@ impl CameraRanges {
             blur_sigma_px,
             noise_sigma,
             jpeg_quality,
+            calibration: None,
         }
     }
 }

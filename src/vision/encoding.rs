@@ -66,6 +66,14 @@ pub enum ImageError {
         step: u32,
         height: u32,
     },
+    #[error(
+        "the calibrated window reaches {margin} px past the {width}x{height} image (a calibration of another camera?)"
+    )]
+    WindowOutside {
+        margin: usize,
+        width: usize,
+        height: usize,
+    },
     #[error("unsupported compressed format {0:?} (supported: jpeg, png)")]
     UnsupportedFormat(String),
     #[error("corrupt compressed image ({codec}): {message}")]
@@ -89,6 +97,7 @@ impl ImageError {
             ImageError::DataLength { .. } => "data length mismatch",
             ImageError::CropOutside { .. } => "crop outside the image",
             ImageError::UnsupportedFormat(_) => "unsupported compressed format",
+            ImageError::WindowOutside { .. } => "calibrated window outside the image",
             ImageError::CorruptCompressed { .. } => "corrupt compressed image",
         }
     }

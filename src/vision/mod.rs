@@ -9,4 +9,4 @@ pub mod preprocess;
 pub use compressed::{Codec, decode_compressed, encode_compressed};
 pub use encoding::{Crop, Encoding, ImageError, ImageView, decode};
 pub use frame::{FRAME_BYTES, FRAME_SIDE, Frame64, RgbImage, to_chw_f32};
-pub use preprocess::Preprocessor;
+pub use preprocess::{Preprocessor, Window};

@@ -13,6 +13,19 @@ use super::frame::{FRAME_BYTES, FRAME_SIDE, Frame64, RgbImage};
 pub struct Preprocessor {
     resizer: Resizer,
     crop: Option<Crop>,
+    /// A calibrated camera's view: the region (sub-pixel, possibly reaching past the image,
+    /// where edge pixels are repeated) that looks like the reference camera's whole image.
+    window: Option<Window>,
+    padded: Vec<u8>,
+}
+
+/// A region of an image in pixels, sub-pixel and unbounded: left, top, width, height.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Window {
+    pub x: f64,
+    pub y: f64,
+    pub width: f64,
+    pub height: f64,
 }
 
 impl Preprocessor {
@@ -20,7 +33,18 @@ impl Preprocessor {
         Self {
             resizer: Resizer::new(),
             crop,
+            window: None,
+            padded: Vec::new(),
         }
+    }
+
+    /// Looks through a calibrated window instead of a crop.
+    pub fn with_window(mut self, window: Option<Window>) -> Self {
+        if window.is_some() {
+            self.crop = None;
+        }
+        self.window = window;
+        self
     }
 
     /// Crop (if set) and area-resize to 64x64 RGB8.
@@ -49,11 +73,46 @@ impl Preprocessor {
             }
             options = options.crop(c.x as f64, c.y as f64, c.width as f64, c.height as f64);
         }
-        if w == FRAME_SIDE && h == FRAME_SIDE && self.crop.is_none() {
+        if w == FRAME_SIDE && h == FRAME_SIDE && self.crop.is_none() && self.window.is_none() {
             out.copy_from_slice(&img.data);
             return Ok(());
         }
-        let src = ImageRef::new(w as u32, h as u32, &img.data, PixelType::U8x3)
+        let (mut data, mut sw, mut sh) = (&img.data[..], w, h);
+        if let Some(win) = self.window {
+            // Pad by repeating edge pixels where the window reaches past the image.
+            let margin = [
+                -win.x,
+                -win.y,
+                win.x + win.width - w as f64,
+                win.y + win.height - h as f64,
+            ]
+            .into_iter()
+            .fold(0.0f64, f64::max)
+            .ceil() as usize;
+            if margin > 0 {
+                let (pw, ph) = (w + 2 * margin, h + 2 * margin);
+                if margin > w.max(h) {
+                    return Err(ImageError::WindowOutside {
+                        margin,
+                        width: w,
+                        height: h,
+                    });
+                }
+                self.padded.resize(pw * ph * 3, 0);
+                for y in 0..ph {
+                    let sy = y.saturating_sub(margin).min(h - 1);
+                    for x in 0..pw {
+                        let sx = x.saturating_sub(margin).min(w - 1);
+                        let (d, s) = ((y * pw + x) * 3, (sy * w + sx) * 3);
+                        self.padded[d..d + 3].copy_from_slice(&img.data[s..s + 3]);
+                    }
+                }
+                (data, sw, sh) = (&self.padded[..], pw, ph);
+            }
+            let m = margin as f64;
+            options = options.crop(win.x + m, win.y + m, win.width, win.height);
+        }
+        let src = ImageRef::new(sw as u32, sh as u32, data, PixelType::U8x3)
             .expect("RgbImage holds width x height x 3 bytes");
         let mut dst =
             Image::from_slice_u8(FRAME_SIDE as u32, FRAME_SIDE as u32, out, PixelType::U8x3)

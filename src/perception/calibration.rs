@@ -1,0 +1,250 @@
+//! Camera calibration: where the track lies in a camera's image and how many pixels make a
+//! metre. No frame can tell a camera moved sideways from a cart moved the other way, nor a zoom
+//! from a longer track, so these come from frames with known cart positions (a recording with
+//! measured states). The result is a [`Window`]: the region of the camera's image that shows
+//! what the reference camera (our renderer, which the estimator learned on) shows, which the
+//! preprocessor then cuts and resizes instead of the whole image.
+
+use serde::{Deserialize, Serialize};
+
+use crate::sim::{Renderer, State};
+use crate::vision::{RgbImage, Window};
+
+/// Pixels count as the (black) cart when no channel exceeds this.
+const DARK: u8 = 50;
+
+/// Centre of the cart in the image, `(column, row)` in pixel-centre coordinates: the mean of
+/// the dark pixels whose neighbours a few rows above and below are dark too (the cart is a
+/// solid block; the track line is a pixel or two thick, at any roll). None without a cart.
+pub fn cart_centre(img: &RgbImage) -> Option<(f64, f64)> {
+    let (w, h) = (img.width, img.height);
+    let d = ((3.0 * h as f64 / 400.0).round() as usize).max(1);
+    let dark = |x: usize, y: usize| {
+        let i = (y * w + x) * 3;
+        img.data[i].max(img.data[i + 1]).max(img.data[i + 2]) <= DARK
+    };
+    let (mut sx, mut sy, mut n) = (0.0, 0.0, 0usize);
+    for y in d..h.saturating_sub(d) {
+        for x in 0..w {
+            if dark(x, y) && dark(x, y - d) && dark(x, y + d) {
+                sx += x as f64 + 0.5;
+                sy += y as f64 + 0.5;
+                n += 1;
+            }
+        }
+    }
+    // Fewer pixels than a tenth of the cart at this size: not a cart.
+    let min = (50.0 * 30.0 * (w * h) as f64 / (600.0 * 400.0) / 10.0).max(4.0) as usize;
+    (n >= min).then(|| (sx / n as f64, sy / n as f64))
+}
+
+/// A camera's track geometry: column of x = 0, pixels per metre along the track, and the
+/// row of the cart's centre.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct TrackFit {
+    pub centre_px: f64,
+    pub px_per_m: f64,
+    pub cart_row_px: f64,
+    /// Frames the fit used.
+    pub frames: usize,
+    /// RMS of the cart column around the fitted line, pixels.
+    pub residual_px: f64,
+}
+
+/// Least squares of the cart's column on its position x (u = px_per_m x + centre), and the
+/// mean row. Needs at least 2 frames spread along the track.
+pub fn fit(samples: &[(f64, (f64, f64))]) -> Option<TrackFit> {
+    let n = samples.len() as f64;
+    if samples.len() < 2 {
+        return None;
+    }
+    let mx = samples.iter().map(|s| s.0).sum::<f64>() / n;
+    let mu = samples.iter().map(|s| s.1.0).sum::<f64>() / n;
+    let sxx: f64 = samples.iter().map(|s| (s.0 - mx).powi(2)).sum();
+    if sxx < 1e-6 * n {
+        return None;
+    }
+    let sxu: f64 = samples.iter().map(|s| (s.0 - mx) * (s.1.0 - mu)).sum();
+    let a = sxu / sxx;
+    let b = mu - a * mx;
+    let residual = (samples
+        .iter()
+        .map(|s| (s.1.0 - a * s.0 - b).powi(2))
+        .sum::<f64>()
+        / n)
+        .sqrt();
+    Some(TrackFit {
+        centre_px: b,
+        px_per_m: a,
+        cart_row_px: samples.iter().map(|s| s.1.1).sum::<f64>() / n,
+        frames: samples.len(),
+        residual_px: residual,
+    })
+}
+
+/// The reference camera (our renderer at this size) measured by the same detector, so that
+/// the detector's own bias cancels out.
+pub fn reference(width: usize, height: usize) -> TrackFit {
+    let mut r = Renderer::new(width, height).expect("a valid image size");
+    let samples: Vec<(f64, (f64, f64))> = (-8..=8)
+        .filter_map(|i| {
+            let x = i as f64 * 0.25;
+            cart_centre(&r.render(&State::new(x, 0.0, 0.0, 0.0))).map(|c| (x, c))
+        })
+        .collect();
+    fit(&samples).expect("our renderer shows the cart")
+}
+
+/// The region of a `width` x `height` camera image that shows what the reference camera's whole
+/// image shows (same track centre, scale and cart row).
+pub fn window(camera: &TrackFit, width: usize, height: usize) -> Window {
+    let r = reference(width, height);
+    let k = camera.px_per_m / r.px_per_m;
+    Window {
+        x: camera.centre_px - r.centre_px * k,
+        y: camera.cart_row_px - r.cart_row_px * k,
+        width: width as f64 * k,
+        height: height as f64 * k,
+    }
+}
+
+/// What `cartpole calibrate` writes into a camera file.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Calibration {
+    pub image_width: usize,
+    pub image_height: usize,
+    pub track: TrackFit,
+    pub window: Window,
+}
+
+impl Calibration {
+    pub fn from_samples(
+        samples: &[(f64, (f64, f64))],
+        width: usize,
+        height: usize,
+    ) -> Option<Self> {
+        let track = fit(samples)?;
+        Some(Self {
+            image_width: width,
+            image_height: height,
+            track,
+            window: window(&track, width, height),
+        })
+    }
+}
+
+/// The calibration in a camera file (its `[calibration]` table), if it has one.
+pub fn load(path: &std::path::Path) -> anyhow::Result<Option<Calibration>> {
+    use anyhow::Context;
+    let cam = crate::sim::CameraModel::load(path)?;
+    cam.calibration
+        .map(|t| {
+            toml::Value::Table(t)
+                .try_into::<Calibration>()
+                .with_context(|| format!("the [calibration] of {} is malformed", path.display()))
+        })
+        .transpose()
+}
+
+/// Writes `cal` as the `[calibration]` table of the camera file at `path` (created if absent;
+/// its other settings are kept).
+pub fn save(path: &std::path::Path, cal: &Calibration) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let mut doc: toml::Table = match std::fs::read_to_string(path) {
+        Ok(text) => {
+            toml::from_str(&text).with_context(|| format!("{} is not TOML", path.display()))?
+        }
+        Err(_) => toml::Table::new(),
+    };
+    doc.insert("calibration".into(), toml::Value::try_from(cal)?);
+    let tmp = path.with_extension("toml.tmp");
+    std::fs::write(&tmp, toml::to_string_pretty(&doc)?)
+        .with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::CameraModel;
+    use crate::sim::camera_model::Pose;
+
+    #[test]
+    fn a_moved_and_zoomed_camera_is_found_and_undone() {
+        let pose = Pose {
+            offset_x_px: 30.0,
+            offset_y_px: -12.0,
+            zoom: 0.85,
+            roll_deg: 0.0,
+        };
+        let cam = CameraModel {
+            pose,
+            ..Default::default()
+        };
+        let mut r = Renderer::new(600, 400).unwrap();
+        cam.configure(&mut r);
+        let samples: Vec<_> = (-12..=12)
+            .map(|i| i as f64 * 0.15)
+            .filter_map(|x| cart_centre(&r.render(&State::new(x, 0.0, 0.02, 0.0))).map(|c| (x, c)))
+            .collect();
+        let cal = Calibration::from_samples(&samples, 600, 400).unwrap();
+        // The zoom scales the metre; the shift moves the centre.
+        assert!(
+            (cal.track.px_per_m / (125.0 * 0.85) - 1.0).abs() < 0.01,
+            "{cal:?}"
+        );
+        assert!(
+            (cal.track.centre_px - (300.0 + 30.0)).abs() < 1.0,
+            "{cal:?}"
+        );
+        // Through the window the camera's frame resizes to the reference camera's.
+        let s = State::new(0.7, 0.0, 0.05, 0.0);
+        let mut pre = crate::vision::Preprocessor::new(None).with_window(Some(cal.window));
+        let through = pre.to_frame64(&r.render(&s)).unwrap();
+        let reference = crate::vision::Preprocessor::new(None)
+            .to_frame64(&Renderer::new(600, 400).unwrap().render(&s))
+            .unwrap();
+        let mean_diff = through
+            .iter()
+            .zip(&reference)
+            .map(|(a, b)| a.abs_diff(*b) as f64)
+            .sum::<f64>()
+            / through.len() as f64;
+        assert!(
+            mean_diff < 2.0,
+            "mean |diff| {mean_diff}/255 after calibration"
+        );
+        let raw = crate::vision::Preprocessor::new(None)
+            .to_frame64(&r.render(&s))
+            .unwrap();
+        let before = raw
+            .iter()
+            .zip(&reference)
+            .map(|(a, b)| a.abs_diff(*b) as f64)
+            .sum::<f64>()
+            / raw.len() as f64;
+        assert!(before > 3.0 * mean_diff, "{before} vs {mean_diff}");
+    }
+
+    #[test]
+    fn a_calibration_round_trips_through_the_camera_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("cam.toml");
+        std::fs::write(&path, "jpeg_quality = 80\n").unwrap();
+        let samples = [(0.0, (300.0, 299.0)), (1.0, (420.0, 299.5))];
+        let cal = Calibration::from_samples(&samples, 600, 400).unwrap();
+        save(&path, &cal).unwrap();
+        assert_eq!(load(&path).unwrap(), Some(cal));
+        assert_eq!(
+            crate::sim::CameraModel::load(&path).unwrap().jpeg_quality,
+            Some(80)
+        );
+    }
+
+    #[test]
+    fn no_cart_no_centre_and_one_position_no_fit() {
+        assert!(cart_centre(&RgbImage::new(60, 40, vec![255; 60 * 40 * 3])).is_none());
+        assert!(fit(&[(0.0, (1.0, 1.0)), (0.0, (1.0, 1.0))]).is_none());
+    }
+}
