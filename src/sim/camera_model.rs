@@ -217,8 +217,8 @@ impl CameraModel {
         let l = &self.light;
         if l.gain != 1.0 || l.offset != 0.0 || l.balance != [1.0; 3] {
             for px in rgb.chunks_exact_mut(3) {
-                for c in 0..3 {
-                    px[c] = (px[c] as f64 * l.gain * l.balance[c] + l.offset)
+                for (v, b) in px.iter_mut().zip(l.balance) {
+                    *v = (*v as f64 * l.gain * b + l.offset)
                         .round()
                         .clamp(0.0, 255.0) as u8;
                 }
