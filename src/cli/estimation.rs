@@ -130,19 +130,7 @@ pub fn preprocessor(
     crop: Option<crate::vision::Crop>,
     camera: Option<&std::path::Path>,
 ) -> Result<crate::vision::Preprocessor> {
-    let window = match camera {
-        Some(path) => Some(
-            crate::perception::calibration::load(path)?
-                .ok_or_else(|| {
-                    anyhow::anyhow!(
-                        "{} has no [calibration]: run cartpole calibrate",
-                        path.display()
-                    )
-                })?
-                .window,
-        ),
-        None => None,
-    };
+    let window = crate::perception::calibration::window_of(camera)?;
     Ok(crate::vision::Preprocessor::new(crop).with_window(window))
 }
 

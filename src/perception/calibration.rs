@@ -147,6 +147,19 @@ pub fn load(path: &std::path::Path) -> anyhow::Result<Option<Calibration>> {
         .transpose()
 }
 
+/// The calibrated window of a camera file, for the flag `--camera FILE` (None without a file);
+/// a file without `[calibration]` is an error naming the command that makes one.
+pub fn window_of(camera: Option<&std::path::Path>) -> anyhow::Result<Option<Window>> {
+    let Some(path) = camera else { return Ok(None) };
+    let cal = load(path)?.ok_or_else(|| {
+        anyhow::anyhow!(
+            "{} has no [calibration]: run cartpole calibrate",
+            path.display()
+        )
+    })?;
+    Ok(Some(cal.window))
+}
+
 /// Writes `cal` as the `[calibration]` table of the camera file at `path` (created if absent;
 /// its other settings are kept).
 pub fn save(path: &std::path::Path, cal: &Calibration) -> anyhow::Result<()> {

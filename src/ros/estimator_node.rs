@@ -130,19 +130,7 @@ pub async fn run(
     ready: Option<oneshot::Sender<()>>,
 ) -> Result<EstimatorNodeReport> {
     // A bad camera file fails here, before any DDS traffic.
-    let window = match &cfg.camera {
-        Some(path) => Some(
-            crate::perception::calibration::load(path)?
-                .ok_or_else(|| {
-                    anyhow::anyhow!(
-                        "{} has no [calibration]: run cartpole calibrate",
-                        path.display()
-                    )
-                })?
-                .window,
-        ),
-        None => None,
-    };
+    let window = crate::perception::calibration::window_of(cfg.camera.as_deref())?;
     let mut ros = RosNode::open(NODE)?;
     let image_qos = qos::image_subscription(cfg.image_reliability);
     let (raw_sub, compressed_sub) = match cfg.image_transport {
