@@ -357,7 +357,7 @@ fn a_compressed_camera_runs_records_and_replays() {
         ],
     );
     std::thread::sleep(Duration::from_secs_f64(
-        2.0 + 2.5 * once["seconds"].as_f64().unwrap(),
+        2.0 + 3.5 * once["seconds"].as_f64().unwrap(),
     ));
     let looped = looping.stop();
     std::thread::sleep(Duration::from_millis(300));
