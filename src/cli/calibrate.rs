@@ -8,6 +8,7 @@ use clap::Args;
 
 use crate::perception::calibration::{self, Calibration, cart_centre};
 use crate::ros::bag::read_messages;
+use crate::ros::bag_estimate::pick;
 use crate::ros::msgs::{CartPoleState, CompressedImage, Image};
 use crate::ros::types::RosType;
 use crate::vision::{decode, decode_compressed};
@@ -37,23 +38,13 @@ pub struct CalibrateArgs {
 
 pub fn run(args: &CalibrateArgs) -> Result<()> {
     let all = read_messages(&args.bag, &[])?;
-    let image_topic = match &args.image_topic {
-        Some(t) => t.clone(),
-        None => {
-            let mut topics: Vec<&str> = all
-                .iter()
-                .filter(|m| m.ty().is_some_and(RosType::is_image))
-                .map(|m| m.topic.as_str())
-                .collect();
-            topics.dedup();
-            topics.sort();
-            topics.dedup();
-            match topics[..] {
-                [one] => one.to_string(),
-                _ => bail!("name the image topic (--image-topic); the bag has {topics:?}"),
-            }
-        }
-    };
+    let image_topic = pick(
+        &all,
+        &args.image_topic,
+        &[RosType::Image, RosType::CompressedImage],
+        "image_raw",
+        "image",
+    )?;
     let mut states: Vec<(i64, CartPoleState)> = all
         .iter()
         .filter(|m| m.topic == args.state_topic)

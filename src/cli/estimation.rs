@@ -281,12 +281,21 @@ pub fn evaluate_estimator(args: &EvaluateEstimatorArgs) -> Result<()> {
         .as_deref()
         .map(crate::sim::CameraModel::load)
         .transpose()?;
+    let window = match &camera {
+        Some(c) => crate::perception::calibration::Calibration::of_camera(c)?.map(|cal| cal.window),
+        None => None,
+    };
     if let Some(path) = &args.camera {
-        println!("camera: {}", path.display());
+        let calibrated = if window.is_some() {
+            ", through its calibrated window"
+        } else {
+            ""
+        };
+        println!("camera: {}{calibrated}", path.display());
     }
     let mut observer = Observer::estimated(est)
         .with_corruption(corruption)
-        .with_camera(camera.clone(), args.seed);
+        .with_camera(camera.clone(), window, args.seed);
     if !args.corruption.is_clean() {
         println!(
             "camera: {:.0} % of frames dropped, pixel noise sigma {} levels",

@@ -137,14 +137,24 @@ impl Calibration {
 /// The calibration in a camera file (its `[calibration]` table), if it has one.
 pub fn load(path: &std::path::Path) -> anyhow::Result<Option<Calibration>> {
     use anyhow::Context;
-    let cam = crate::sim::CameraModel::load(path)?;
-    cam.calibration
-        .map(|t| {
-            toml::Value::Table(t)
-                .try_into::<Calibration>()
-                .with_context(|| format!("the [calibration] of {} is malformed", path.display()))
-        })
-        .transpose()
+    Calibration::of_camera(&crate::sim::CameraModel::load(path)?)
+        .with_context(|| format!("camera file {}", path.display()))
+}
+
+impl Calibration {
+    /// The `[calibration]` of a camera model, if it has one.
+    pub fn of_camera(camera: &crate::sim::CameraModel) -> anyhow::Result<Option<Self>> {
+        use anyhow::Context;
+        camera
+            .calibration
+            .clone()
+            .map(|t| {
+                toml::Value::Table(t)
+                    .try_into::<Calibration>()
+                    .context("its [calibration] is malformed")
+            })
+            .transpose()
+    }
 }
 
 /// The calibrated window of a camera file, for the flag `--camera FILE` (None without a file);

@@ -70,19 +70,15 @@ impl Observer {
         self
     }
 
-    /// Looks through another camera than gymnasium's, through its calibrated window when it
-    /// has one (no effect on `TrueState`).
-    pub fn with_camera(mut self, camera: Option<crate::sim::CameraModel>, seed: u64) -> Self {
+    /// Looks through another camera than gymnasium's, cutting its frames through a
+    /// calibrated window when given one (no effect on `TrueState`).
+    pub fn with_camera(
+        mut self,
+        camera: Option<crate::sim::CameraModel>,
+        window: Option<crate::vision::Window>,
+        seed: u64,
+    ) -> Self {
         if let Observer::Estimated(c) = &mut self {
-            let window = camera
-                .as_ref()
-                .and_then(|m| m.calibration.clone())
-                .and_then(|t| {
-                    toml::Value::Table(t)
-                        .try_into::<super::calibration::Calibration>()
-                        .ok()
-                })
-                .map(|cal| cal.window);
             c.frames.set_camera_through(camera, window, seed);
         }
         self

@@ -19,20 +19,9 @@ use super::types::RosType;
 /// that hold one message larger than the chunk size (rosbag2#2040): ours always exceed a frame.
 pub const CHUNK_BYTES: u64 = 4 << 20;
 
-/// How a publisher offers a topic, in rosbag2's YAML (rmw's enum values: history 1 keep last,
-/// reliability 1 reliable / 2 best effort, durability 2 volatile, liveliness 1 automatic;
-/// unset durations are rmw's "infinite").
-pub fn offered_qos_yaml(reliable: bool, depth: usize) -> String {
-    let infinite = "\n    sec: 2147483647\n    nsec: 4294967295";
-    format!(
-        "- history: 1\n  depth: {depth}\n  reliability: {}\n  durability: 2\n  \
-         deadline:{infinite}\n  lifespan:{infinite}\n  liveliness: 1\n  \
-         liveliness_lease_duration:{infinite}\n  avoid_ros_namespace_conventions: false\n",
-        if reliable { 1 } else { 2 }
-    )
-}
-
-/// The same profile as `metadata.yaml` version 9 lists it (structured, not a string).
+/// How a publisher offers a topic, as rosbag2 describes it (rmw's enum values: history 1 keep
+/// last, reliability 1 reliable / 2 best effort, durability 2 volatile, liveliness 1 automatic;
+/// unset durations are rmw's "infinite"): the list `metadata.yaml` v9 holds.
 fn offered_qos_value(reliable: bool, depth: usize) -> serde_json::Value {
     let infinite = serde_json::json!({"sec": 2147483647u32, "nsec": 4294967295u32});
     serde_json::json!([{
@@ -47,9 +36,10 @@ fn our_depth(ty: RosType) -> usize {
     if ty.is_image() { 2 } else { 10 }
 }
 
-/// The QoS our publishers offer on a topic of this type, in rosbag2's YAML.
+/// The QoS our publishers offer on a topic of this type, as the YAML string rosbag2 puts in
+/// the channel metadata (JSON text, which is YAML).
 pub fn our_offered_qos(ty: RosType) -> String {
-    offered_qos_yaml(true, our_depth(ty))
+    offered_qos_value(true, our_depth(ty)).to_string()
 }
 
 /// What a bag holds per topic.
@@ -270,6 +260,12 @@ impl BagMessage {
         RosType::parse(&self.schema)
     }
 
+    /// The stamp of its leading `std_msgs/Header` (every type the pipeline uses starts with
+    /// one), read without decoding the rest: cheap for a 720 kB frame.
+    pub fn stamp(&self) -> Option<super::msgs::Time> {
+        self.decode::<super::msgs::Header>().ok().map(|h| h.stamp)
+    }
+
     pub fn decode<M: serde::de::DeserializeOwned>(&self) -> Result<M> {
         super::cdr::decode(&self.data)
             .with_context(|| format!("{} message on {}", self.schema, self.topic))
@@ -332,20 +328,6 @@ pub fn read_messages(path: &Path, topics: &[String]) -> Result<Vec<BagMessage>> 
     Ok(out)
 }
 
-/// Topic, type and count of each channel in the bag (`cartpole bag info`'s table).
-pub fn topic_counts(path: &Path) -> Result<BTreeMap<String, TopicCount>> {
-    let mut out: BTreeMap<String, TopicCount> = BTreeMap::new();
-    for m in read_messages(path, &[])? {
-        let c = out.entry(m.topic.clone()).or_insert_with(|| TopicCount {
-            ty: m.schema.clone(),
-            ..Default::default()
-        });
-        c.messages += 1;
-        c.bytes += m.data.len() as u64;
-    }
-    Ok(out)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -382,7 +364,7 @@ mod tests {
         assert_eq!(back[3].schema, "cartpole_msgs/msg/CartPoleAction");
         assert_eq!((back[3].log_time, back[3].publish_time), (13, 8));
         assert_eq!(back[3].decode::<CartPoleAction>().unwrap().step, 3);
-        assert_eq!(topic_counts(&path).unwrap()["/a"].messages, 5);
+        assert_eq!(back[4].stamp(), Some(Time { sec: 4, nanosec: 0 }));
         assert!(read_messages(&dir.path().join("missing.mcap"), &[]).is_err());
 
         // A rosbag2 directory: DIR/DIR_0.mcap and metadata.yaml; never overwritten.

@@ -48,7 +48,7 @@ pub struct BagEstimateReport {
 
 /// The topic of a kind: the one named (it must be in the bag), else the only one of the
 /// types, else one whose name ends as `hint` does.
-fn pick(
+pub fn pick(
     messages: &[BagMessage],
     named: &Option<String>,
     types: &[RosType],

@@ -85,18 +85,7 @@ pub async fn run(
     for s in &specs {
         bag.add_topic(&s.topic, s.ty, &our_offered_qos(s.ty))?;
     }
-    let mut ros = RosNode::open(NODE)?;
-    let (tx, mut rx) = mpsc::channel::<Tapped>(256);
-    let (stop_taps_tx, stop_taps) = watch::channel(false);
-    let taps = Taps::open(&mut ros, &specs, tx, stop_taps)?;
-    tracing::info!(
-        node = NODE,
-        topics = specs.len(),
-        "recording into {}",
-        cfg.out.display()
-    );
-
-    // The writer thread owns the bag.
+    // The writer thread owns the bag; the subscriptions hand it what they receive.
     let (to_writer, mut writer_rx) = mpsc::channel::<Tapped>(1024);
     let writer = std::thread::spawn(move || -> Result<BagWriter> {
         while let Some(m) = writer_rx.blocking_recv() {
@@ -104,6 +93,15 @@ pub async fn run(
         }
         Ok(bag)
     });
+    let mut ros = RosNode::open(NODE)?;
+    let (stop_taps_tx, stop_taps) = watch::channel(false);
+    let taps = Taps::open(&mut ros, &specs, to_writer.clone(), stop_taps)?;
+    tracing::info!(
+        node = NODE,
+        topics = specs.len(),
+        "recording into {}",
+        cfg.out.display()
+    );
 
     let t0 = Instant::now();
     let deadline = cfg
@@ -113,11 +111,8 @@ pub async fn run(
     let mut poll = tokio::time::interval(Duration::from_millis(50));
     loop {
         tokio::select! {
-            Some(m) = rx.recv() => {
-                if to_writer.send(m).await.is_err() {
-                    break; // the writer failed; its error is reported below
-                }
-            }
+            // The writer failed; its error is reported below.
+            _ = to_writer.closed() => break,
             _ = poll.tick(), if ready.is_some() => {
                 if let Some((_, want)) = &ready
                     && taps.topics_with_publishers(&ros.node) >= *want
@@ -129,14 +124,9 @@ pub async fn run(
             _ = shutdown.changed() => break,
         }
     }
-    // Stop the subscriptions, then write what they had already handed on.
+    // Stop the subscriptions; once their senders are gone the writer drains and ends.
     let _ = stop_taps_tx.send(true);
     let undecodable = taps.join().await;
-    while let Ok(m) = rx.try_recv() {
-        if to_writer.send(m).await.is_err() {
-            break;
-        }
-    }
     drop(to_writer);
     let bag = writer
         .join()

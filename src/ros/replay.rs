@@ -257,16 +257,20 @@ pub async fn run(
         .filter_map(|m| m.decode::<CartPoleAction>().ok())
         .map(|a| (a.header.stamp, a.step))
         .collect();
-    let stamps: Vec<i64> = messages
+    // The capture stamp of each frame (None for other messages), read once.
+    let frame_stamps: Vec<Option<Time>> = messages
         .iter()
-        .filter(|m| m.ty().is_some_and(RosType::is_image))
-        .filter_map(|m| {
-            m.decode::<Image>()
-                .map(|i| i.header.stamp)
-                .or_else(|_| m.decode::<CompressedImage>().map(|c| c.header.stamp))
-                .ok()
+        .map(|m| {
+            m.ty()
+                .is_some_and(RosType::is_image)
+                .then(|| m.stamp())
+                .flatten()
         })
-        .map(Time::as_nanos)
+        .collect();
+    let stamps: Vec<i64> = frame_stamps
+        .iter()
+        .flatten()
+        .map(|t| t.as_nanos())
         .collect();
     let span_ns = match (stamps.iter().min(), stamps.iter().max()) {
         (Some(a), Some(b)) => b - a + 1_000_000_000,
@@ -325,7 +329,7 @@ pub async fn run(
     'passes: loop {
         let shift_ns = report.passes as i64 * span_ns;
         let pass_start = tokio::time::Instant::now();
-        for m in &messages {
+        for (m, frame_stamp) in messages.iter().zip(&frame_stamps) {
             if *shutdown.borrow() {
                 break 'passes;
             }
@@ -358,10 +362,9 @@ pub async fn run(
                 continue;
             }
             *report.published.entry(out.clone()).or_default() += 1;
-            if ty.is_image() {
+            if let Some(stamp) = *frame_stamp {
                 report.frames += 1;
                 if cfg.rate == 0.0 {
-                    let stamp = frame_stamp(m).expect("published, so decodable");
                     let due = step_of_stamp
                         .get(&stamp)
                         .is_none_or(|&step| step + 1 >= crate::perception::WINDOW as u64);
@@ -384,14 +387,6 @@ pub async fn run(
     drop(publishers);
     ros.close().await;
     Ok(report)
-}
-
-fn frame_stamp(m: &BagMessage) -> Option<Time> {
-    match m.ty()? {
-        RosType::Image => m.decode::<Image>().ok().map(|i| i.header.stamp),
-        RosType::CompressedImage => m.decode::<CompressedImage>().ok().map(|c| c.header.stamp),
-        _ => None,
-    }
 }
 
 #[cfg(test)]
