@@ -1,12 +1,15 @@
-"""ROS 2 launch file for the three cartpole nodes (camera_sim, estimator, controller).
+"""ROS 2 launch file for the three cartpole nodes (camera_sim, estimator, controller), driven
+the ROS way: namespace and topic remaps with `--ros-args -r`, settings with `-p` and an optional
+`--params-file` (rcl's YAML format; `/**:` or `/<ns>/<node>:` then `ros__parameters:`).
 
     ros2 launch launch_scripts/cartpole.launch.py
-    ros2 launch launch_scripts/cartpole.launch.py width:=128 height:=128 rate:=30.0
-    ros2 launch launch_scripts/cartpole.launch.py use_sim:=false image_topic:=/camera/image_raw crop:=100,50,400,300
+    ros2 launch launch_scripts/cartpole.launch.py namespace:=/rig2 width:=128 height:=128 rate:=30.0
+    ros2 launch launch_scripts/cartpole.launch.py use_sim:=false image_topic:=/camera/image_raw params_file:=rig.yaml
 
 `cartpole_bin` is the path of the cartpole binary (default: `cartpole` on PATH). With
-`use_sim:=false` no simulator starts: point `image_topic` at a real camera and publish the
-applied actions on /cartpole/applied_action from your actuator driver.
+`use_sim:=false` no simulator starts: `image_topic` is remapped onto the estimator's
+`image_raw`, and your actuator driver publishes the applied actions on
+<namespace>/applied_action. Parameters given here win over the params file (rcl's order).
 """
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, ExecuteProcess
@@ -15,36 +18,37 @@ from launch.substitutions import LaunchConfiguration, PythonExpression
 
 ARGS = {
     "cartpole_bin": ("cartpole", "path of the cartpole binary"),
+    "namespace": ("/cartpole", "namespace of the three nodes and their topics"),
     "width": ("600", "simulated image width [px]"),
     "height": ("400", "simulated image height [px]"),
     "rate": ("30.0", "frames and control steps per second"),
     "use_sim": ("true", "start the camera-sim node"),
-    "image_topic": ("/cartpole/image_raw", "images the estimator reads"),
-    "crop": ("", "estimator region of interest X,Y,W,H (empty: whole image)"),
+    "image_topic": ("image_raw", "images the estimator reads (relative names resolve in the namespace)"),
     "image_reliability": ("reliable", "estimator image QoS: reliable or best-effort"),
+    "params_file": ("", "an rcl parameters file for the nodes (empty: none)"),
 }
 
 
 def generate_launch_description():
     arg = LaunchConfiguration
-    crop_args = PythonExpression(["'--crop=' + '", arg("crop"), "' if '", arg("crop"), "' else ''"])
-    sim = ExecuteProcess(
-        name="camera_sim",
-        cmd=[arg("cartpole_bin"), "node", "camera-sim", "--width", arg("width"),
-             "--height", arg("height"), "--rate", arg("rate"), "--image-topic", arg("image_topic")],
-        condition=IfCondition(arg("use_sim")),
-        output="screen",
-    )
-    estimator = ExecuteProcess(
-        name="estimator",
-        cmd=[arg("cartpole_bin"), "node", "estimator", "--image-topic", arg("image_topic"),
-             "--image-reliability", arg("image_reliability"), crop_args],
-        output="screen",
-    )
-    controller = ExecuteProcess(
-        name="controller",
-        cmd=[arg("cartpole_bin"), "node", "controller"],
-        output="screen",
-    )
+    params_file = PythonExpression(["'--params-file=' + '", arg("params_file"), "' if '", arg("params_file"), "' else ''"])
+
+    def node(name, command, *ros_args, **kw):
+        # Our binary reads `--params-file=FILE` as rcl's `--params-file FILE`.
+        return ExecuteProcess(
+            name=name,
+            cmd=[arg("cartpole_bin"), "node", command, "--ros-args", "-r", ["__ns:=", arg("namespace")],
+                 params_file, *ros_args],
+            output="screen",
+            **kw,
+        )
+
+    sim = node("camera_sim", "camera-sim",
+               "-p", ["width:=", arg("width")], "-p", ["height:=", arg("height")], "-p", ["rate:=", arg("rate")],
+               condition=IfCondition(arg("use_sim")))
+    estimator = node("estimator", "estimator",
+                     "-r", ["image_raw:=", arg("image_topic")],
+                     "-p", ["image_reliability:=", arg("image_reliability")])
+    controller = node("controller", "controller")
     declared = [DeclareLaunchArgument(k, default_value=v, description=d) for k, (v, d) in ARGS.items()]
     return LaunchDescription(declared + [sim, estimator, controller])

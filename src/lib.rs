@@ -3,10 +3,11 @@
 //!
 //! Layers, lowest first; a module imports only from layers below it (`docs/ARCHITECTURE.md`,
 //! checked by `scripts/import_graph.py --check`):
-//! base ([`metrics`], [`progress`], [`plot`], [`model_io`], [`flag_values`]) < [`vision`] <
-//! [`sim`] < [`estimator`], [`filter`] < [`perception`] < [`control`] < [`eval`] < [`ros`] <
-//! [`cli`].
+//! [`atomic_file`] < base ([`metrics`], [`progress`], [`plot`], [`model_io`], [`flag_values`]) <
+//! [`vision`] < [`sim`] < [`estimator`], [`filter`] < [`perception`] < [`control`] < [`eval`] <
+//! [`ros`] < [`cli`].
 
+pub mod atomic_file;
 pub mod cli;
 pub mod control;
 pub mod estimator;

@@ -3,10 +3,7 @@
 use clap::Parser;
 
 fn main() -> std::process::ExitCode {
-    let args = match cartpole::cli::config::expand_config(
-        std::env::args_os().collect(),
-        cartpole::cli::SUBCOMMANDS,
-    ) {
+    let (args, ros) = match cartpole::cli::expand_args(std::env::args_os().collect()) {
         Ok(a) => a,
         Err(e) => {
             eprintln!("error: {e:#}");
@@ -14,7 +11,11 @@ fn main() -> std::process::ExitCode {
         }
     };
     let cli = cartpole::cli::Cli::parse_from(args);
-    cartpole::cli::init_tracing(&cli.log);
+    cartpole::cli::init_tracing(&ros.log_filter(&cli.log), ros.stdout_logs);
+    if let Err(e) = cartpole::ros::ros_args::install(ros) {
+        eprintln!("error: {e:#}");
+        return std::process::ExitCode::from(2);
+    }
     match cartpole::cli::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

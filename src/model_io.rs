@@ -64,9 +64,28 @@ pub fn resolve_filter_noise(given: Option<&Path>, estimator: &Path) -> PathBuf {
 /// The filter's noise model's file name in an estimator's directory.
 pub const FILTER_NOISE_FILE: &str = "filter.json";
 
-/// Reads a model directory (or a `.bpk` file with its config beside it): the config, then
-/// `build(config)` to make the module, then the weights into it.
-pub fn load_module<C: Config, M: Module>(
+/// A model config that can say what is wrong with it before a module is built from it (a
+/// hand-edited `actions: 3` must be refused at load, not panic at the first state).
+pub trait CheckedConfig: Config {
+    fn check(&self) -> Result<(), String>;
+}
+
+/// Layer widths a config may ask for: anything larger is a typo, not a model (and would
+/// allocate gigabytes before the weights are read).
+pub const MAX_LAYER_WIDTH: usize = 4096;
+
+/// `Ok` when `width` is in 1..=MAX_LAYER_WIDTH.
+pub fn check_width(name: &str, width: usize) -> Result<(), String> {
+    if (1..=MAX_LAYER_WIDTH).contains(&width) {
+        Ok(())
+    } else {
+        Err(format!("{name} = {width} (must be 1..={MAX_LAYER_WIDTH})"))
+    }
+}
+
+/// Reads a model directory (or a `.bpk` file with its config beside it): the config (checked),
+/// then `build(config)` to make the module, then the weights into it.
+pub fn load_module<C: CheckedConfig, M: Module>(
     path: &Path,
     what: &str,
     build: impl FnOnce(&C) -> M,
@@ -86,6 +105,12 @@ pub fn load_module<C: Config, M: Module>(
     let config = C::load(&config_path)
         .map_err(|e| anyhow::anyhow!("{e}"))
         .with_context(|| format!("cannot read the {what} config {}", config_path.display()))?;
+    if let Err(problem) = config.check() {
+        bail!(
+            "the {what} config {} is invalid: {problem}",
+            config_path.display()
+        );
+    }
     let module = build(&config)
         .try_load_file(&weights)
         .map_err(|e| anyhow::anyhow!("{e:?}"))
@@ -102,11 +127,26 @@ pub fn load_module<C: Config, M: Module>(
 /// Writes a module and its config as a model directory.
 pub fn save_module<C: Config, M: Module>(module: &M, config: &C, dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    config
-        .save(dir.join(CONFIG_FILE))
-        .with_context(|| format!("cannot write the config into {}", dir.display()))?;
-    module
-        .clone()
-        .save_file(dir.join(WEIGHTS_FILE))
-        .map_err(|e| anyhow::anyhow!("cannot write the weights into {}: {e:?}", dir.display()))
+    // Both files are written whole beside the directory first, then renamed into it (the
+    // directory may hold a model card and plots, so it is not swapped as a whole).
+    let staging = dir.join(format!(".staging-{}", std::process::id()));
+    let written = (|| {
+        std::fs::create_dir_all(&staging)?;
+        config
+            .save(staging.join(CONFIG_FILE))
+            .with_context(|| format!("cannot write the config into {}", dir.display()))?;
+        module
+            .clone()
+            .save_file(staging.join(WEIGHTS_FILE))
+            .map_err(|e| {
+                anyhow::anyhow!("cannot write the weights into {}: {e:?}", dir.display())
+            })?;
+        for f in [WEIGHTS_FILE, CONFIG_FILE] {
+            std::fs::rename(staging.join(f), dir.join(f))
+                .with_context(|| format!("cannot write {}", dir.join(f).display()))?;
+        }
+        Ok(())
+    })();
+    let _ = std::fs::remove_dir_all(&staging);
+    written
 }

@@ -130,6 +130,37 @@ impl Panel {
     }
 }
 
+type Canvas<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+
+/// Draws a white `size` canvas with `draw` in memory, then writes it as a PNG atomically (a
+/// crash mid-write leaves the old plot).
+fn render_png(
+    path: &Path,
+    size: (u32, u32),
+    draw: impl FnOnce(&Canvas) -> Result<(), Box<dyn std::error::Error>>,
+) -> Result<()> {
+    let mut rgb = vec![0u8; size.0 as usize * size.1 as usize * 3];
+    {
+        // The backend borrows the buffer until it is dropped.
+        let root = BitMapBackend::with_buffer(&mut rgb, size).into_drawing_area();
+        let drawn = (|| -> Result<(), Box<dyn std::error::Error>> {
+            root.fill(&WHITE)?;
+            draw(&root)?;
+            root.present()?;
+            Ok(())
+        })();
+        drawn
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(|| format!("cannot draw {}", path.display()))?;
+    }
+    let (w, h) = size;
+    let img = image::RgbImage::from_raw(w, h, rgb).context("the plot buffer has the wrong size")?;
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .with_context(|| format!("cannot encode {}", path.display()))?;
+    crate::atomic_file::write(path, png)
+}
+
 /// Draws `panels` in a grid of `cols` columns into a PNG.
 pub fn panels_png(
     path: &Path,
@@ -141,9 +172,7 @@ pub fn panels_png(
     ensure_font();
     let rows = panels.len().div_ceil(cols.max(1));
     let size = (panel_size.0 * cols as u32, panel_size.1 * rows as u32 + 40);
-    let root = BitMapBackend::new(path, size).into_drawing_area();
-    let draw = || -> Result<(), Box<dyn std::error::Error>> {
-        root.fill(&WHITE)?;
+    render_png(path, size, |root| {
         let root = root.titled(title, (FONT, 24))?;
         let areas = root.split_evenly((rows, cols));
         for (panel, area) in panels.iter().zip(areas.iter()) {
@@ -213,12 +242,8 @@ pub fn panels_png(
                 }
             }
         }
-        root.present()?;
         Ok(())
-    };
-    draw()
-        .map_err(|e| anyhow::anyhow!("{e}"))
-        .with_context(|| format!("cannot draw {}", path.display()))
+    })
 }
 
 /// A histogram panel: bin counts over `[lo, hi]`.
@@ -233,10 +258,8 @@ pub struct Histogram {
 pub fn histograms_png(path: &Path, title: &str, hists: &[Histogram], cols: usize) -> Result<()> {
     ensure_font();
     let rows = hists.len().div_ceil(cols.max(1));
-    let root =
-        BitMapBackend::new(path, (400 * cols as u32, 300 * rows as u32 + 40)).into_drawing_area();
-    let draw = || -> Result<(), Box<dyn std::error::Error>> {
-        root.fill(&WHITE)?;
+    let size = (400 * cols as u32, 300 * rows as u32 + 40);
+    render_png(path, size, |root| {
         let root = root.titled(title, (FONT, 22))?;
         for (h, area) in hists.iter().zip(root.split_evenly((rows, cols)).iter()) {
             let max = h.counts.iter().copied().max().unwrap_or(1).max(1) as f64;
@@ -257,10 +280,34 @@ pub fn histograms_png(path: &Path, title: &str, hists: &[Histogram], cols: usize
                 Rectangle::new([(x, 0.0), (x + width, c as f64)], BLUE.mix(0.6).filled())
             }))?;
         }
-        root.present()?;
         Ok(())
-    };
-    draw()
-        .map_err(|e| anyhow::anyhow!("{e}"))
-        .with_context(|| format!("cannot draw {}", path.display()))
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_plot_is_a_png_of_its_size_written_in_one_piece() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("loss.png");
+        let panel = || {
+            let points = (0..50).map(|i| (i as f64, 1.0 / (1.0 + i as f64)));
+            Panel::new("loss", "epoch", "MSE").series("train", points.collect(), BLUE)
+        };
+        panels_png(&path, "a run", &[panel(), panel()], 2, (300, 200)).unwrap();
+        let img = image::open(&path).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), (600, 240));
+        assert!(
+            img.pixels().any(|p| p.0 != [255, 255, 255]),
+            "something was drawn"
+        );
+        // Nothing but the plot is left beside it.
+        let names: Vec<_> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name())
+            .collect();
+        assert_eq!(names, ["loss.png"]);
+    }
 }

@@ -263,6 +263,26 @@ fn bad_files_fail_with_a_message_naming_them_not_a_panic() {
         std::fs::copy(e.path(), bad_manifest.join(e.file_name())).unwrap();
     }
     std::fs::write(bad_manifest.join("manifest.json"), "{ truncated").unwrap();
+    // A dataset whose targets.npy header claims 10^12 rows (8 TB): refused before allocation.
+    let huge_claim = d.join("huge_claim");
+    std::fs::create_dir_all(&huge_claim).unwrap();
+    for e in std::fs::read_dir(&ds).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), huge_claim.join(e.file_name())).unwrap();
+    }
+    let header = "{'descr': '<f8', 'fortran_order': False, 'shape': (1000000000000, 4), }\n";
+    let mut npy = b"\x93NUMPY\x01\x00".to_vec();
+    npy.extend((header.len() as u16).to_le_bytes());
+    npy.extend(header.as_bytes());
+    npy.extend([0u8; 64]);
+    std::fs::write(huge_claim.join("targets.npy"), npy).unwrap();
+    // An agent whose config asks for 3 actions (it used to panic at the first state).
+    let three_actions = model_copy(d, "dqn_full_state", "three_actions");
+    std::fs::write(
+        three_actions.join("model_config.json"),
+        r#"{"observation": 4, "hidden": 64, "actions": 3}"#,
+    )
+    .unwrap();
     let frames = ds.join("frames.npz");
     let fb = std::fs::read(&frames).unwrap();
     std::fs::write(&frames, &fb[..fb.len() / 2]).unwrap();
@@ -325,6 +345,25 @@ fn bad_files_fail_with_a_message_naming_them_not_a_panic() {
         (
             vec!["--config".into(), p(&bad_toml), "launch".into()],
             "bad.toml",
+        ),
+        (
+            vec![
+                "train-estimator".into(),
+                "--dataset".into(),
+                p(&huge_claim),
+                "--run-dir".into(),
+                p(&d.join("r3")),
+            ],
+            "targets.npy",
+        ),
+        (
+            vec![
+                "node".into(),
+                "controller".into(),
+                "--agent".into(),
+                p(&three_actions),
+            ],
+            "invalid: actions = 3",
         ),
     ];
     for (args, names) in cases {

@@ -19,9 +19,9 @@ fn dqn_learns_saves_and_evaluates_deterministically() {
         seed: 4,
         ..cartpole::control::dqn::DqnConfig::default()
     };
-    let a = train_dqn(&cfg, Observer::TrueState, None, &device, false).unwrap();
+    let a = train_dqn(&cfg, Observer::TrueState, None, &device, false, None).unwrap();
     write_episodes_csv(&dir.path().join("ep.csv"), &a.episodes).unwrap();
-    let b = train_dqn(&cfg, Observer::TrueState, None, &device, false).unwrap();
+    let b = train_dqn(&cfg, Observer::TrueState, None, &device, false, None).unwrap();
     assert_eq!(
         a.episodes.len(),
         b.episodes.len(),
@@ -43,7 +43,7 @@ fn dqn_learns_saves_and_evaluates_deterministically() {
         init_from: Some(dir.path().join("agent")),
         ..cfg.clone()
     };
-    let resumed = train_dqn(&stage2, Observer::TrueState, None, &device, false).unwrap();
+    let resumed = train_dqn(&stage2, Observer::TrueState, None, &device, false, None).unwrap();
     assert_eq!(
         GreedyPolicy::from_net(&resumed.model).q_values(&[0.1, -0.2, 0.03, 0.4]),
         policy.q_values(&[0.1, -0.2, 0.03, 0.4])

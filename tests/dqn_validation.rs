@@ -31,6 +31,7 @@ fn validation_keeps_the_checkpoints_it_scored_best() {
         Some(&mut validator),
         &device,
         false,
+        None,
     )
     .unwrap();
     let (history, best_kept) = validator.finish();

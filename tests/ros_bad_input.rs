@@ -53,7 +53,14 @@ fn bad_input_is_rejected_counted_and_never_published_from() {
         "estimator",
         &["node", "estimator", "--image-reliability", "reliable"],
     );
-    let ctl = NodeProcess::start(dir.path(), "controller", &["node", "controller"]);
+    // The corpus publishes states beside the estimator: with no silence required before a
+    // switch, the controller takes every publisher, so its checks of the states themselves are
+    // what this test sees (following one publisher is tests/ros_hostile.rs's and the flood's).
+    let ctl = NodeProcess::start(
+        dir.path(),
+        "controller",
+        &["node", "controller", "--publisher-silence-ms", "0"],
+    );
     let sim_topics = [
         "--image-topic",
         "/sim/image_raw",
@@ -142,6 +149,8 @@ fn bad_input_is_rejected_counted_and_never_published_from() {
             Image { encoding: String::new(), ..image(Time::now(), good.clone()) },
             Image { width: 0, ..image(Time::now(), good.clone()) },
             Image { width: 100_000, height: 100_000, step: 300_000, ..image(Time::now(), good.clone()) },
+            // Under the per-side limit, over the pixel limit (4096 x 4096): refused on its header.
+            Image { width: 5000, height: 4000, step: 15_000, ..image(Time::now(), good.clone()) },
             Image { is_bigendian: 2, ..image(Time::now(), good.clone()) },
         ];
         for _ in 0..50 {
@@ -252,6 +261,7 @@ fn bad_input_is_rejected_counted_and_never_published_from() {
         ("unsupported encoding", 52),
         ("zero image size", 1),
         ("image too large", 1),
+        ("image over the pixel limit", 1),
         ("bad is_bigendian flag", 1),
         ("action out of range", 1),
     ] {
@@ -273,4 +283,129 @@ fn bad_input_is_rejected_counted_and_never_published_from() {
     assert_eq!(count(&sim_report, "command for another episode"), 1);
     assert_eq!(count(&sim_report, "command for a step far ahead"), 1);
     assert!(sim_log.contains("command for another episode"));
+}
+
+/// A second participant floods the estimator's image topic with valid frames at 10x the
+/// camera's rate, and the sim's command topic with "push right": the estimator follows its
+/// camera and refuses the flood before decoding it, the sim follows its controller, the loop
+/// stays closed, and the estimator's memory stays flat.
+#[test]
+fn a_flood_from_a_second_camera_changes_nothing() {
+    if rerun_in_netns("a_flood_from_a_second_camera_changes_nothing") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let est = NodeProcess::start(
+        dir.path(),
+        "estimator",
+        &["node", "estimator", "--image-reliability", "reliable"],
+    );
+    let ctl = NodeProcess::start(dir.path(), "controller", &["node", "controller"]);
+    let sim = NodeProcess::start(
+        dir.path(),
+        "camera_sim",
+        &["node", "camera-sim", "--width", "128", "--height", "128"],
+    );
+    let est_pid = est.pid();
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let (rss_before, rss_mid, rss_after, flooded) = rt.block_on(async {
+        let mut ros = RosNode::open("flood").unwrap();
+        let img_pub = ros
+            .publisher::<Image>(
+                "/cartpole/image_raw",
+                type_names::IMAGE,
+                qos::image_publisher(),
+            )
+            .unwrap();
+        let cmd_pub = ros
+            .publisher::<CartPoleAction>(
+                "/cartpole/action",
+                type_names::ACTION,
+                qos::state_and_action(),
+            )
+            .unwrap();
+        tokio::time::timeout(
+            Duration::from_secs(30),
+            until_matched(|| {
+                img_pub.get_subscription_count(&ros.node) > 0
+                    && cmd_pub.get_subscription_count(&ros.node) > 0
+            }),
+        )
+        .await
+        .expect("the estimator did not match the flood publisher");
+        // Let the loop run and the estimator settle first.
+        tokio::time::sleep(Duration::from_secs(4)).await;
+        let (_, rss_before) = common::threads_and_rss(est_pid);
+        let mut renderer = Renderer::new(128, 128).unwrap();
+        let mut env = CartPoleEnv::new(11);
+        env.reset();
+        let mut frame = vec![0u8; 128 * 128 * 3];
+        let mut flooded = 0u64;
+        let end = Instant::now() + Duration::from_secs(14);
+        let mut tick = tokio::time::interval(Duration::from_micros(3_333)); // 300 Hz
+        let mut samples = Vec::new();
+        let mut next_sample = Instant::now();
+        while Instant::now() < end {
+            tick.tick().await;
+            if Instant::now() >= next_sample {
+                samples.push(common::threads_and_rss(est_pid).1);
+                next_sample += Duration::from_secs(1);
+            }
+            renderer.render_into(&env.state(), &mut frame);
+            let img = Image {
+                width: 128,
+                height: 128,
+                step: 128 * 3,
+                ..image(Time::now(), frame.clone())
+            };
+            if img_pub.async_publish(img).await.is_ok() {
+                flooded += 1;
+            }
+            let push_right = CartPoleAction {
+                header: Header::new(Time::now()),
+                step: flooded % 500,
+                episode: 0,
+                action: 1,
+            };
+            let _ = cmd_pub.async_publish(push_right).await;
+        }
+        let (_, rss_after) = common::threads_and_rss(est_pid);
+        eprintln!("estimator RSS each second of the flood (MB): {samples:.1?}");
+        // Memory rises to a new plateau within ~7 s of 300 frames/s (allocator arenas and DDS
+        // buffers for the load; measured flat for 40 s after), then must stay on it.
+        (rss_before, samples[7], rss_after, flooded)
+    });
+    std::thread::sleep(Duration::from_secs(1));
+    let est_report = est.stop();
+    let ctl_report = ctl.stop();
+    let sim_report = sim.stop();
+    let refused = count(&est_report, "a second publisher");
+    eprintln!(
+        "flooded {flooded} frames and commands; estimator refused {refused}, sim {}, RSS {rss_before:.1} -> {rss_mid:.1} (7 s in) -> {rss_after:.1} MB; \
+         sim: {} frames, {} commands missing; controller published {}",
+        count(&sim_report, "a second publisher"),
+        sim_report["frames_published"],
+        sim_report["commands_missing"],
+        ctl_report["actions_published"]
+    );
+    assert!(flooded > 2000, "the flood was too thin: {flooded}");
+    // Refused by GID before decoding (DDS may drop some of a flood on the way: keep-last 4).
+    assert!(
+        refused > flooded / 2,
+        "{refused} of {flooded} refused: {est_report}"
+    );
+    // Bounded: flat from 7 s into the flood to its end.
+    assert!(
+        rss_after - rss_mid < 2.0,
+        "RSS {rss_before:.1} -> {rss_mid:.1} (7 s in) -> {rss_after:.1} MB"
+    );
+    // The loop stayed closed through the flood: nearly every step of the sim got its command.
+    let frames = sim_report["frames_published"].as_u64().unwrap();
+    let missing = sim_report["commands_missing"].as_u64().unwrap();
+    assert!(frames > 400, "{sim_report}");
+    assert!(
+        missing * 50 < frames,
+        "{missing} of {frames} steps without a command"
+    );
+    assert_eq!(est_report["perception"]["step_gaps"], 0, "{est_report}");
 }

@@ -14,7 +14,9 @@ use std::time::{Duration, Instant};
 
 use cartpole::ros::bag::read_messages;
 use cartpole::ros::msgs::{CartPoleAction, CartPoleState};
-use common::{NodeProcess, cartpole_bin, repo, rerun_in_netns, run_ok, tail, venv_python};
+use common::{
+    NodeProcess, cartpole_bin, lockstep_launch, repo, rerun_in_netns, run_ok, tail, venv_python,
+};
 
 /// (episode, step) -> state, of one topic of a bag.
 fn states(bag: &Path, topic: &str) -> HashMap<(u32, u64), CartPoleState> {
@@ -58,6 +60,26 @@ fn finished(mut node: NodeProcess, within: Duration) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(&node.stdout).unwrap()).unwrap()
 }
 
+/// RMSE % of `estimate --bag BAG --state-topic /cartpole/true_state EXTRA...` (its `--json`
+/// written to `json`).
+fn bag_rmse(bag: &Path, json: &Path, extra: &[&str]) -> Vec<f64> {
+    let (bag, json_arg) = (bag.to_str().unwrap(), json.to_str().unwrap());
+    let mut args = vec![
+        "estimate",
+        "--bag",
+        bag,
+        "--state-topic",
+        "/cartpole/true_state",
+        "--json",
+        json_arg,
+    ];
+    args.extend_from_slice(extra);
+    run_ok(cartpole(&args));
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(json).unwrap()).unwrap();
+    serde_json::from_value(r["rmse_pct"].clone()).unwrap()
+}
+
 fn cartpole(args: &[&str]) -> Command {
     let mut c = Command::new(cartpole_bin());
     c.args(args).current_dir(repo());
@@ -75,22 +97,9 @@ fn a_recorded_run_reads_back_estimates_offline_and_replays() {
     let d = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
 
     // 1. Record the default loop, two episodes in lockstep.
-    run_ok(cartpole(&[
-        "launch",
-        "--lockstep",
-        "--episodes",
-        "2",
-        "--width",
-        "128",
-        "--height",
-        "128",
-        "--quiet",
-        "--trajectories",
-        "--json",
-        &d("launch.json"),
-        "--record",
-        &d("run"),
-    ]));
+    let mut record = lockstep_launch(&dir.path().join("launch.json"));
+    record.args(["--trajectories", "--record", &d("run")]);
+    run_ok(record);
     let launch: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(d("launch.json")).unwrap()).unwrap();
     let frames = launch["frames_published"].as_u64().unwrap();
@@ -453,22 +462,11 @@ fn a_moved_camera_is_calibrated_from_a_recording() {
     assert!(centre.abs() < 0.5, "centre off by {centre:.2} px");
 
     let rmse = |extra: &[&str]| -> Vec<f64> {
-        let json = d(&format!("est{}.json", extra.len()));
-        let bag = d("moved.mcap");
-        let mut args = vec![
-            "estimate",
-            "--bag",
-            &bag,
-            "--state-topic",
-            "/cartpole/true_state",
-            "--json",
-            &json,
-        ];
-        args.extend_from_slice(extra);
-        run_ok(cartpole(&args));
-        let r: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-        serde_json::from_value(r["rmse_pct"].clone()).unwrap()
+        bag_rmse(
+            &dir.path().join("moved.mcap"),
+            &dir.path().join(format!("est{}.json", extra.len())),
+            extra,
+        )
     };
     let before = rmse(&[]);
     let camera = d("cam.toml");
@@ -479,4 +477,124 @@ fn a_moved_camera_is_calibrated_from_a_recording() {
         "calibrated RMSE % {after:?}"
     );
     assert!(after[0] < before[0] / 3.0, "{before:?} -> {after:?}");
+}
+
+/// Fine-tuning from a recording (docs/own_camera.md), at a small scale: a camera outside the
+/// randomisation ranges (zoomed out 20 %, 40 px right, a textured wall) is recorded while the
+/// controller drives from the true state (a rig's encoders), calibrated, turned into a dataset
+/// by `collect --from-bag`, and a short fine-tune from the shipped model lowers the error on a
+/// second recording it never saw.
+#[test]
+fn a_short_fine_tune_from_a_recording_lowers_the_error_on_an_unseen_camera() {
+    if rerun_in_netns("a_short_fine_tune_from_a_recording_lowers_the_error_on_an_unseen_camera") {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let d = |name: &str| dir.path().join(name).to_str().unwrap().to_string();
+    std::fs::write(
+        d("cam.toml"),
+        "[pose]\noffset_x_px = 40\noffset_y_px = 10\nzoom = 0.8\n\
+         [background]\nkind = \"texture\"\na = [230, 210, 170]\nb = [170, 200, 230]\ncell_px = 32\n",
+    )
+    .unwrap();
+    let record = |bag: &str, seed: &str| {
+        let out = run_ok(cartpole(&[
+            "launch",
+            "--episodes",
+            "1",
+            "--seed",
+            seed,
+            "--rate",
+            "60",
+            "--width",
+            "300",
+            "--height",
+            "200",
+            "--quiet",
+            "--camera",
+            &d("cam.toml"),
+            "--drive-on-true-state",
+            "--record",
+            &d(bag),
+        ]));
+        eprintln!("{}", tail(&String::from_utf8_lossy(&out.stdout), 3));
+    };
+    record("train.mcap", "100");
+    record("test.mcap", "200");
+    run_ok(cartpole(&[
+        "calibrate",
+        "--bag",
+        &d("train.mcap"),
+        "--state-topic",
+        "/cartpole/true_state",
+        "--seconds",
+        "5",
+        "--camera",
+        &d("cam.toml"),
+    ]));
+    let out = run_ok(cartpole(&[
+        "collect",
+        "--from-bag",
+        &d("train.mcap"),
+        "--state-topic",
+        "/cartpole/true_state",
+        "--camera",
+        &d("cam.toml"),
+        "--out",
+        &d("ds"),
+    ]));
+    eprintln!("{}", String::from_utf8_lossy(&out.stdout));
+    let ds = cartpole::estimator::Dataset::load(&dir.path().join("ds")).unwrap();
+    assert_eq!(ds.manifest.render, "bag");
+    assert!(ds.len() >= 300, "{} windows", ds.len());
+    // Every window's frames are consecutive steps, each with its measured state.
+    let truth = states(&dir.path().join("train.mcap"), "/cartpole/true_state");
+    let near = ds
+        .frame_states
+        .iter()
+        .filter(|s| truth.values().any(|t| t.to_array() == **s));
+    assert_eq!(
+        near.count(),
+        ds.frame_states.len(),
+        "frame states are the recorded ones"
+    );
+    run_ok(cartpole(&[
+        "train-estimator",
+        "--dataset",
+        &d("ds"),
+        "--init-from",
+        "models/estimator",
+        "--target",
+        "current",
+        "--lr",
+        "3e-4",
+        "--max-windows",
+        "1600",
+        "--eval-every",
+        "800",
+        "--val-windows",
+        "64",
+        "--run-dir",
+        &d("run"),
+        "--out",
+        &d("tuned"),
+        "--quiet",
+    ]));
+    let rmse = |model: &str| -> Vec<f64> {
+        let camera = d("cam.toml");
+        bag_rmse(
+            &dir.path().join("test.mcap"),
+            &dir.path().join(format!("{}.json", model.replace('/', "_"))),
+            &["--camera", &camera, "--model", model],
+        )
+    };
+    let shipped = rmse("models/estimator");
+    let tuned = rmse(&d("tuned"));
+    eprintln!("held-out recording, RMSE %: shipped {shipped:?}; fine-tuned {tuned:?}");
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    assert!(
+        mean(&tuned) < 0.8 * mean(&shipped),
+        "{shipped:?} -> {tuned:?}"
+    );
+    assert!(tuned[2] < shipped[2], "theta: {shipped:?} -> {tuned:?}");
 }

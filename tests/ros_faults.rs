@@ -49,15 +49,45 @@ fn start_sim(dir: &std::path::Path, label: &str) -> NodeProcess {
     NodeProcess::start(
         dir,
         label,
-        &["node", "camera-sim", "--width", "128", "--height", "128"],
+        &[
+            "node",
+            "camera-sim",
+            "--width",
+            "128",
+            "--height",
+            "128",
+            "--publisher-silence-ms",
+            SILENCE_MS,
+        ],
     )
 }
+
+/// The nodes here follow one publisher per input and switch once it has been silent for
+/// 400 ms (the default is 1 s): a killed node's successor comes up 500 ms after it here, and
+/// with the default the estimator would refuse a restarted camera's first half second (measured:
+/// 54 commands applied in the last sim's run instead of over 60).
+const SILENCE_MS: &str = "400";
 
 fn start_estimator(dir: &std::path::Path, label: &str) -> NodeProcess {
     NodeProcess::start(
         dir,
         label,
-        &["node", "estimator", "--image-reliability", "reliable"],
+        &[
+            "node",
+            "estimator",
+            "--image-reliability",
+            "reliable",
+            "--publisher-silence-ms",
+            SILENCE_MS,
+        ],
+    )
+}
+
+fn start_controller(dir: &std::path::Path, label: &str) -> NodeProcess {
+    NodeProcess::start(
+        dir,
+        label,
+        &["node", "controller", "--publisher-silence-ms", SILENCE_MS],
     )
 }
 
@@ -69,7 +99,7 @@ fn nodes_survive_restarts_of_each_other() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let mut est = start_estimator(d, "estimator0");
-    let mut ctl = NodeProcess::start(d, "controller0", &["node", "controller"]);
+    let mut ctl = start_controller(d, "controller0");
     let mut sim = start_sim(d, "sim0");
     let rt = tokio::runtime::Runtime::new().unwrap();
     let (sim, est, ctl) = rt.block_on(async move {
@@ -131,7 +161,7 @@ fn nodes_survive_restarts_of_each_other() {
         let s = watch(1.5).await;
         assert!(s.estimates > 30 || s.applied > 30, "{s:?}");
         assert!(s.commands < 3, "commands without a controller: {s:?}");
-        ctl = NodeProcess::start(d, "controller1", &["node", "controller"]);
+        ctl = start_controller(d, "controller1");
         let t = Instant::now();
         loop {
             let s = watch(1.0).await;

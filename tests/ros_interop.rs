@@ -1,7 +1,8 @@
 //! Interop with real ROS 2: rclpy (ROS 2 Kilted from PyPI's ros-* wheels, Fast DDS) sees our
 //! three nodes and their topic types in the graph, decodes our images and estimated states with
-//! correct values, and commands our sim. The venv comes from `scripts/setup_ros_venv.sh`
-//! (`.venv-ros`, or `CARTPOLE_ROS_VENV`). A plain `cargo test` lists this test as ignored (it
+//! correct values, reads our warnings on /rosout and our health on /diagnostics (OK, then
+//! ERROR when the camera stops), and commands our sim. The venv comes from
+//! `scripts/setup_ros_venv.sh` (`.venv-ros`, or `CARTPOLE_ROS_VENV`). A plain `cargo test` lists this test as ignored (it
 //! needs that venv); `scripts/test`, the README's test command, builds the venv and runs it, and
 //! it fails, never passes, when the venv is missing.
 
@@ -27,7 +28,14 @@ fn rclpy_sees_decodes_and_commands_our_nodes() {
         .filter_map(|l| serde_json::from_str(l).ok())
         .collect();
     eprintln!("{stdout}");
-    for check in ["graph", "values", "tool", "command"] {
+    for check in [
+        "graph",
+        "values",
+        "rosout",
+        "diagnostics",
+        "tool",
+        "command",
+    ] {
         let r = results
             .iter()
             .find(|r| r["check"] == check)

@@ -59,6 +59,20 @@ fn estimator_trains_checkpoints_resumes_and_reloads() {
     let first = train(&train_config(&ds, &run, 128), &device, &mut plot).unwrap();
     assert_eq!(first.history.len(), 2);
     assert!(first.history.iter().all(|p| p.val_loss.is_finite()));
+    // The checkpoint is one directory, swapped in whole, with nothing half-written beside it.
+    let ckpt: Vec<String> = std::fs::read_dir(run.join("checkpoint"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    assert_eq!(ckpt.len(), 3, "{ckpt:?}");
+    assert!(
+        std::fs::read_dir(&run).unwrap().all(|e| !e
+            .unwrap()
+            .file_name()
+            .to_string_lossy()
+            .starts_with('.')),
+        "a temporary file was left in the run directory"
+    );
     let mut cfg = train_config(&ds, &run, 256);
     cfg.resume = true;
     let second = train(&cfg, &device, &mut |_| Ok(())).unwrap();

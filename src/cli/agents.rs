@@ -8,6 +8,7 @@ use clap::{Args, ValueEnum};
 use super::device::{DeviceKind, device};
 use crate::control::checkpoint::Checkpoints;
 use crate::control::dqn::{DqnConfig, train_dqn};
+use crate::control::dqn_checkpoint::RunFiles;
 use crate::control::policy::{GreedyPolicy, save_agent};
 use crate::eval::report::{
     Agents, EvaluationReport, estimator_report, evaluate_agent, paper_json, plot_trajectory, table,
@@ -60,6 +61,11 @@ pub struct TrainDqnArgs {
     pub device: DeviceKind,
     #[arg(long)]
     pub quiet: bool,
+    /// Continue the run in `--run-dir` from its last training checkpoint (`RUN/checkpoint`,
+    /// written every `--checkpoint-every` steps), exactly as if it had never stopped; the
+    /// settings must be the run's own.
+    #[arg(long)]
+    pub resume: bool,
 }
 
 pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
@@ -73,12 +79,18 @@ pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
     let mut validator = (args.dqn.validation.eval_every > 0)
         .then(|| observer_for(args).map(|o| Validator::new(args.dqn.validation.clone(), o)))
         .transpose()?;
+    let run = RunFiles {
+        dir: run_dir.join("checkpoint"),
+        resume: args.resume,
+        stop_after: None,
+    };
     let out = train_dqn(
         &args.dqn,
         observer_for(args)?,
         validator.as_mut().map(|v| v as &mut dyn Checkpoints),
         &dev,
         !args.quiet,
+        Some(&run),
     )?;
     let (validation, best) = validator.map(Validator::finish).unwrap_or_default();
     write_episodes_csv(&run_dir.join("episodes.csv"), &out.episodes)?;
@@ -122,7 +134,7 @@ pub fn train(args: &TrainDqnArgs) -> Result<PathBuf> {
         },
         "runners_up": best.iter().skip(1).map(|(score, _)| score).collect::<Vec<_>>(),
     });
-    std::fs::write(
+    crate::atomic_file::write(
         run_dir.join("training_report.json"),
         serde_json::to_string_pretty(&report)? + "\n",
     )?;
@@ -223,20 +235,27 @@ pub struct EvaluateArgs {
     pub no_filtered_agent: bool,
     #[command(flatten)]
     pub corruption: CorruptionArgs,
+    /// Look through this camera (`docs/cameras.md`): frames render at 600x400 through it; with
+    /// a `[calibration]` (`cartpole calibrate`) the estimator cuts them through its window.
+    #[arg(long)]
+    pub camera: Option<PathBuf>,
 }
 
-/// The estimated-state observer with the asked filter and camera corruption.
+/// The estimated-state observer with the asked filter, camera and camera corruption.
 fn estimated_observer(
     estimator: &std::path::Path,
     filter: Option<crate::filter::Ekf>,
-    corruption: CorruptionArgs,
-    seed: u64,
+    args: &EvaluateArgs,
 ) -> Result<Observer> {
     let est = load_estimator(estimator)?;
+    let (corruption, seed) = (args.corruption, args.seed);
     let c = (!corruption.is_clean()).then(|| FrameCorruption::new(corruption, seed));
+    let (camera, window) =
+        crate::perception::calibration::simulated_camera(args.camera.as_deref())?.unzip();
     Ok(Observer::estimated(est)
         .with_filter(filter)
-        .with_corruption(c))
+        .with_corruption(c)
+        .with_camera(camera, window.flatten(), seed))
 }
 
 pub fn evaluate(args: &EvaluateArgs) -> Result<EvaluationReport> {
@@ -253,7 +272,7 @@ pub fn evaluate(args: &EvaluateArgs) -> Result<EvaluationReport> {
     let filter = load_filter(args.filter, args.filter_noise.as_deref(), &est_dir)?;
     let (full_report, full_ts) =
         evaluate_agent(&full, Observer::TrueState, args.seed, args.episodes);
-    let observer = estimated_observer(&est_dir, filter, args.corruption, args.seed)?;
+    let observer = estimated_observer(&est_dir, filter, args)?;
     let (est_report, est_ts) = evaluate_agent(&est_agent, observer, args.seed, args.episodes);
     let filtered_dir = args
         .filtered_state_agent
@@ -271,7 +290,7 @@ pub fn evaluate(args: &EvaluateArgs) -> Result<EvaluationReport> {
                 args.filter_noise.as_deref(),
                 &est_dir,
             )?;
-            let observer = estimated_observer(&est_dir, ekf, args.corruption, args.seed)?;
+            let observer = estimated_observer(&est_dir, ekf, args)?;
             let (mut r, ts) = evaluate_agent(&agent, observer, args.seed, args.episodes);
             r.observation = "ekf-filtered".into();
             Some((r, ts))
@@ -283,6 +302,7 @@ pub fn evaluate(args: &EvaluateArgs) -> Result<EvaluationReport> {
         episodes: args.episodes,
         filter: args.filter,
         corruption: args.corruption,
+        camera: args.camera.clone(),
         estimator: estimator_report(&est_ts),
         agents: Agents {
             full_state: full_report,
@@ -323,7 +343,7 @@ pub fn evaluate(args: &EvaluateArgs) -> Result<EvaluationReport> {
         crate::eval::export::write_trajectories_csv(path, &runs)?;
     }
     if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
+        crate::atomic_file::write(path, serde_json::to_string_pretty(&report)? + "\n")
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
     Ok(report)

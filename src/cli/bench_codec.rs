@@ -101,7 +101,7 @@ pub fn run(args: &BenchCodecArgs) -> Result<()> {
         );
     }
     if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&rows)? + "\n")?;
+        crate::atomic_file::write(path, serde_json::to_string_pretty(&rows)? + "\n")?;
     }
     Ok(())
 }

@@ -329,7 +329,7 @@ pub fn run(args: &BenchPipelineArgs) -> Result<()> {
     if let Some(path) = &args.json {
         let v =
             serde_json::json!({ "at_30_hz": sizes, "lockstep": lockstep, "seconds": args.seconds });
-        std::fs::write(path, serde_json::to_string_pretty(&v)? + "\n")
+        crate::atomic_file::write(path, serde_json::to_string_pretty(&v)? + "\n")
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
     Ok(())

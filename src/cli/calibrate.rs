@@ -9,9 +9,8 @@ use clap::Args;
 use crate::perception::calibration::{self, Calibration, cart_centre};
 use crate::ros::bag::read_messages;
 use crate::ros::bag_estimate::pick;
-use crate::ros::msgs::{CartPoleState, CompressedImage, Image};
+use crate::ros::msgs::CartPoleState;
 use crate::ros::types::RosType;
-use crate::vision::{decode, decode_compressed};
 
 #[derive(Args, Debug)]
 pub struct CalibrateArgs {
@@ -39,7 +38,7 @@ pub struct CalibrateArgs {
 pub fn run(args: &CalibrateArgs) -> Result<()> {
     let all = read_messages(&args.bag, &[])?;
     let image_topic = pick(
-        &all,
+        &crate::ros::bag::topic_schemas(&args.bag)?,
         &args.image_topic,
         &[RosType::Image, RosType::CompressedImage],
         "image_raw",
@@ -65,19 +64,8 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
     let (mut samples, mut size, mut first, mut unmatched, mut no_cart) =
         (Vec::new(), None, None, 0, 0);
     for m in all.iter().filter(|m| m.topic == image_topic) {
-        let (stamp, img) = match m.ty() {
-            Some(RosType::Image) => {
-                let i: Image = m.decode()?;
-                (i.header.stamp.as_nanos(), decode(&i.view()))
-            }
-            _ => {
-                let c: CompressedImage = m.decode()?;
-                (
-                    c.header.stamp.as_nanos(),
-                    decode_compressed(&c.format, &c.data),
-                )
-            }
-        };
+        let (stamp, img) = m.image()?;
+        let stamp = stamp.as_nanos();
         let t0 = *first.get_or_insert(stamp);
         if (stamp - t0) as f64 * 1e-9 > args.seconds {
             break;

@@ -53,6 +53,28 @@ pub struct CollectArgs {
     /// With --policy: probability that an action is uniformly random instead of the agent's.
     #[arg(long, default_value_t = 0.2, requires = "policy")]
     pub epsilon: f64,
+    /// Build the dataset from a recording of a rig instead (`cartpole record`): its frames, the
+    /// actions applied after them and the measured states (docs/own_camera.md). The simulation
+    /// flags above do not apply.
+    #[arg(long, value_name = "BAG")]
+    pub from_bag: Option<PathBuf>,
+    /// With --from-bag: the image topic (raw or compressed); default: the bag's only one.
+    #[arg(long, requires = "from_bag")]
+    pub image_topic: Option<String>,
+    /// With --from-bag: the applied-action topic; default: the bag's only one.
+    #[arg(long, requires = "from_bag")]
+    pub action_topic: Option<String>,
+    /// With --from-bag: the measured-state topic; default: the bag's only one (or *true_state).
+    #[arg(long, requires = "from_bag")]
+    pub state_topic: Option<String>,
+    /// With --from-bag: a calibrated camera file (`cartpole calibrate`); frames are cut through
+    /// its window, as the estimator node cuts them with the same flag.
+    #[arg(long, requires = "from_bag")]
+    pub camera: Option<PathBuf>,
+    /// With --from-bag: how far (ms) the measured states around a frame's stamp may be for
+    /// their interpolation to stand for it.
+    #[arg(long, default_value_t = 20.0)]
+    pub state_tolerance_ms: f64,
     /// Output directory.
     #[arg(long)]
     pub out: PathBuf,
@@ -77,6 +99,9 @@ fn parse_reset(s: &str) -> Result<ResetRanges, String> {
 }
 
 pub fn run(args: &CollectArgs) -> Result<()> {
+    if let Some(bag) = &args.from_bag {
+        return from_bag(args, bag);
+    }
     let ranges = [
         args.x_range,
         args.x_dot_range,
@@ -118,18 +143,8 @@ pub fn run(args: &CollectArgs) -> Result<()> {
     )?;
     let t_collect = t0.elapsed().as_secs_f64();
     ds.save(&args.out)?;
-    let hist = crate::eval::training_plots::target_histograms(&ds, 25);
-    let png = args.out.join("state_histogram.png");
-    crate::plot::histograms_png(
-        &png,
-        &format!("Target states of {} windows", ds.len()),
-        &hist,
-        2,
-    )?;
-    let bytes: u64 = std::fs::read_dir(&args.out)?
-        .filter_map(|e| e.ok()?.metadata().ok())
-        .map(|m| m.len())
-        .sum();
+    let png = write_histogram(&ds, args)?;
+    let bytes = dir_bytes(&args.out)?;
     let filled = ds.manifest.bin_counts.iter().filter(|&&c| c > 0).count();
     let full = ds
         .manifest
@@ -155,6 +170,84 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         t0.elapsed().as_secs_f64(),
         bytes as f64 / 1e9,
         png.display()
+    );
+    Ok(())
+}
+
+fn write_histogram(ds: &crate::estimator::Dataset, args: &CollectArgs) -> Result<PathBuf> {
+    let hist = crate::eval::training_plots::target_histograms(ds, 25);
+    let png = args.out.join("state_histogram.png");
+    crate::plot::histograms_png(
+        &png,
+        &format!("Target states of {} windows", ds.len()),
+        &hist,
+        2,
+    )?;
+    Ok(png)
+}
+
+fn dir_bytes(dir: &std::path::Path) -> Result<u64> {
+    Ok(std::fs::read_dir(dir)?
+        .filter_map(|e| e.ok()?.metadata().ok())
+        .map(|m| m.len())
+        .sum())
+}
+
+/// `collect --from-bag`: a recording of a rig as a dataset.
+fn from_bag(args: &CollectArgs, bag: &std::path::Path) -> Result<()> {
+    use crate::ros::bag_dataset::{BagDatasetConfig, dataset_from_bag};
+    let t0 = Instant::now();
+    let window = crate::perception::calibration::window_of(args.camera.as_deref())?;
+    let pre = crate::vision::Preprocessor::new(None).with_window(window);
+    let cfg = BagDatasetConfig {
+        topics: crate::ros::bag_estimate::BagTopics {
+            image: args.image_topic.clone(),
+            action: args.action_topic.clone(),
+            state: args.state_topic.clone(),
+        },
+        state_tolerance_ms: args.state_tolerance_ms,
+        binning: Binning {
+            bins: args.bins,
+            cap: args.bin_cap,
+            ..Binning::default()
+        },
+        camera: args.camera.clone(),
+    };
+    let (ds, report) = dataset_from_bag(bag, &cfg, pre)?;
+    ds.save(&args.out)?;
+    let png = write_histogram(&ds, args)?;
+    crate::atomic_file::write(
+        args.out.join("bag_report.json"),
+        serde_json::to_string_pretty(&report)? + "\n",
+    )?;
+    let source = ds
+        .manifest
+        .source
+        .as_ref()
+        .expect("a bag dataset names its source");
+    println!(
+        "{} windows from {} runs of consecutive steps, {} frames, from {} ({} frames on {}, {} \
+         actions on {}, {} states on {}); {} pairs, {} frames without a measured state, {} \
+         states interpolated, {} runs under 5 frames left out, {} refused; {:.1} s; \
+         histogram {}, report {}",
+        ds.len(),
+        ds.manifest.episodes,
+        ds.manifest.frames,
+        bag.display(),
+        report.frames,
+        source.image_topic,
+        report.actions,
+        source.action_topic,
+        report.states,
+        source.state_topic,
+        report.pairing.pairs,
+        report.frames_without_state,
+        report.states_interpolated,
+        report.runs_too_short,
+        report.rejected.values().sum::<u64>(),
+        t0.elapsed().as_secs_f64(),
+        png.display(),
+        args.out.join("bag_report.json").display()
     );
     Ok(())
 }

@@ -48,7 +48,7 @@ pub fn train_estimator(args: &TrainEstimatorArgs) -> Result<()> {
         "weights": WEIGHTS_FILE,
         "config": CONFIG_FILE,
     });
-    std::fs::write(
+    crate::atomic_file::write(
         out.join("training_report.json"),
         serde_json::to_string_pretty(&report)? + "\n",
     )?;
@@ -189,7 +189,7 @@ fn estimate_from_bag(args: &EstimateArgs, bag: &std::path::Path) -> Result<()> {
         );
     }
     if let Some(path) = &args.json {
-        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")?;
+        crate::atomic_file::write(path, serde_json::to_string_pretty(&report)? + "\n")?;
     }
     Ok(())
 }
@@ -276,15 +276,9 @@ pub fn evaluate_estimator(args: &EvaluateEstimatorArgs) -> Result<()> {
     };
     let corruption = (!args.corruption.is_clean())
         .then(|| crate::sim::corruption::FrameCorruption::new(args.corruption, args.seed));
-    let camera = args
-        .camera
-        .as_deref()
-        .map(crate::sim::CameraModel::load)
-        .transpose()?;
-    let window = match &camera {
-        Some(c) => crate::perception::calibration::Calibration::of_camera(c)?.map(|cal| cal.window),
-        None => None,
-    };
+    let (camera, window) =
+        crate::perception::calibration::simulated_camera(args.camera.as_deref())?.unzip();
+    let window = window.flatten();
     if let Some(path) = &args.camera {
         let calibrated = if window.is_some() {
             ", through its calibrated window"
@@ -349,7 +343,7 @@ pub fn evaluate_estimator(args: &EvaluateEstimatorArgs) -> Result<()> {
     }
     println!("plots in {}", args.plots.display());
     if let Some(path) = &args.json {
-        std::fs::write(
+        crate::atomic_file::write(
             path,
             serde_json::to_string_pretty(&serde_json::json!({
                 "random_action": results,

@@ -46,6 +46,10 @@ pub struct FitFilterArgs {
     /// Where to write the noise model; default: `filter.json` in the model directory.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Fit through this simulated camera (`docs/cameras.md`; cut through its calibrated window
+    /// where it has one): the noise of the estimator as that camera makes it.
+    #[arg(long)]
+    pub camera: Option<PathBuf>,
 }
 
 fn unit_interval(s: &str) -> Result<f64, String> {
@@ -80,7 +84,9 @@ impl FitFilterArgs {
 pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
     let model = resolve(args.model.as_deref(), Shipped::Estimator);
     let est = crate::perception::load_estimator(&model)?;
-    let observer = Observer::estimated(est);
+    let (camera, window) =
+        crate::perception::calibration::simulated_camera(args.camera.as_deref())?.unzip();
+    let observer = Observer::estimated(est).with_camera(camera, window.flatten(), args.seed);
     let (_, mut ts, observer) =
         random_action_episodes(observer, StartKind::Default, args.seed, args.episodes);
     let (_, targeted, observer) =
@@ -115,7 +121,7 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
         a
     });
     fitted.fit = serde_json::json!({
-        "command": format!("cartpole fit-filter --episodes {} --closed-loop-episodes {} --seed {}{}", args.episodes, args.closed_loop_episodes, args.seed, args.correlation_flag()),
+        "command": format!("cartpole fit-filter --episodes {} --closed-loop-episodes {} --seed {}{}{}", args.episodes, args.closed_loop_episodes, args.seed, args.correlation_flag(), args.camera.as_ref().map(|c| format!(" --camera {}", c.display())).unwrap_or_default()),
         "agent": agent.display().to_string(),
         "estimator": model.display().to_string(),
         "trajectories": ts.len(),

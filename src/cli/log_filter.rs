@@ -1,20 +1,27 @@
-//! One message of ros2-client that is not an error, kept out of the logs.
+//! Two messages of the DDS stack that are not errors, kept out of the logs.
 //!
 //! ros2-client 0.12 keeps a reader's (writer's) matches in a map whose entry it makes at the
 //! first match, and `get_publisher_count` (`get_subscription_count`) logs "… not known to node"
 //! at error level for an entity not matched yet before answering 0. Our nodes read those counts
 //! every 50 ms while they wait for their peers (`ros::context::until_matched`), so a camera
 //! started before its estimator printed about 20 errors a second for the expected state "no peer
-//! yet". The answer, 0, is right; only the message goes. Every other ros2-client error stays.
+//! yet". The answer, 0, is right; only the message goes.
+//!
+//! Every ros2-client node's spinner reads `/clock` for its own sim time under the type name
+//! `builtin_interfaces/Time` (`node.rs`); `/clock`'s type is `rosgraph_msgs/Clock` (the same
+//! CDR: one Time), which ours publishes in lockstep and rclpy reads. RustDDS logs each such
+//! pair of participants as an "Inconsistent topic update" error; the two never match, and
+//! ros2-client's reader is not what our nodes use (`ros::clock`). Only that pair is dropped.
+//! Every other ros2-client and RustDDS error stays.
 
 use tracing::field::{Field, Visit};
 use tracing::{Event, Subscriber};
 use tracing_subscriber::layer::{Context, Layer};
 
-/// Vetoes ros2-client's "not known to node" message from the match counts, for every layer.
-pub struct UnmatchedCountNoise;
+/// Vetoes the two messages above, for every layer.
+pub struct KnownDdsNoise;
 
-impl<S: Subscriber> Layer<S> for UnmatchedCountNoise {
+impl<S: Subscriber> Layer<S> for KnownDdsNoise {
     fn event_enabled(&self, event: &Event<'_>, _ctx: Context<'_, S>) -> bool {
         // Events bridged from the `log` crate (ros2-client's) carry the target "log" in their
         // metadata and the real one in the `log.target` field. Any other event, ours included,
@@ -30,7 +37,15 @@ impl<S: Subscriber> Layer<S> for UnmatchedCountNoise {
             .as_deref()
             .unwrap_or(event.metadata().target());
         !is_unmatched_count_noise(target, &fields.message)
+            && !is_clock_type_noise(target, &fields.message)
     }
+}
+
+fn is_clock_type_noise(target: &str, message: &str) -> bool {
+    target.starts_with("rustdds::discovery")
+        && message.starts_with("Inconsistent topic update")
+        && message.contains("rosgraph_msgs::msg::dds_::Clock_")
+        && message.contains("builtin_interfaces::msg::dds_::Time_")
 }
 
 fn is_unmatched_count_noise(target: &str, message: &str) -> bool {
@@ -94,7 +109,7 @@ mod tests {
                     .with_ansi(false)
                     .with_writer(move || writer.clone()),
             )
-            .with(UnmatchedCountNoise);
+            .with(KnownDdsNoise);
         tracing::subscriber::with_default(subscriber, || {
             tracing::error!(target: "ros2_client::node", "get_publisher_count: Subscriber GUID {{01}} not known to node.");
             tracing::error!(target: "ros2_client::node", "get_subscription_count: Publisher GUID {{02}} not known to node.");
@@ -105,6 +120,21 @@ mod tests {
         assert!(!text.contains("{01}") && !text.contains("{02}"), "{text}");
         assert!(text.contains("requires a running Spinner"), "{text}");
         assert!(text.contains("{03}"), "our own errors stay: {text}");
+    }
+
+    #[test]
+    fn only_clock_s_two_type_names_are_dropped() {
+        let clock = "Inconsistent topic update from GUID {01}: type was: \"rosgraph_msgs::msg::dds_::Clock_\" new type: \"builtin_interfaces::msg::dds_::Time_\"";
+        assert!(is_clock_type_noise(
+            "rustdds::discovery::discovery_db",
+            clock
+        ));
+        assert!(!is_clock_type_noise("cartpole::ros", clock));
+        let other = "Inconsistent topic update from GUID {01}: type was: \"cartpole_msgs::msg::dds_::CartPoleState_\" new type: \"builtin_interfaces::msg::dds_::Time_\"";
+        assert!(!is_clock_type_noise(
+            "rustdds::discovery::discovery_db",
+            other
+        ));
     }
 
     #[test]

@@ -15,6 +15,7 @@ pub mod filtering;
 mod log_filter;
 pub mod nodes;
 pub mod reproduce;
+pub mod ros_params;
 pub mod simulation;
 
 use clap::{Parser, Subcommand};
@@ -24,6 +25,9 @@ use clap::{Parser, Subcommand};
     name = "cartpole",
     version,
     about = "Perception-based CartPole control: simulate, collect, train, evaluate, and run the ROS 2 nodes",
+    after_help = "The ROS node commands (launch, record, node ...) also take rcl's arguments after \
+                  --ros-args: -r from:=to, -r __ns:=/rig2, -r __node:=name, -p name:=value, \
+                  --params-file FILE, --log-level LEVEL (docs/ros.md).",
     args_override_self = true
 )]
 pub struct Cli {
@@ -118,6 +122,19 @@ pub const SUBCOMMANDS: &[&str] = &[
     "bench",
 ];
 
+/// The command line as clap should see it, and its `--ros-args`: the ROS sections taken out,
+/// `--config`'s table expanded, then the ROS parameters added as flags (in that order of
+/// precedence, later winning).
+pub fn expand_args(
+    args: Vec<std::ffi::OsString>,
+) -> anyhow::Result<(Vec<std::ffi::OsString>, crate::ros::ros_args::RosArgs)> {
+    use clap::CommandFactory;
+    let (args, ros) = crate::ros::ros_args::RosArgs::split(args)?;
+    let args = config::expand_config(args, SUBCOMMANDS)?;
+    let args = ros_params::apply(args, &ros, &Cli::command(), SUBCOMMANDS)?;
+    Ok((args, ros))
+}
+
 pub fn run(cli: Cli) -> anyhow::Result<()> {
     match cli.command {
         Command::Rollout(a) => simulation::rollout(&a),
@@ -156,7 +173,9 @@ fn quiet_dds(filter: &str) -> String {
 }
 
 /// Logs to stderr so that stdout stays machine-readable.
-pub fn init_tracing(filter: &str) {
+/// Logs to stderr (unless `stdout_logs` is off: `--ros-args --disable-stdout-logs`), and
+/// warnings and errors to `/rosout`.
+pub fn init_tracing(filter: &str, stdout_logs: bool) {
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .or_else(|_| tracing_subscriber::EnvFilter::try_new(quiet_dds(filter)))
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
@@ -168,7 +187,9 @@ pub fn init_tracing(filter: &str) {
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()));
     let _ = tracing_subscriber::registry()
         .with(filter)
-        .with(fmt)
-        .with(log_filter::UnmatchedCountNoise)
+        .with(stdout_logs.then_some(fmt))
+        .with(log_filter::KnownDdsNoise)
+        // Warnings and errors of a node also go to /rosout, where ROS tools look for them.
+        .with(crate::ros::rosout::RosoutLayer)
         .try_init();
 }

@@ -44,21 +44,8 @@ pub fn run_launch(args: &LaunchArgs) -> Result<()> {
 /// Stops on Ctrl-C or SIGTERM (what `docker stop` and process managers send).
 fn stop_on_signal(stop_tx: watch::Sender<bool>) {
     tokio::spawn(async move {
-        #[cfg(unix)]
-        let term = async {
-            match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-                Ok(mut s) => {
-                    s.recv().await;
-                }
-                Err(_) => std::future::pending::<()>().await,
-            }
-        };
-        #[cfg(not(unix))]
-        let term = std::future::pending::<()>();
-        tokio::select! {
-            _ = tokio::signal::ctrl_c() => tracing::info!("Ctrl-C: stopping"),
-            _ = term => tracing::info!("SIGTERM: stopping"),
-        }
+        let signal = crate::ros::context::stop_requested().await;
+        tracing::info!("{signal}: stopping");
         let _ = stop_tx.send(true);
     });
 }

@@ -52,6 +52,12 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         camera_randomize: None,
         policy: None,
         epsilon: 0.0,
+        from_bag: None,
+        image_topic: None,
+        action_topic: None,
+        state_topic: None,
+        camera: None,
+        state_tolerance_ms: 20.0,
         out: data.clone(),
         quiet: q,
     })?;
@@ -87,6 +93,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
             run_dir: Some(args.out.join(format!("dqn_{observation:?}").to_lowercase())),
             device: args.device,
             quiet: q,
+            resume: false,
         })?);
     }
     super::agents::evaluate(&EvaluateArgs {
@@ -103,6 +110,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         filtered_state_agent: None,
         no_filtered_agent: true,
         corruption: Default::default(),
+        camera: None,
     })?;
     Ok(())
 }

@@ -4,6 +4,10 @@
 //! checkpoints by more than it improves late in training, so the last weights are a draw; the
 //! best validated ones are a choice made on episodes `evaluate` never plays.
 
+use std::path::Path;
+
+use anyhow::Result;
+use burn::prelude::Device;
 use serde::{Deserialize, Serialize};
 
 use super::qnet::QNet;
@@ -53,7 +57,7 @@ impl Default for ValidationConfig {
 }
 
 /// One evaluation's result.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct ValidationScore {
     pub step: usize,
     /// Episodes played (fewer than asked when racing dropped the checkpoint early).
@@ -96,6 +100,10 @@ pub trait Checkpoints {
     fn due(&self, step: usize) -> bool;
     /// Judges `net` at `step`; returns its score and whether it is the best so far.
     fn judge(&mut self, step: usize, net: &QNet) -> (ValidationScore, bool);
+    /// Writes what it has judged and kept so far into `dir` (part of a training checkpoint).
+    fn save(&self, dir: &Path) -> Result<()>;
+    /// Reads back what [`Checkpoints::save`] wrote, its networks onto `device`.
+    fn load(&mut self, dir: &Path, device: &Device) -> Result<()>;
 }
 
 #[cfg(test)]

@@ -14,6 +14,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use super::checkpoint::{Checkpoints, ValidationConfig};
+use super::dqn_checkpoint::{self as ck, DqnRunState, RngState, RunFiles};
+use super::policy::{load_net, save_agent};
 use super::qnet::{HostMlp, QNet, QNetConfig};
 use super::replay::{ReplayBuffer, Transition};
 use crate::perception::closed_loop::{ClosedLoop, LoopStep, Observer, to_f32};
@@ -82,6 +84,12 @@ pub struct DqnConfig {
     #[arg(long)]
     #[serde(default)]
     pub init_from: Option<std::path::PathBuf>,
+    /// Write a training checkpoint (networks, optimizer, replay buffer, random state) every this
+    /// many steps, at the next episode end, into `RUN/checkpoint` (0: never); `--resume`
+    /// continues from it exactly.
+    #[arg(long, default_value_t = 10_000)]
+    #[serde(skip, default = "default_checkpoint_every")]
+    pub checkpoint_every: usize,
     #[command(flatten)]
     #[serde(default)]
     pub validation: ValidationConfig,
@@ -89,6 +97,10 @@ pub struct DqnConfig {
 
 fn default_start_x() -> f64 {
     DEFAULT_RESET_HALF_WIDTH
+}
+
+fn default_checkpoint_every() -> usize {
+    10_000
 }
 
 /// The paper's settings (as stable-baselines3 runs them); the flags' defaults are these.
@@ -113,6 +125,7 @@ impl Default for DqnConfig {
             seed: 0,
             start_x: DEFAULT_RESET_HALF_WIDTH,
             init_from: None,
+            checkpoint_every: default_checkpoint_every(),
             validation: ValidationConfig::default(),
         }
     }
@@ -143,7 +156,7 @@ impl DqnConfig {
 }
 
 /// One finished training episode (the run's `episodes.csv` has one row each).
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct EpisodeLog {
     pub episode: usize,
     pub total_steps: usize,
@@ -164,6 +177,8 @@ pub struct DqnOutcome {
     pub validation_seconds: f64,
     /// Training speed, validation excluded.
     pub steps_per_s: f64,
+    /// Every step was played (false: stopped at `RunFiles::stop_after`, a checkpoint written).
+    pub finished: bool,
 }
 
 /// Huber loss with delta 1 (SB3's smooth L1), mean over the batch.
@@ -175,13 +190,14 @@ fn huber(diff: Tensor<2>) -> Tensor<1> {
 
 /// Trains an agent on what `observer` shows it, in seeded CartPole-v1 episodes; `checkpoints`
 /// (e.g. a validator with its own observer of the same kind) judges the network along the way
-/// and keeps the best.
+/// and keeps the best. With `run`, training checkpoints go to (and resume from) its directory.
 pub fn train_dqn(
     cfg: &DqnConfig,
     observer: Observer,
     mut checkpoints: Option<&mut dyn Checkpoints>,
     device: &Device,
     progress: bool,
+    run: Option<&RunFiles>,
 ) -> Result<DqnOutcome> {
     anyhow::ensure!(
         cfg.batch > 0 && cfg.target_update > 0 && cfg.total_steps > 0,
@@ -195,7 +211,7 @@ pub fn train_dqn(
     let ad = device.clone().autodiff();
     ad.seed(cfg.seed);
     let mut online: QNet = match &cfg.init_from {
-        Some(dir) => super::policy::load_net(dir, &ad)?,
+        Some(dir) => load_net(dir, &ad)?,
         None => QNetConfig::new().init(&ad),
     };
     let mut target = online.clone();
@@ -215,6 +231,29 @@ pub fn train_dqn(
     let mut episodes = Vec::new();
 
     let mut step = 0usize;
+    let mut seconds_before = 0.0;
+    if let Some(run) = run.filter(|r| r.resume && r.dir.join(ck::STATE).exists()) {
+        let state = DqnRunState::load(&run.dir)?;
+        state.check_same_run(cfg, &run.dir)?;
+        online = load_net(&run.dir.join(ck::ONLINE), &ad)?;
+        target = load_net(&run.dir.join(ck::TARGET), &ad)?;
+        host = online.to_host();
+        optim = optim
+            .load(run.dir.join(ck::OPTIMIZER))
+            .map_err(|e| anyhow::anyhow!("cannot load the optimizer state: {e:?}"))?;
+        buffer = ck::read_replay(&run.dir.join(ck::REPLAY))?;
+        rng = state.rng.restore()?;
+        *lp.env.rng() = state.env_rng.restore()?;
+        if let Some(v) = checkpoints.as_deref_mut() {
+            v.load(&run.dir.join(ck::VALIDATION), device)?;
+        }
+        (step, episodes) = (state.step, state.episodes);
+        (seconds_before, validation_seconds) = (state.seconds, state.validation_seconds);
+        tracing::info!(step, "resumed from {}", run.dir.display());
+    }
+    bar.set_position(step as u64);
+    let mut last_checkpoint = step;
+    let mut finished = true;
     let (mut obs, mut prev_action) = start_episode(&mut lp, &starts);
     let (mut ep_return, mut ep_len, mut ep_loss, mut ep_q, mut ep_updates) =
         (0f64, 0usize, 0f64, 0f64, 0usize);
@@ -318,6 +357,32 @@ pub fn train_dqn(
             bar.set_position(step as u64);
             bar.set_message(format!("ep {} len {}", log.episode, log.length));
             episodes.push(log);
+            // Between episodes the loop's state is the environment's generator: the place to
+            // checkpoint, before the next reset draws from it.
+            if let Some(run) = run {
+                let stop = run.stop_after.is_some_and(|s| step >= s) && step < cfg.total_steps;
+                let due = cfg.checkpoint_every > 0
+                    && step < cfg.total_steps
+                    && step - last_checkpoint >= cfg.checkpoint_every;
+                if due || stop {
+                    let state = DqnRunState {
+                        config: cfg.clone(),
+                        step,
+                        episodes: episodes.clone(),
+                        seconds: seconds_before + t0.elapsed().as_secs_f64(),
+                        validation_seconds,
+                        rng: RngState::of(&rng),
+                        env_rng: RngState::of(lp.env.rng()),
+                    };
+                    let judge = checkpoints.as_deref();
+                    save_checkpoint(&run.dir, &state, [&online, &target], &optim, &buffer, judge)?;
+                    last_checkpoint = step;
+                    if stop {
+                        finished = false;
+                        break;
+                    }
+                }
+            }
             (obs, prev_action) = start_episode(&mut lp, &starts);
             (ep_return, ep_len, ep_loss, ep_q, ep_updates) = (0.0, 0, 0.0, 0.0, 0);
             t_episode = Instant::now();
@@ -325,14 +390,40 @@ pub fn train_dqn(
         }
     }
     bar.finish_and_clear();
-    let seconds = t0.elapsed().as_secs_f64();
+    let seconds = seconds_before + t0.elapsed().as_secs_f64();
     Ok(DqnOutcome {
         model: online.valid(),
         episodes,
         seconds,
         validation_seconds,
         steps_per_s: step as f64 / (seconds - validation_seconds),
+        finished,
     })
+}
+
+/// Writes a training checkpoint as one directory (the previous one stays until it is complete).
+fn save_checkpoint(
+    dir: &std::path::Path,
+    state: &DqnRunState,
+    [online, target]: [&QNet; 2],
+    optim: &burn::optim::ModuleOptimizer,
+    buffer: &ReplayBuffer,
+    judge: Option<&dyn Checkpoints>,
+) -> Result<()> {
+    crate::atomic_file::replace_dir(dir, |tmp| {
+        save_agent(online, &tmp.join(ck::ONLINE))?;
+        save_agent(target, &tmp.join(ck::TARGET))?;
+        optim
+            .save(tmp.join(ck::OPTIMIZER))
+            .map_err(|e| anyhow::anyhow!("cannot save the optimizer state: {e:?}"))?;
+        ck::write_replay(buffer, &tmp.join(ck::REPLAY))?;
+        if let Some(j) = judge {
+            j.save(&tmp.join(ck::VALIDATION))?;
+        }
+        crate::atomic_file::write(tmp.join(ck::STATE), serde_json::to_string_pretty(state)?)
+    })?;
+    tracing::info!(step = state.step, "checkpoint written to {}", dir.display());
+    Ok(())
 }
 
 /// Resets to a start drawn in `starts` and plays the warm-up until an episode survives it.
@@ -371,9 +462,16 @@ mod tests {
         );
         for bad in [-0.1, X_THRESHOLD, f64::NAN] {
             cfg.start_x = bad;
-            let err = train_dqn(&cfg, Observer::TrueState, None, &Device::flex(), false)
-                .err()
-                .unwrap();
+            let err = train_dqn(
+                &cfg,
+                Observer::TrueState,
+                None,
+                &Device::flex(),
+                false,
+                None,
+            )
+            .err()
+            .unwrap();
             assert!(err.to_string().contains("--start-x"), "{err}");
         }
     }

@@ -3,6 +3,7 @@
 
 pub mod checkpoint;
 pub mod dqn;
+pub mod dqn_checkpoint;
 pub mod policy;
 pub mod qnet;
 pub mod replay;

@@ -14,6 +14,25 @@ pub struct QNetConfig {
     pub actions: usize,
 }
 
+impl crate::model_io::CheckedConfig for QNetConfig {
+    fn check(&self) -> Result<(), String> {
+        // The loop has one CartPole: its 4 state values in, its 2 pushes out.
+        if self.observation != 4 {
+            return Err(format!(
+                "observation = {} (CartPole has 4 state values)",
+                self.observation
+            ));
+        }
+        if self.actions != 2 {
+            return Err(format!(
+                "actions = {} (CartPole has 2: push left, push right)",
+                self.actions
+            ));
+        }
+        crate::model_io::check_width("hidden", self.hidden)
+    }
+}
+
 #[derive(Module, Debug)]
 pub struct QNet {
     l1: Linear,

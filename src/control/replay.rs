@@ -38,6 +38,29 @@ impl ReplayBuffer {
         }
     }
 
+    /// The stored transitions (oldest overwritten first from `next`), `next`, the capacity.
+    pub fn parts(&self) -> (&[Transition], usize, usize) {
+        (&self.items, self.next, self.capacity)
+    }
+
+    /// A buffer as [`ReplayBuffer::parts`] described it.
+    pub fn from_parts(
+        items: Vec<Transition>,
+        next: usize,
+        capacity: usize,
+    ) -> anyhow::Result<Self> {
+        anyhow::ensure!(
+            capacity > 0 && items.len() <= capacity && next < capacity,
+            "a replay buffer of {} items, next {next}, capacity {capacity} is inconsistent",
+            items.len()
+        );
+        Ok(Self {
+            items,
+            capacity,
+            next,
+        })
+    }
+
     pub fn len(&self) -> usize {
         self.items.len()
     }

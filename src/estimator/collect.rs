@@ -272,6 +272,7 @@ pub fn collect(
             bin_counts: counts,
             camera_ranges: cfg.camera_ranges.clone(),
             agent: cfg.agent.clone(),
+            source: None,
             crate_version: env!("CARGO_PKG_VERSION").to_string(),
         },
         frames,

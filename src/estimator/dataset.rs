@@ -12,7 +12,7 @@
 //! | episodes.npy  | u32   | [N]          | episode each window came from               |
 
 use std::fs::File;
-use std::io::{BufReader, BufWriter};
+use std::io::{BufReader, Seek, SeekFrom};
 use std::path::Path;
 
 use anyhow::{Context, Result, bail, ensure};
@@ -21,6 +21,8 @@ use ndarray_npy::{NpzReader, NpzWriter, ReadNpyExt, WriteNpyExt};
 use serde::{Deserialize, Serialize};
 
 use super::binning::Binning;
+use super::npy_header;
+use crate::atomic_file::AtomicFile;
 use crate::sim::ResetRanges;
 use crate::vision::{FRAME_BYTES, FRAME_SIDE};
 
@@ -40,8 +42,9 @@ pub struct Manifest {
     pub binning: Binning,
     pub targeted_fraction: f64,
     pub targeted_ranges: ResetRanges,
-    /// How frames were made: "direct64" (rendered at 64x64), "resize600x400", or
-    /// "camera600x400" (through a camera drawn per episode, see `camera_ranges`).
+    /// How frames were made: "direct64" (rendered at 64x64), "resize600x400",
+    /// "camera600x400" (through a camera drawn per episode, see `camera_ranges`), or "bag"
+    /// (a recording, see `source`).
     pub render: String,
     /// Windows per cell, row-major over the 4 dimensions.
     pub bin_counts: Vec<usize>,
@@ -51,7 +54,21 @@ pub struct Manifest {
     /// The ranges each episode's camera was drawn from; absent: gymnasium's camera.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub camera_ranges: Option<crate::sim::CameraRanges>,
+    /// The recording the frames came from (`collect --from-bag`); absent: simulated.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<RecordedSource>,
     pub crate_version: String,
+}
+
+/// A recording of a rig a dataset was built from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordedSource {
+    pub bag: std::path::PathBuf,
+    pub image_topic: String,
+    pub action_topic: String,
+    pub state_topic: String,
+    /// The camera file whose calibrated window cut the frames, if any.
+    pub camera: Option<std::path::PathBuf>,
 }
 
 /// A dataset in memory.
@@ -111,17 +128,17 @@ impl Dataset {
         let f = self.frames.len() / FRAME_BYTES;
         let frames = ArrayView4::from_shape((f, FRAME_SIDE, FRAME_SIDE, 3), &self.frames)?;
         let path = dir.join(FRAMES_FILE);
-        let file =
-            File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
+        let file = AtomicFile::create(&path)?;
         // An entry over 4 GiB uncompressed needs ZIP64 (~330,000 windows of frames and up).
         let options = zip::write::SimpleFileOptions::default()
             .compression_method(zip::CompressionMethod::Deflated)
             .large_file(self.frames.len() as u64 >= u64::from(u32::MAX));
-        let mut npz = NpzWriter::new_with_options(BufWriter::new(file), options);
+        let mut npz = NpzWriter::new_with_options(file, options);
         npz.add_array("frames", &frames)
             .with_context(|| format!("cannot write {}", path.display()))?;
         npz.finish()
-            .with_context(|| format!("cannot write {}", path.display()))?;
+            .with_context(|| format!("cannot write {}", path.display()))?
+            .commit()?;
         let fs: Vec<f64> = self.frame_states.iter().flatten().copied().collect();
         write_npy(
             &dir.join("frame_states.npy"),
@@ -146,7 +163,7 @@ impl Dataset {
             &Array1::from_vec(self.episodes.clone()),
         )?;
         let json = serde_json::to_string_pretty(&self.manifest)?;
-        std::fs::write(dir.join("manifest.json"), json + "\n")?;
+        crate::atomic_file::write(dir.join("manifest.json"), json + "\n")?;
         Ok(())
     }
 
@@ -171,6 +188,7 @@ impl Dataset {
             );
         }
         let path = dir.join(FRAMES_FILE);
+        check_npz_entry(&path, "frames.npy")?;
         let file = File::open(&path).with_context(|| format!("cannot open {}", path.display()))?;
         let frames: Array4<u8> = NpzReader::new(BufReader::new(file))
             .and_then(|mut npz| npz.by_name("frames"))
@@ -256,14 +274,35 @@ impl Dataset {
 }
 
 fn write_npy<T: WriteNpyExt>(path: &Path, array: &T) -> Result<()> {
-    let file = File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let mut file = AtomicFile::create(path)?;
     array
-        .write_npy(BufWriter::new(file))
-        .with_context(|| format!("cannot write {}", path.display()))
+        .write_npy(&mut file)
+        .with_context(|| format!("cannot write {}", path.display()))?;
+    file.commit()
+}
+
+/// The header of an array in an npz archive, checked against the entry's size before the
+/// array is read.
+fn check_npz_entry(path: &Path, entry: &str) -> Result<()> {
+    let file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let mut zip = zip::ZipArchive::new(BufReader::new(file))
+        .with_context(|| format!("{} is not an npz (zip) archive", path.display()))?;
+    let mut npy = zip
+        .by_name(entry)
+        .with_context(|| format!("{} holds no {entry}", path.display()))?;
+    let size = npy.size();
+    npy_header::check(&mut npy, size)
+        .with_context(|| format!("{entry} in {} is not a valid .npy array", path.display()))?;
+    Ok(())
 }
 
 fn read_npy<T: ReadNpyExt>(path: &Path) -> Result<T> {
-    let file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let mut file = File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let len = file.metadata().map(|m| m.len()).unwrap_or(0);
+    npy_header::check(&mut BufReader::new(&file), len)
+        .with_context(|| format!("{} is not a valid .npy array", path.display()))?;
+    // The header was checked; the array reader reads it again from the start.
+    file.seek(SeekFrom::Start(0))?;
     T::read_npy(BufReader::new(file)).with_context(|| {
         format!(
             "{} is not a valid .npy array of the expected type",

@@ -6,6 +6,7 @@ pub mod collect;
 pub mod conv;
 pub mod dataset;
 pub mod model;
+pub mod npy_header;
 
 pub use binning::Binning;
 pub use collect::{CollectConfig, collect};

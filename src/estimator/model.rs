@@ -73,6 +73,19 @@ pub struct EstimatorConfig {
     pub target: Option<EstimateTarget>,
 }
 
+impl crate::model_io::CheckedConfig for EstimatorConfig {
+    fn check(&self) -> Result<(), String> {
+        use crate::model_io::check_width;
+        if let Some([c1, c2]) = self.conv_channels {
+            check_width("conv_channels[0]", c1)?;
+            check_width("conv_channels[1]", c2)?;
+        }
+        check_width("features", self.features)?;
+        check_width("hidden", self.hidden)?;
+        check_width("head_hidden", self.head_hidden)
+    }
+}
+
 #[derive(Module, Debug)]
 pub struct Estimator {
     conv1: Conv2d,

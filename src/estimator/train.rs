@@ -178,6 +178,21 @@ pub struct TrainOutcome {
 
 const CHECKPOINT: &str = "checkpoint.bpk";
 const OPTIMIZER: &str = "optimizer.bpk";
+/// The checkpoint's three files (weights, optimizer, run state) live in this directory of the
+/// run, swapped in as one unit at each evaluation: a crash mid-save leaves the previous one.
+/// Runs written before kept them flat in the run directory; those still resume.
+const CHECKPOINT_DIR: &str = "checkpoint";
+
+/// Where a run's checkpoint files are: its checkpoint directory, else (older runs) the run
+/// directory itself.
+fn checkpoint_dir(run_dir: &Path) -> PathBuf {
+    let dir = run_dir.join(CHECKPOINT_DIR);
+    if dir.join(STATE).exists() || !run_dir.join(STATE).exists() {
+        dir
+    } else {
+        run_dir.to_path_buf()
+    }
+}
 const BEST: &str = "best.bpk";
 const STATE: &str = "state.json";
 
@@ -274,7 +289,8 @@ pub fn train(
     let train_device = device.clone().autodiff();
     train_device.seed(cfg.seed);
     // `--resume` without a checkpoint starts the run afresh (from `--init-from` if given).
-    let resuming = cfg.resume && cfg.run_dir.join(STATE).exists();
+    let ckpt = checkpoint_dir(&cfg.run_dir);
+    let resuming = cfg.resume && ckpt.join(STATE).exists();
     let config_path = cfg.run_dir.join("model_config.json");
     // A resumed run and a second stage keep the architecture they continue, whatever it was.
     let (model_cfg, initial) = match &cfg.init_from {
@@ -297,7 +313,7 @@ pub fn train(
     model_cfg.save(&config_path)?;
     let target = model_cfg.target();
     tracing::info!("estimate target: {target:?}");
-    std::fs::write(
+    crate::atomic_file::write(
         cfg.run_dir.join("train_config.json"),
         serde_json::to_string_pretty(cfg)?,
     )?;
@@ -312,12 +328,12 @@ pub fn train(
         train_seconds: 0.0,
     };
     if resuming {
-        state = serde_json::from_str(&std::fs::read_to_string(cfg.run_dir.join(STATE))?)?;
+        state = serde_json::from_str(&std::fs::read_to_string(ckpt.join(STATE))?)?;
         model = model
-            .try_load_file(cfg.run_dir.join(CHECKPOINT))
-            .map_err(|e| anyhow::anyhow!("cannot resume from {}: {e:?}", cfg.run_dir.display()))?;
+            .try_load_file(ckpt.join(CHECKPOINT))
+            .map_err(|e| anyhow::anyhow!("cannot resume from {}: {e:?}", ckpt.display()))?;
         optim = optim
-            .load(cfg.run_dir.join(OPTIMIZER))
+            .load(ckpt.join(OPTIMIZER))
             .map_err(|e| anyhow::anyhow!("cannot load the optimizer state: {e:?}"))?;
         tracing::info!(
             windows = state.windows,
@@ -428,17 +444,16 @@ pub fn train(
                 state.evals_since_best += 1;
             }
             state.train_seconds += t_interval.elapsed().as_secs_f64();
-            model
-                .clone()
-                .save_file(cfg.run_dir.join(CHECKPOINT))
-                .map_err(|e| anyhow::anyhow!("checkpoint: {e:?}"))?;
-            optim
-                .save(cfg.run_dir.join(OPTIMIZER))
-                .map_err(|e| anyhow::anyhow!("optimizer checkpoint: {e:?}"))?;
-            write_atomic(
-                &cfg.run_dir.join(STATE),
-                &serde_json::to_string_pretty(&state)?,
-            )?;
+            crate::atomic_file::replace_dir(&cfg.run_dir.join(CHECKPOINT_DIR), |dir| {
+                model
+                    .clone()
+                    .save_file(dir.join(CHECKPOINT))
+                    .map_err(|e| anyhow::anyhow!("checkpoint: {e:?}"))?;
+                optim
+                    .save(dir.join(OPTIMIZER))
+                    .map_err(|e| anyhow::anyhow!("optimizer checkpoint: {e:?}"))?;
+                crate::atomic_file::write(dir.join(STATE), serde_json::to_string_pretty(&state)?)
+            })?;
             on_evaluation(&state.history)?;
             interval_loss = 0.0;
             interval_batches = 0;
@@ -469,13 +484,6 @@ pub fn train(
         model_path: cfg.run_dir.join(BEST),
         train_seconds: state.train_seconds,
     })
-}
-
-fn write_atomic(path: &Path, text: &str) -> Result<()> {
-    let tmp = path.with_extension("tmp");
-    std::fs::write(&tmp, text)?;
-    std::fs::rename(&tmp, path)?;
-    Ok(())
 }
 
 #[cfg(test)]

@@ -5,7 +5,7 @@
 use std::io::Write;
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 
 use crate::sim::episode::EpisodeRecord;
 
@@ -17,9 +17,7 @@ estimate_x,estimate_x_dot,estimate_theta,estimate_theta_dot,action";
 /// the observation and estimate of s_k (empty before the first one), and a_k (empty after the
 /// last state).
 pub fn write_trajectories_csv(path: &Path, runs: &[(&str, &[EpisodeRecord])]) -> Result<()> {
-    let file =
-        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
-    let mut out = std::io::BufWriter::new(file);
+    let mut out = crate::atomic_file::AtomicFile::create(path)?;
     writeln!(out, "{TRAJECTORY_HEADER}")?;
     let cells = |v: Option<[f64; 4]>| match v {
         Some(v) => v.map(|x| x.to_string()).join(","),
@@ -41,8 +39,7 @@ pub fn write_trajectories_csv(path: &Path, runs: &[(&str, &[EpisodeRecord])]) ->
             }
         }
     }
-    out.flush()
-        .with_context(|| format!("cannot write {}", path.display()))
+    out.commit()
 }
 
 #[cfg(test)]

@@ -54,6 +54,9 @@ pub struct EvaluationReport {
     /// The filter between the estimator and the estimated-state agent.
     pub filter: crate::filter::FilterKind,
     pub corruption: crate::sim::corruption::CorruptionArgs,
+    /// The camera file the sim looked through (`--camera`), if any.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub camera: Option<std::path::PathBuf>,
     /// The learned estimator's own error along the estimated-state agent's episodes.
     pub estimator: EstimatorReport,
     pub agents: Agents,
@@ -149,6 +152,9 @@ pub fn table(r: &EvaluationReport) -> String {
         && let Some(o) = &r.agents.estimated_state.observation_rmse_pct
     {
         s += &row("ours, + EKF (what the agent saw)", o.to_array());
+    }
+    if let Some(camera) = &r.camera {
+        s += &format!("(through the camera {})\n", camera.display());
     }
     if !r.corruption.is_clean() {
         s += &format!(

@@ -142,7 +142,7 @@ fn write_csv(path: &Path, header: &str, rows: impl Iterator<Item = String>) -> R
         out += &row;
         out.push('\n');
     }
-    std::fs::write(path, out).with_context(|| format!("cannot write {}", path.display()))
+    crate::atomic_file::write(path, out).with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// The DQN's episodes, one row each.

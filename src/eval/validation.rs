@@ -5,7 +5,12 @@
 use super::report::summarise;
 use super::rollout::play_episode_range;
 use crate::control::checkpoint::{Checkpoints, ValidationConfig, ValidationScore, worst_mae_ratio};
-use crate::control::policy::GreedyPolicy;
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use burn::prelude::Device;
+
+use crate::control::policy::{GreedyPolicy, load_net, save_agent};
 use crate::control::qnet::QNet;
 use crate::perception::closed_loop::Observer;
 use crate::sim::episode::EpisodeRecord;
@@ -90,7 +95,48 @@ impl Checkpoints for Validator {
         }
         (score, rank == Some(0))
     }
+
+    fn save(&self, dir: &Path) -> Result<()> {
+        std::fs::create_dir_all(dir)?;
+        let kept: Vec<&ValidationScore> = self.best.iter().map(|(s, _)| s).collect();
+        let json = serde_json::json!({"history": self.history, "kept": kept});
+        crate::atomic_file::write(dir.join(SCORES), serde_json::to_string_pretty(&json)?)?;
+        for (i, (_, net)) in self.best.iter().enumerate() {
+            save_agent(net, &dir.join(format!("kept_{}", i + 1)))?;
+        }
+        Ok(())
+    }
+
+    fn load(&mut self, dir: &Path, device: &Device) -> Result<()> {
+        #[derive(serde::Deserialize)]
+        struct Saved {
+            history: Vec<ValidationScore>,
+            kept: Vec<ValidationScore>,
+        }
+        let path = dir.join(SCORES);
+        let saved: Saved = serde_json::from_str(
+            &std::fs::read_to_string(&path)
+                .with_context(|| format!("cannot read {}", path.display()))?,
+        )
+        .with_context(|| format!("{} is not a validation record", path.display()))?;
+        self.history = saved.history;
+        self.best = saved
+            .kept
+            .into_iter()
+            .enumerate()
+            .map(|(i, score)| {
+                Ok((
+                    score,
+                    load_net(&dir.join(format!("kept_{}", i + 1)), device)?,
+                ))
+            })
+            .collect::<Result<_>>()?;
+        Ok(())
+    }
 }
+
+/// The scores inside a training checkpoint's validation directory.
+const SCORES: &str = "scores.json";
 
 /// Where `score` goes among `kept` (best first): after every one it does not beat, so a tie
 /// keeps the earlier checkpoint ahead.

@@ -58,6 +58,18 @@ pub struct Ekf {
     gated_in_row: u32,
     /// Measurements skipped by the gate, in total.
     pub gated: u64,
+    /// Normalised innovations squared since the last [`Ekf::take_nis`]: their sum and count.
+    nis: (f64, u64),
+}
+
+/// The filter's consistency over a span of measurements, from what it can see without the true
+/// state: the mean normalised innovation squared (4, the measurement's dimension, when the
+/// filter's covariances are right; NEES needs the truth and is measured offline by
+/// `fit-filter`), over `count` measurements (those the gate refused included).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Consistency {
+    pub mean_nis: f64,
+    pub count: u64,
 }
 
 impl Ekf {
@@ -71,7 +83,17 @@ impl Ekf {
             ready: false,
             gated_in_row: 0,
             gated: 0,
+            nis: (0.0, 0),
         }
+    }
+
+    /// The consistency since the last call (None without a measurement since), then starts over.
+    pub fn take_nis(&mut self) -> Option<Consistency> {
+        let (sum, count) = std::mem::take(&mut self.nis);
+        (count > 0).then(|| Consistency {
+            mean_nis: sum / count as f64,
+            count,
+        })
     }
 
     /// Forgets the state (a new episode).
@@ -113,6 +135,8 @@ impl Ekf {
             return None;
         };
         let nis = (y.transpose() * s_inv * y)[0];
+        self.nis.0 += nis;
+        self.nis.1 += 1;
         if nis > GATE_NIS {
             self.gated += 1;
             self.gated_in_row += 1;
@@ -246,6 +270,15 @@ mod tests {
             let (r, f) = ((raw[i] / steps).sqrt(), (filt[i] / steps).sqrt());
             assert!(f < 0.5 * r, "state {i}: filtered {f} vs raw {r}");
         }
+        // Measurements drawn with the filter's own R: the innovations are about as large as
+        // the filter expects (its Q makes it expect a little more than it gets).
+        let c = ekf.take_nis().unwrap();
+        assert_eq!(
+            c.count, 199,
+            "every update but the one that started the filter"
+        );
+        assert!((1.0..6.0).contains(&c.mean_nis), "mean NIS {}", c.mean_nis);
+        assert_eq!(ekf.take_nis(), None, "taken: it starts over");
     }
 
     #[test]

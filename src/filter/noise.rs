@@ -104,7 +104,7 @@ pub fn load(path: &Path) -> Result<FilterNoise> {
 }
 
 pub fn save(n: &FilterNoise, path: &Path) -> Result<()> {
-    std::fs::write(path, serde_json::to_string_pretty(n)? + "\n")
+    crate::atomic_file::write(path, serde_json::to_string_pretty(n)? + "\n")
         .with_context(|| format!("cannot write {}", path.display()))
 }
 

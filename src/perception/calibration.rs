@@ -170,6 +170,17 @@ pub fn window_of(camera: Option<&std::path::Path>) -> anyhow::Result<Option<Wind
     Ok(Some(cal.window))
 }
 
+/// A simulated camera for `--camera FILE` in the evaluations: the model the sim renders
+/// through, and its calibrated window (None where the file has no `[calibration]`).
+pub fn simulated_camera(
+    camera: Option<&std::path::Path>,
+) -> anyhow::Result<Option<(crate::sim::CameraModel, Option<Window>)>> {
+    let Some(path) = camera else { return Ok(None) };
+    let model = crate::sim::CameraModel::load(path)?;
+    let window = Calibration::of_camera(&model)?.map(|cal| cal.window);
+    Ok(Some((model, window)))
+}
+
 /// Writes `cal` as the `[calibration]` table of the camera file at `path` (created if absent;
 /// its other settings are kept).
 pub fn save(path: &std::path::Path, cal: &Calibration) -> anyhow::Result<()> {
@@ -181,10 +192,7 @@ pub fn save(path: &std::path::Path, cal: &Calibration) -> anyhow::Result<()> {
         Err(_) => toml::Table::new(),
     };
     doc.insert("calibration".into(), toml::Value::try_from(cal)?);
-    let tmp = path.with_extension("toml.tmp");
-    std::fs::write(&tmp, toml::to_string_pretty(&doc)?)
-        .with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+    crate::atomic_file::write(path, toml::to_string_pretty(&doc)?)
 }
 
 #[cfg(test)]

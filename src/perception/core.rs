@@ -101,7 +101,7 @@ impl std::fmt::Display for Refusal {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Refusal::NonFinite(e) => write!(f, "estimate {e:?} is not finite; ring restarts"),
-            Refusal::StepGap { from, to } if to.step > from.step + 1 => write!(
+            Refusal::StepGap { from, to } if to.step > from.step.saturating_add(1) => write!(
                 f,
                 "episode {} jumped from step {} to {}; ring restarts",
                 to.episode, from.step, to.step
@@ -168,6 +168,16 @@ impl Perception {
 
     pub fn has_filter(&self) -> bool {
         self.filter.is_some()
+    }
+
+    /// The filter in use, if any.
+    pub fn filter(&self) -> Option<&Ekf> {
+        self.filter.as_ref()
+    }
+
+    /// The filter's consistency since the last call (None without a filter or a measurement).
+    pub fn take_filter_consistency(&mut self) -> Option<crate::filter::ekf::Consistency> {
+        self.filter.as_mut().and_then(Ekf::take_nis)
     }
 
     pub fn counts(&self) -> PerceptionCounts {
@@ -281,7 +291,11 @@ impl Perception {
             self.ring_at = Some(key);
         }
         match self.target() {
-            EstimateTarget::Next => self.settle(StepKey::new(key.episode, key.step + 1), learned),
+            // The last step a u64 can name leads nowhere (a wire value, not a real episode).
+            EstimateTarget::Next => {
+                let next = key.step.checked_add(1)?;
+                self.settle(StepKey::new(key.episode, next), learned)
+            }
             EstimateTarget::Current => None,
         }
     }
@@ -306,7 +320,7 @@ impl Perception {
             self.counts.episodes += 1;
             self.filter_at = Some(key);
         } else if let Some(at) = self.at
-            && key.step > at.step + 1
+            && key.step > at.step.saturating_add(1)
         {
             self.gap(at, key);
         }
@@ -510,5 +524,51 @@ mod tests {
         );
         assert_eq!(p.counts().non_finite, 1);
         assert_eq!(p.take_refusals()[0].reason(), "non-finite estimate");
+    }
+
+    mod properties {
+        use super::*;
+        use proptest::prelude::*;
+
+        proptest! {
+            #![proptest_config(ProptestConfig::with_cases(64))]
+            /// Any keys a wire can carry (steps up to u64::MAX, any episode, frames and actions
+            /// in any order and repeats), through the ring and the filter: no panic, and a clean
+            /// episode afterwards is estimated from its fourth frame on.
+            #[test]
+            fn garbage_keys_never_panic_or_stall_the_ring(
+                events in proptest::collection::vec(
+                    (any::<bool>(), any::<u32>(), any::<u64>(), any::<bool>(), 0usize..8),
+                    0..40,
+                ),
+                next_target in any::<bool>(),
+            ) {
+                let target = if next_target { EstimateTarget::Next } else { EstimateTarget::Current };
+                let (acts, fs) = (actions(), frames(&actions()));
+                let mut p = Perception::new(stream(target), Some(Ekf::new(&FilterNoise::default())));
+                for (is_frame, episode, step, push_right, f) in events {
+                    let key = StepKey::new(episode, step);
+                    let a = Action::from_index(push_right as u8).unwrap();
+                    if is_frame {
+                        let _ = p.frame(key, &fs[f]);
+                    } else {
+                        let _ = p.action(key, a);
+                    }
+                    let _ = p.take_refusals();
+                }
+                // A clean episode (an id the garbage is unlikely to have used mid-episode).
+                let mut estimated = Vec::new();
+                for (k, (f, &a)) in fs.iter().zip(&acts).enumerate() {
+                    let key = StepKey::new(u32::MAX - 1, k as u64);
+                    estimated.extend(p.frame(key, f).map(|e| e.key.step));
+                    estimated.extend(p.action(key, a).map(|e| e.key.step));
+                }
+                let first = match target {
+                    EstimateTarget::Current => 3,
+                    EstimateTarget::Next => 4,
+                };
+                prop_assert_eq!(estimated, (first..first + 5).collect::<Vec<u64>>());
+            }
+        }
     }
 }

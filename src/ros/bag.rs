@@ -57,6 +57,8 @@ pub struct BagWriter {
     writer: mcap::Writer<BufWriter<File>>,
     /// The `.mcap` file.
     path: PathBuf,
+    /// Where the bag is written until it is finished.
+    part: PathBuf,
     /// The rosbag2 directory, when writing one.
     directory: Option<PathBuf>,
     schemas: HashMap<RosType, u16>,
@@ -64,6 +66,12 @@ pub struct BagWriter {
     pub topics: BTreeMap<String, TopicCount>,
     /// First and last log time (ns).
     span: Option<(u64, u64)>,
+}
+
+fn part_of(path: &Path) -> PathBuf {
+    let mut name = path.as_os_str().to_owned();
+    name.push(".part");
+    PathBuf::from(name)
 }
 
 impl BagWriter {
@@ -95,8 +103,11 @@ impl BagWriter {
             }
         };
         let path = file_path.as_path();
+        // Written as NAME.mcap.part and renamed when finished: a bag under its own name is
+        // always whole (after a crash the .part file holds what was recorded, unindexed).
+        let part = part_of(path);
         let file =
-            File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+            File::create(&part).with_context(|| format!("cannot create {}", part.display()))?;
         let writer = mcap::WriteOptions::new()
             .profile("ros2")
             .library(concat!("cartpole/", env!("CARGO_PKG_VERSION")))
@@ -107,6 +118,7 @@ impl BagWriter {
         Ok(Self {
             writer,
             path: path.to_path_buf(),
+            part,
             directory,
             schemas: HashMap::new(),
             channels: HashMap::new(),
@@ -186,15 +198,20 @@ impl BagWriter {
         self.writer
             .finish()
             .with_context(|| format!("cannot finish {}", self.path.display()))?;
-        if let Some(dir) = &self.directory {
-            let metadata = self.rosbag2_metadata();
-            // JSON is YAML (1.2): rosbag2's yaml-cpp and rosbags read it as written.
-            let path = dir.join("metadata.yaml");
-            std::fs::write(&path, serde_json::to_string_pretty(&metadata)? + "\n")
-                .with_context(|| format!("cannot write {}", path.display()))?;
-        }
-        let path = self.path.clone();
+        let metadata = self
+            .directory
+            .clone()
+            .map(|dir| (dir.join("metadata.yaml"), self.rosbag2_metadata()));
+        let (part, path) = (self.part.clone(), self.path.clone());
         drop(self);
+        std::fs::rename(&part, &path)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        // The index last, once the file it names is in place. JSON is YAML (1.2): rosbag2's
+        // yaml-cpp and rosbags read it as written.
+        if let Some((yaml, metadata)) = metadata {
+            crate::atomic_file::write(&yaml, serde_json::to_string_pretty(&metadata)? + "\n")
+                .with_context(|| format!("cannot write {}", yaml.display()))?;
+        }
         Ok(std::fs::metadata(&path)?.len())
     }
 
@@ -270,6 +287,30 @@ impl BagMessage {
         super::cdr::decode(&self.data)
             .with_context(|| format!("{} message on {}", self.schema, self.topic))
     }
+
+    /// An image message, raw or compressed: its stamp and its pixels (or why they can't be
+    /// had, e.g. a corrupt JPEG); Err when the message itself does not decode.
+    pub fn image(
+        &self,
+    ) -> Result<(
+        super::msgs::Time,
+        std::result::Result<crate::vision::RgbImage, crate::vision::ImageError>,
+    )> {
+        use super::msgs::{CompressedImage, Image};
+        Ok(match self.ty() {
+            Some(RosType::Image) => {
+                let i: Image = self.decode()?;
+                (i.header.stamp, crate::vision::decode(&i.view()))
+            }
+            _ => {
+                let c: CompressedImage = self.decode()?;
+                (
+                    c.header.stamp,
+                    crate::vision::decode_compressed(&c.format, &c.data),
+                )
+            }
+        })
+    }
 }
 
 /// The `.mcap` files of a bag: the file itself, or every `.mcap` in a rosbag2 directory (in
@@ -300,6 +341,23 @@ pub fn bag_files(path: &Path) -> Result<Vec<PathBuf>> {
 /// order (stable, so equal times keep file order).
 pub fn read_messages(path: &Path, topics: &[String]) -> Result<Vec<BagMessage>> {
     let mut out = Vec::new();
+    for_each_message(path, topics, |m| {
+        out.push(m);
+        Ok(())
+    })?;
+    out.sort_by_key(|m| m.log_time);
+    Ok(out)
+}
+
+/// Calls `f` with each message of `topics` (all when empty) in file order, one at a time: a
+/// long recording of raw frames is far larger decompressed than in memory's reach (10 minutes
+/// of 600x400 frames are 13 GB). A bag written as it was received is in log-time order up to
+/// the arrival order of the topics.
+pub fn for_each_message(
+    path: &Path,
+    topics: &[String],
+    mut f: impl FnMut(BagMessage) -> Result<()>,
+) -> Result<()> {
     for file in bag_files(path)? {
         let bytes =
             std::fs::read(&file).with_context(|| format!("cannot read {}", file.display()))?;
@@ -310,7 +368,7 @@ pub fn read_messages(path: &Path, topics: &[String]) -> Result<Vec<BagMessage>> 
             if !topics.is_empty() && !topics.iter().any(|t| *t == msg.channel.topic) {
                 continue;
             }
-            out.push(BagMessage {
+            f(BagMessage {
                 topic: msg.channel.topic.clone(),
                 schema: msg
                     .channel
@@ -321,11 +379,52 @@ pub fn read_messages(path: &Path, topics: &[String]) -> Result<Vec<BagMessage>> 
                 log_time: msg.log_time,
                 publish_time: msg.publish_time,
                 data: msg.data.into_owned(),
-            });
+            })?;
         }
     }
-    out.sort_by_key(|m| m.log_time);
-    Ok(out)
+    Ok(())
+}
+
+/// Each topic of the bag that holds messages, with its type's schema name: from each file's
+/// summary (its channel records and message counts, no message decompressed), else, for a file
+/// without them (a recording cut short), from one pass over its messages.
+pub fn topic_schemas(path: &Path) -> Result<Vec<(String, String)>> {
+    let mut found: Vec<(String, String)> = Vec::new();
+    let mut add = |topic: &str, schema: &str| {
+        if !found.iter().any(|(t, _)| t == topic) {
+            found.push((topic.to_string(), schema.to_string()));
+        }
+    };
+    for file in bag_files(path)? {
+        let bytes =
+            std::fs::read(&file).with_context(|| format!("cannot read {}", file.display()))?;
+        match mcap::Summary::read(&bytes) {
+            Ok(Some(mcap::Summary {
+                stats: Some(stats),
+                channels,
+                ..
+            })) => {
+                let mut channels: Vec<_> = channels
+                    .values()
+                    .filter(|c| {
+                        stats
+                            .channel_message_counts
+                            .get(&c.id)
+                            .is_some_and(|&n| n > 0)
+                    })
+                    .collect();
+                channels.sort_by_key(|c| c.id);
+                for c in channels {
+                    add(&c.topic, c.schema.as_ref().map_or("", |s| s.name.as_str()));
+                }
+            }
+            _ => for_each_message(&file, &[], |m| {
+                add(&m.topic, &m.schema);
+                Ok(())
+            })?,
+        }
+    }
+    Ok(found)
 }
 
 #[cfg(test)]
@@ -342,6 +441,13 @@ mod tests {
             "/a",
             RosType::CartPoleAction,
             &our_offered_qos(RosType::CartPoleAction),
+        )
+        .unwrap();
+        // A channel nobody published on: no topic of the bag's.
+        w.add_topic(
+            "/silent",
+            RosType::CartPoleState,
+            &our_offered_qos(RosType::CartPoleState),
         )
         .unwrap();
         for i in 0..5u64 {
@@ -365,6 +471,14 @@ mod tests {
         assert_eq!((back[3].log_time, back[3].publish_time), (13, 8));
         assert_eq!(back[3].decode::<CartPoleAction>().unwrap().step, 3);
         assert_eq!(back[4].stamp(), Some(Time { sec: 4, nanosec: 0 }));
+        let from_summary = topic_schemas(&path).unwrap();
+        assert_eq!(
+            from_summary,
+            [(
+                "/a".to_string(),
+                "cartpole_msgs/msg/CartPoleAction".to_string()
+            )]
+        );
         assert!(read_messages(&dir.path().join("missing.mcap"), &[]).is_err());
 
         // A rosbag2 directory: DIR/DIR_0.mcap and metadata.yaml; never overwritten.

@@ -9,14 +9,14 @@ use std::path::{Path, PathBuf};
 use anyhow::{Result, bail};
 use serde::Serialize;
 
-use super::bag::{BagMessage, read_messages};
+use super::bag::{for_each_message, topic_schemas};
 use super::estimate_stream::{Due, EstimateStream};
-use super::msgs::{CartPoleAction, CartPoleState, CompressedImage, Image};
+use super::msgs::{CartPoleAction, CartPoleState};
 use super::pairing::PairingCounts;
 use super::types::RosType;
 use crate::metrics::RmseAccumulator;
 use crate::perception::{Perception, PerceptionCounts};
-use crate::vision::{FRAME_BYTES, Preprocessor, decode, decode_compressed};
+use crate::vision::{FRAME_BYTES, Preprocessor};
 
 /// Which topics of the bag to read; `None` picks the bag's only topic of the kind.
 #[derive(Debug, Clone, Default)]
@@ -49,16 +49,18 @@ pub struct BagEstimateReport {
 /// The topic of a kind: the one named (it must be in the bag), else the only one of the
 /// types, else one whose name ends as `hint` does.
 pub fn pick(
-    messages: &[BagMessage],
+    schemas: &[(String, String)],
     named: &Option<String>,
     types: &[RosType],
     hint: &str,
     what: &str,
 ) -> Result<String> {
     let mut found: Vec<&str> = Vec::new();
-    for m in messages {
-        if m.ty().is_some_and(|t| types.contains(&t)) && !found.contains(&m.topic.as_str()) {
-            found.push(&m.topic);
+    for (topic, schema) in schemas {
+        if RosType::parse(schema).is_some_and(|t| types.contains(&t))
+            && !found.contains(&topic.as_str())
+        {
+            found.push(topic);
         }
     }
     if let Some(n) = named {
@@ -81,6 +83,28 @@ pub fn pick(
     }
 }
 
+/// The bag's image topic (raw or compressed) and applied-action topic, as named or picked.
+pub fn pick_images_and_actions(
+    schemas: &[(String, String)],
+    topics: &BagTopics,
+) -> Result<(String, String)> {
+    let image = pick(
+        schemas,
+        &topics.image,
+        &[RosType::Image, RosType::CompressedImage],
+        "image_raw",
+        "image",
+    )?;
+    let action = pick(
+        schemas,
+        &topics.action,
+        &[RosType::CartPoleAction],
+        "applied_action",
+        "applied-action",
+    )?;
+    Ok((image, action))
+}
+
 /// Called with each estimate and the measured state of its step, when there is one.
 pub type OnEstimate<'a> = &'a mut dyn FnMut(&Due, Option<[f64; 4]>) -> Result<()>;
 
@@ -93,24 +117,12 @@ pub fn estimate_bag(
     perception: Perception,
     on_estimate: OnEstimate<'_>,
 ) -> Result<BagEstimateReport> {
-    let messages = read_messages(bag, &[])?;
-    let image_topic = pick(
-        &messages,
-        &topics.image,
-        &[RosType::Image, RosType::CompressedImage],
-        "image_raw",
-        "image",
-    )?;
-    let action_topic = pick(
-        &messages,
-        &topics.action,
-        &[RosType::CartPoleAction],
-        "applied_action",
-        "applied-action",
-    )?;
+    // Streamed, one message at a time: a long recording of raw frames is far larger than memory.
+    let schemas = topic_schemas(bag)?;
+    let (image_topic, action_topic) = pick_images_and_actions(&schemas, topics)?;
     let state_topic = match &topics.state {
         Some(_) => Some(pick(
-            &messages,
+            &schemas,
             &topics.state,
             &[RosType::CartPoleState],
             "",
@@ -120,10 +132,11 @@ pub fn estimate_bag(
     };
     let mut truth: HashMap<(u32, u64), [f64; 4]> = HashMap::new();
     if let Some(t) = &state_topic {
-        for m in messages.iter().filter(|m| m.topic == *t) {
+        for_each_message(bag, std::slice::from_ref(t), |m| {
             let s: CartPoleState = m.decode()?;
             truth.insert((s.episode, s.step), s.to_array());
-        }
+            Ok(())
+        })?;
     }
     let mut report = BagEstimateReport {
         bag: bag.to_path_buf(),
@@ -140,18 +153,11 @@ pub fn estimate_bag(
     let mut frame = [0u8; FRAME_BYTES];
     let mut rmse = RmseAccumulator::default();
     let (mut frames, mut actions, mut estimates, mut scored) = (0u64, 0u64, 0u64, 0usize);
-    for m in &messages {
+    let wanted = [image_topic.clone(), action_topic.clone()];
+    for_each_message(bag, &wanted, |m| {
         let due = if m.topic == image_topic {
             frames += 1;
-            let decoded = match m.ty() {
-                Some(RosType::Image) => m
-                    .decode::<Image>()
-                    .map(|i| (i.header.stamp, decode(&i.view()))),
-                _ => m
-                    .decode::<CompressedImage>()
-                    .map(|c| (c.header.stamp, decode_compressed(&c.format, &c.data))),
-            };
-            match decoded {
+            match m.image() {
                 Ok((stamp, Ok(rgb))) => match pre.to_frame64_into(&rgb, &mut frame) {
                     Ok(()) => {
                         let features = stream.perception.encode(&frame);
@@ -159,16 +165,16 @@ pub fn estimate_bag(
                     }
                     Err(e) => {
                         reject(e.reason(), e.to_string());
-                        continue;
+                        return Ok(());
                     }
                 },
                 Ok((_, Err(e))) => {
                     reject(e.reason(), e.to_string());
-                    continue;
+                    return Ok(());
                 }
                 Err(e) => {
                     reject("undecodable image message", format!("{e:#}"));
-                    continue;
+                    return Ok(());
                 }
             }
         } else if m.topic == action_topic {
@@ -183,17 +189,17 @@ pub fn estimate_bag(
                                 "action out of range",
                                 format!("applied action {action} at step {step}"),
                             );
-                            continue;
+                            return Ok(());
                         }
                     }
                 }
                 Err(e) => {
                     reject("undecodable action message", format!("{e:#}"));
-                    continue;
+                    return Ok(());
                 }
             }
         } else {
-            continue;
+            return Ok(());
         };
         for refusal in stream.perception.take_refusals() {
             reject(refusal.reason(), refusal.to_string());
@@ -209,7 +215,8 @@ pub fn estimate_bag(
             }
             on_estimate(d, measured)?;
         }
-    }
+        Ok(())
+    })?;
     report.frames = frames;
     report.actions = actions;
     report.estimates = estimates;

@@ -17,10 +17,17 @@ use futures::StreamExt;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 
-use super::context::{ImageTransport, RosNode, compressed_topic, topics, until_matched};
+use super::clock::{self, Clock, RosClock};
+use super::context::{
+    ImageTransport, RosNode, WRITER_LINGER, compressed_topic, topics, until_matched,
+};
+use super::diagnostics::{self, DiagnosticArray, Health, RateWindow};
+use super::follow::Follower;
+use super::guard::{FUTURE_STAMP, WireGuard};
 use super::msgs::{
     CameraInfo, CartPoleAction, CartPoleState, CompressedImage, Header, Image, Time, type_names,
 };
+use super::params::{self, ParameterServices, ParameterTable, Range};
 use super::qos;
 use super::stats::{Latencies, LatencySummary, Rejections};
 use crate::sim::episode::{EpisodeRecord, WARMUP_STEPS, episode_seed, warmup_action};
@@ -62,6 +69,11 @@ pub struct CameraSimConfig {
     /// Wait for each step's command instead of ticking at `--rate` (exact evaluation).
     #[arg(long)]
     pub lockstep: bool,
+    /// Take "now" from the simulated clock (rcl's `use_sim_time`): with `--lockstep` the sim
+    /// stamps everything with it (0.02 s a step); it publishes `/clock` in lockstep either way.
+    #[arg(long, requires = "lockstep")]
+    #[serde(default)]
+    pub use_sim_time: bool,
     /// With `--lockstep`: how long to wait for a command before applying the fallback.
     #[arg(long, default_value_t = 1000)]
     pub lockstep_timeout_ms: u64,
@@ -113,7 +125,14 @@ pub struct CameraSimConfig {
     pub applied_action_topic: String,
     #[arg(long, default_value = topics::ACTION)]
     pub action_topic: String,
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub guard: WireGuard,
 }
+
+/// Without `--episodes`, the report keeps the records of this many latest episodes (a node
+/// that runs for days must not grow with them); the counts cover every episode.
+const EPISODE_RECORDS_KEPT: usize = 100;
 
 /// The flags' defaults (a test checks they agree).
 impl Default for CameraSimConfig {
@@ -126,6 +145,7 @@ impl Default for CameraSimConfig {
             episodes: None,
             duration: None,
             lockstep: false,
+            use_sim_time: false,
             lockstep_timeout_ms: 1000,
             command_wait_ms: None,
             missing_command: MissingCommand::Hold,
@@ -140,6 +160,7 @@ impl Default for CameraSimConfig {
             true_state_topic: topics::TRUE_STATE.into(),
             applied_action_topic: topics::APPLIED_ACTION.into(),
             action_topic: topics::ACTION.into(),
+            guard: WireGuard::default(),
         }
     }
 }
@@ -302,6 +323,9 @@ pub struct CameraSimReport {
     /// From publishing frame k to receiving the command computed from it.
     pub image_to_action: LatencySummary,
     pub seconds: f64,
+    /// Every episode played (the records below may be only the latest, see
+    /// `EPISODE_RECORDS_KEPT`).
+    pub episodes_played: u64,
     pub episodes: Vec<EpisodeRecord>,
 }
 
@@ -337,7 +361,7 @@ impl PendingCommands {
         if cmd.step < next_step {
             return CommandFate::Late;
         }
-        if cmd.step > next_step + Self::MAX_AHEAD {
+        if cmd.step > next_step.saturating_add(Self::MAX_AHEAD) {
             return CommandFate::Rejected("command for a step far ahead");
         }
         // The first command for a step wins: a duplicate must not change a decision.
@@ -377,34 +401,71 @@ impl Episode {
     }
 }
 
+/// How long a tick waits for its step's command after the frame went out.
+fn command_wait_for(cfg: &CameraSimConfig) -> Result<Duration> {
+    if cfg.lockstep {
+        return Ok(Duration::from_millis(cfg.lockstep_timeout_ms));
+    }
+    let period_ms = 1e3 / cfg.rate;
+    let ms = cfg.command_wait_ms.unwrap_or(0.5 * period_ms);
+    if !(0.0..period_ms).contains(&ms) {
+        return Err(anyhow!(
+            "--command-wait-ms must be in [0, the frame period {period_ms:.1} ms), got {ms}"
+        ));
+    }
+    Ok(Duration::from_secs_f64(ms / 1e3))
+}
+
+/// The sim's ROS parameters: every flag, the frame rate and the missing-command policy
+/// settable while it runs.
+fn parameters(cfg: &CameraSimConfig, node: &str) -> Result<ParameterTable> {
+    let probe = cfg.clone();
+    Ok(ParameterTable::from_config(node, cfg)?
+        .live(
+            "rate",
+            Some(Range::Double(0.1, 1000.0)),
+            Box::new(move |v| {
+                let mut c = probe.clone();
+                c.rate = v.as_f64().ok_or("expected a number")?;
+                command_wait_for(&c).map(|_| ()).map_err(|e| e.to_string())
+            }),
+        )
+        .live("missing_command", None, params::one_of::<MissingCommand>()))
+}
+
 /// Runs the node until `shutdown` turns true or `--episodes` are played. With `go`, the first
 /// frame waits for it (the launcher sends it once every node has matched its peers).
 pub async fn run(
-    cfg: CameraSimConfig,
+    mut cfg: CameraSimConfig,
     mut shutdown: watch::Receiver<bool>,
     go: Option<oneshot::Receiver<()>>,
 ) -> Result<CameraSimReport> {
     if !(cfg.rate > 0.0 && cfg.rate <= 1000.0) {
         return Err(anyhow!("--rate must be in (0, 1000] Hz, got {}", cfg.rate));
     }
+    cfg.guard.validate()?;
     // How long a tick waits for its step's command after the frame went out. Checked before
     // any DDS traffic, as every bad flag is.
-    let command_wait = if cfg.lockstep {
-        Duration::from_millis(cfg.lockstep_timeout_ms)
-    } else {
-        let period_ms = 1e3 / cfg.rate;
-        let ms = cfg.command_wait_ms.unwrap_or(0.5 * period_ms);
-        if !(0.0..period_ms).contains(&ms) {
-            return Err(anyhow!(
-                "--command-wait-ms must be in [0, the frame period {period_ms:.1} ms), got {ms}"
-            ));
-        }
-        Duration::from_secs_f64(ms / 1e3)
-    };
+    let mut command_wait = command_wait_for(&cfg)?;
     let mut renderer = Renderer::new(cfg.width, cfg.height)
         .map_err(|e| anyhow!("cannot render {}x{}: {e}", cfg.width, cfg.height))?;
     let mut lens = Lens::from_config(&cfg)?;
     let mut ros = RosNode::open("camera_sim")?;
+    // In lockstep the sim owns ROS time (one step = 0.02 s) and publishes it; with
+    // use_sim_time it stamps with it too.
+    let clock = if cfg.use_sim_time {
+        RosClock::owned()
+    } else {
+        RosClock::wall()
+    };
+    let clock_pub = if cfg.lockstep {
+        Some(ros.publisher::<Clock>(clock::TOPIC, clock::TYPE_NAME, qos::clock_publisher())?)
+    } else {
+        None
+    };
+    let mut steps_played = 0u64;
+    let table = parameters(&cfg, &ros.fully_qualified_name())?;
+    let (parameter_services, mut param_changes) = ParameterServices::start(&mut ros, table)?;
     let image_pub = match cfg.image_transport {
         ImageTransport::Raw => ImagePublisher::Raw(ros.publisher(
             &cfg.image_topic,
@@ -424,23 +485,26 @@ pub async fn run(
     let info_pub = ros.publisher::<CameraInfo>(
         &cfg.camera_info_topic,
         type_names::CAMERA_INFO,
-        qos::state_and_action(),
+        qos::per_frame_deep_history(),
     )?;
     let true_pub = ros.publisher::<CartPoleState>(
         &cfg.true_state_topic,
         type_names::STATE,
-        qos::state_and_action(),
+        qos::per_frame_deep_history(),
     )?;
     let applied_pub = ros.publisher::<CartPoleAction>(
         &cfg.applied_action_topic,
         type_names::ACTION,
-        qos::state_and_action(),
+        qos::per_frame_deep_history(),
     )?;
     let cmd_sub = ros.subscription::<CartPoleAction>(
         &cfg.action_topic,
         type_names::ACTION,
-        qos::state_and_action(),
+        qos::small_input(),
     )?;
+    if let Some(rig) = &cfg.guard.rig {
+        rig.join(applied_pub.gid());
+    }
     let mut commands = Box::pin(cmd_sub.async_stream());
 
     if let Some(go) = go {
@@ -475,8 +539,16 @@ pub async fn run(
         cfg.action_topic
     );
 
+    let diag_pub = ros.publisher::<DiagnosticArray>(
+        diagnostics::TOPIC,
+        diagnostics::TYPE_NAME,
+        qos::state_and_action(),
+    )?;
+    let (mut frames_out, mut commands_in) = (RateWindow::default(), RateWindow::default());
+    let mut steps_missing = 0u64;
+    let mut last_diag = Instant::now();
     let t0 = Instant::now();
-    let mut desk = CommandDesk::default();
+    let mut desk = CommandDesk::new(&cfg);
     let mut ep = Episode::start(cfg.seed, 0);
     lens.start_episode(&mut renderer, ep.record.seed);
     let mut last_action = Action::PushLeft;
@@ -485,12 +557,27 @@ pub async fn run(
     ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
 
     'run: loop {
+        // Parameter changes take effect from this step on.
+        while let Ok(change) = param_changes.try_recv() {
+            match change.name.as_str() {
+                "rate" => {
+                    cfg.rate = change.value.as_f64().expect("checked: a number");
+                    command_wait = command_wait_for(&cfg).unwrap_or(command_wait);
+                    ticker = tokio::time::interval(Duration::from_secs_f64(1.0 / cfg.rate));
+                    ticker.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
+                }
+                "missing_command" => {
+                    cfg.missing_command = change.value.choice().expect("checked: a choice");
+                }
+                _ => {}
+            }
+        }
         // Pace the loop (or not, in lockstep), taking commands while waiting.
         if !cfg.lockstep {
             loop {
                 tokio::select! {
                     _ = ticker.tick() => break,
-                    Some(c) = commands.next() => desk.receive(c, &ep),
+                    Some(c) = commands.next() => desk.receive(c, &ep, clock.now()),
                     _ = shutdown.changed() => break 'run,
                 }
             }
@@ -504,7 +591,15 @@ pub async fn run(
             break 'run;
         }
 
-        let stamp = Time::now();
+        if let Some(p) = &clock_pub {
+            let t = clock::sim_time(steps_played);
+            clock.set(t);
+            if let Err(e) = p.async_publish(Clock { clock: t }).await {
+                tracing::warn!(node = "camera_sim", "clock not sent: {e:?}");
+            }
+        }
+        steps_played += 1;
+        let stamp = clock.now();
         let state = ep.env.state();
         // Rendered straight into the message's buffer: no per-frame copy.
         let mut frame = vec![0u8; cfg.width * cfg.height * 3];
@@ -521,6 +616,7 @@ pub async fn run(
             tracing::warn!(node = "camera_sim", "camera info not sent: {e:?}");
         }
         desk.report.frames_published += 1;
+        frames_out.add(Instant::now());
         let truth = CartPoleState::new(Header::new(stamp), ep.step, ep.index, state.to_array());
         if let Err(e) = true_pub.async_publish(truth).await {
             tracing::warn!(node = "camera_sim", "true state not sent: {e:?}");
@@ -533,7 +629,7 @@ pub async fn run(
                 let deadline = tokio::time::Instant::now() + command_wait;
                 while !desk.pending.by_step.contains_key(&ep.step) {
                     tokio::select! {
-                        Some(c) = commands.next() => desk.receive(c, &ep),
+                        Some(c) = commands.next() => desk.receive(c, &ep, clock.now()),
                         _ = tokio::time::sleep_until(deadline) => break,
                         _ = shutdown.changed() => break 'run,
                     }
@@ -542,10 +638,12 @@ pub async fn run(
             match desk.pending.take(ep.step).and_then(Action::from_index) {
                 Some(a) => {
                     desk.report.commands_applied += 1;
+                    commands_in.add(Instant::now());
                     a
                 }
                 None => {
                     desk.report.commands_missing += 1;
+                    steps_missing += 1;
                     ep.record.commands_missing += 1;
                     match cfg.missing_command {
                         MissingCommand::Hold => last_action,
@@ -565,6 +663,40 @@ pub async fn run(
         if let Err(e) = applied_pub.async_publish(applied).await {
             tracing::warn!(node = "camera_sim", "applied action not sent: {e:?}");
         }
+        if last_diag.elapsed() >= diagnostics::PERIOD {
+            let now = Instant::now();
+            last_diag = now;
+            let expected = if cfg.lockstep { 0.0 } else { cfg.rate };
+            let applied_hz = commands_in.take_hz(now);
+            let mut health = Health::new(&ros.fully_qualified_name())
+                .input("commands", applied_hz, commands_in.silent_for(now), 0.0)
+                .value("frames out (Hz)", format!("{:.1}", frames_out.take_hz(now)))
+                .value("expected frame rate (Hz)", format!("{expected:.1}"))
+                .value("steps without a command", steps_missing)
+                .value("episode", ep.index)
+                .value(
+                    "followed commander",
+                    format!("{:?}", desk.follower.followed()),
+                )
+                .rejections(&desk.rejections.counts());
+            let period_steps =
+                applied_hz * diagnostics::PERIOD.as_secs_f64() + steps_missing as f64;
+            if steps_missing as f64 > 0.1 * period_steps {
+                health.raise(
+                    diagnostics::WARN,
+                    format!(
+                        "{steps_missing} of the last {period_steps:.0} steps had no command in time"
+                    ),
+                );
+            }
+            steps_missing = 0;
+            if let Err(e) = diag_pub
+                .async_publish(DiagnosticArray::one(health.status()))
+                .await
+            {
+                tracing::debug!(node = "camera_sim", "diagnostics not sent: {e:?}");
+            }
+        }
         let out = ep.env.step(action);
         ep.step += 1;
         ep.record.record_state(action, out.state, out.terminated);
@@ -581,21 +713,29 @@ pub async fn run(
             let done = std::mem::replace(&mut ep, Episode::start(cfg.seed, next));
             lens.start_episode(&mut renderer, ep.record.seed);
             desk.report.episodes.push(done.record);
+            desk.report.episodes_played += 1;
+            if cfg.episodes.is_none() && desk.report.episodes.len() > EPISODE_RECORDS_KEPT {
+                desk.report.episodes.remove(0);
+            }
             desk.pending.clear();
             if cfg
                 .episodes
-                .is_some_and(|n| desk.report.episodes.len() >= n)
+                .is_some_and(|n| desk.report.episodes_played >= n as u64)
             {
                 break 'run;
             }
         }
     }
+    tokio::time::sleep(WRITER_LINGER).await;
     drop(commands);
     drop(cmd_sub);
     drop(image_pub);
     drop(info_pub);
     drop(true_pub);
     drop(applied_pub);
+    drop(diag_pub);
+    drop(clock_pub);
+    parameter_services.close().await;
     ros.close().await;
     let mut report = desk.report;
     report.rejected = desk.rejections.counts();
@@ -605,9 +745,10 @@ pub async fn run(
 }
 
 /// Incoming commands and what the sim counts about them.
-#[derive(Default)]
 struct CommandDesk {
     pending: PendingCommands,
+    follower: Follower,
+    guard: WireGuard,
     report: CameraSimReport,
     rejections: Rejections,
     latencies: Latencies,
@@ -617,6 +758,18 @@ struct CommandDesk {
 
 impl CommandDesk {
     const SENT_KEPT: usize = 64;
+
+    fn new(cfg: &CameraSimConfig) -> Self {
+        Self {
+            pending: PendingCommands::default(),
+            follower: cfg.guard.follower(&cfg.action_topic),
+            guard: cfg.guard.clone(),
+            report: CameraSimReport::default(),
+            rejections: Rejections::default(),
+            latencies: Latencies::default(),
+            sent: VecDeque::new(),
+        }
+    }
 
     fn sent(&mut self, stamp: Time) {
         if self.sent.len() == Self::SENT_KEPT {
@@ -629,15 +782,33 @@ impl CommandDesk {
         &mut self,
         msg: ros2_client::ReadResult<(CartPoleAction, ros2_client::MessageInfo)>,
         ep: &Episode,
+        now: Time,
     ) {
-        let cmd = match msg {
-            Ok((cmd, _)) => cmd,
+        let (cmd, info) = match msg {
+            Ok(m) => m,
             Err(e) => {
                 self.rejections
                     .reject("camera_sim", "undecodable command", &format_args!("{e:?}"));
                 return;
             }
         };
+        let gid = info.publisher_gid();
+        if let Err(reason) = self.follower.admit(gid, Instant::now()) {
+            self.rejections.reject(
+                "camera_sim",
+                reason,
+                &format_args!("a command from {gid:?}"),
+            );
+            return;
+        }
+        if self.guard.from_the_future(cmd.header.stamp, now) {
+            self.rejections.reject(
+                "camera_sim",
+                FUTURE_STAMP,
+                &format_args!("a command stamped {:?}", cmd.header.stamp),
+            );
+            return;
+        }
         match self.pending.file(&cmd, ep.index, ep.step) {
             CommandFate::Booked => {
                 if let Some((_, at)) = self.sent.iter().find(|(t, _)| *t == cmd.header.stamp) {
@@ -704,5 +875,27 @@ mod tests {
         let ep = Episode::start(0, 3);
         let mut env = CartPoleEnv::new(episode_seed(0, 3));
         assert_eq!(ep.record.states[0], env.reset().to_array());
+    }
+
+    mod properties {
+        use super::*;
+        use proptest::prelude::*;
+
+        proptest! {
+            #[test]
+            fn any_command_is_filed_or_refused_without_panic_or_growth(
+                cmds in proptest::collection::vec((any::<u32>(), any::<u64>(), any::<u8>()), 0..200),
+                episode in any::<u32>(),
+                next_step in any::<u64>(),
+            ) {
+                let mut b = PendingCommands::default();
+                for (e, step, action) in cmds {
+                    let _ = b.file(&cmd(e, step, action), episode, next_step);
+                    prop_assert!(b.by_step.len() as u64 <= PendingCommands::MAX_AHEAD + 1);
+                }
+                let _ = b.take(next_step);
+                prop_assert!(b.by_step.keys().all(|s| *s > next_step));
+            }
+        }
     }
 }

@@ -1,6 +1,6 @@
 //! Opening a ROS 2 node: the DDS domain from `ROS_DOMAIN_ID` (ros2-client's `Context::new()`
-//! ignores it), the `/cartpole` namespace, topic names with remapping, and the node's spinner
-//! on the tokio runtime.
+//! ignores it), its name and namespace from `--ros-args` (default `/cartpole`), topic names
+//! resolved and remapped as rcl does, and the node's spinner on the tokio runtime.
 
 use anyhow::{Result, anyhow, bail};
 use ros2_client::dds::rustdds::Topic;
@@ -11,19 +11,19 @@ use ros2_client::{
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
-/// Namespace of every node and default topic.
-pub const NAMESPACE: &str = "/cartpole";
+use super::names::NodeIdentity;
 
-/// Default topic names (relative ones resolve under the node's namespace).
+/// Default topic names: relative, so they resolve under the node's namespace (`/cartpole`
+/// unless `--ros-args -r __ns:=/rig2`), as a ROS driver's topics do.
 pub mod topics {
-    pub const IMAGE: &str = "/cartpole/image_raw";
+    pub const IMAGE: &str = "image_raw";
     /// image_transport's name for the compressed stream of `IMAGE`.
-    pub const COMPRESSED_IMAGE: &str = "/cartpole/image_raw/compressed";
-    pub const CAMERA_INFO: &str = "/cartpole/camera_info";
-    pub const APPLIED_ACTION: &str = "/cartpole/applied_action";
-    pub const ESTIMATED_STATE: &str = "/cartpole/estimated_state";
-    pub const ACTION: &str = "/cartpole/action";
-    pub const TRUE_STATE: &str = "/cartpole/true_state";
+    pub const COMPRESSED_IMAGE: &str = "image_raw/compressed";
+    pub const CAMERA_INFO: &str = "camera_info";
+    pub const APPLIED_ACTION: &str = "applied_action";
+    pub const ESTIMATED_STATE: &str = "estimated_state";
+    pub const ACTION: &str = "action";
+    pub const TRUE_STATE: &str = "true_state";
 }
 
 /// The DDS domain: `ROS_DOMAIN_ID` if set (0..=232, as ROS 2 allows), else 0.
@@ -45,8 +45,8 @@ fn parse_domain_id(v: &str) -> Result<u16> {
     Ok(id)
 }
 
-/// `/a/b/topic` or `topic` to ros2-client's `Name`.
-pub fn topic_name(full: &str) -> Result<Name> {
+/// An absolute `/a/b/topic` to ros2-client's `Name`.
+fn topic_name(full: &str) -> Result<Name> {
     let (ns, base) = match full.rfind('/') {
         Some(0) => ("/", &full[1..]),
         Some(i) => (&full[..i], &full[i + 1..]),
@@ -96,26 +96,62 @@ pub async fn until_matched(matched: impl Fn() -> bool) {
     }
 }
 
+/// Resolves at Ctrl-C (SIGINT) or SIGTERM (what `docker stop`, systemd and process managers
+/// send), naming which; every long-running command stops the same way on either.
+pub async fn stop_requested() -> &'static str {
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => "Ctrl-C",
+        _ = term => "SIGTERM",
+    }
+}
+
+/// How long a node that ends by itself (the camera sim after its last episode, a replay) keeps
+/// its writers after the last sample. A reliable writer repairs what a reader missed only while
+/// it exists, and ros2-client does not expose RustDDS's `wait_for_acknowledgments`; without this
+/// a loaded machine lost a recording's last applied action about one run in five.
+pub const WRITER_LINGER: std::time::Duration = std::time::Duration::from_millis(500);
+
 /// One node with its own DDS participant, spinning on the current tokio runtime.
 pub struct RosNode {
     pub node: Node,
+    /// Name, namespace and remaps from `--ros-args`.
+    pub identity: NodeIdentity,
     spinner: tokio::task::JoinHandle<()>,
     // Kept so the participant outlives the node and its spinner.
     context: Context,
+    name: String,
 }
 
 impl RosNode {
+    /// Opens the node our code calls `name`; `--ros-args` may rename it and move it.
     pub fn open(name: &str) -> Result<Self> {
+        let identity = super::ros_args::installed().identity(name)?;
         let domain = domain_id_from_env()?;
         let context = Context::with_options(ContextOptions::new().domain_id(domain))
             .map_err(|e| anyhow!("cannot open DDS domain {domain}: {e:?}"))?;
+        let fqn = identity.fully_qualified_name();
         let mut node = context
             .new_node(
-                NodeName::new(NAMESPACE, name)
-                    .map_err(|e| anyhow!("bad node name {name:?}: {e:?}"))?,
-                NodeOptions::new().enable_rosout(true),
+                NodeName::new(&identity.namespace, &identity.name)
+                    .map_err(|e| anyhow!("bad node name {fqn:?}: {e:?}"))?,
+                // Our own parameter services (`super::params`) describe each parameter;
+                // ros2-client's would answer on the same names.
+                NodeOptions::new()
+                    .enable_rosout(super::ros_args::installed().rosout_logs)
+                    .start_parameter_services(false),
             )
-            .map_err(|e| anyhow!("cannot create node {name}: {e:?}"))?;
+            .map_err(|e| anyhow!("cannot create node {fqn}: {e:?}"))?;
         let spinner = node
             .spinner()
             .map_err(|e| anyhow!("cannot start the spinner of {name}: {e:?}"))?;
@@ -125,11 +161,14 @@ impl RosNode {
                 tracing::warn!(node = node_name, "spinner stopped: {e:?}");
             }
         });
-        tracing::info!(node = name, namespace = NAMESPACE, domain, "node up");
+        super::rosout::register(name, &identity, node.logging_handle());
+        tracing::info!(node = name, name = fqn, domain, "node up");
         Ok(Self {
             node,
+            identity,
             spinner,
             context,
+            name: name.to_string(),
         })
     }
 
@@ -138,22 +177,44 @@ impl RosNode {
     pub async fn close(self) {
         let RosNode {
             node,
+            identity: _,
             spinner,
             context,
+            name,
         } = self;
+        super::rosout::unregister(&name);
         drop(node);
         let _ = tokio::time::timeout(std::time::Duration::from_secs(2), spinner).await;
         drop(context);
     }
 
+    /// The name our code opened the node under (the `node` field of its log events).
+    pub fn code_name(&self) -> &str {
+        &self.name
+    }
+
+    /// `/ns/name`, as ROS tools show the node.
+    pub fn fully_qualified_name(&self) -> String {
+        self.identity.fully_qualified_name()
+    }
+
+    /// The absolute name `topic` (relative, absolute or `~/private`) has for this node.
+    pub fn resolve(&self, topic: &str) -> Result<String> {
+        self.identity.resolve(topic)
+    }
+
     fn topic(&self, topic: &str, type_name: (&str, &str), qos: &QosProfile) -> Result<Topic> {
+        let resolved = self.resolve(topic)?;
+        if resolved != topic {
+            tracing::debug!(node = self.name, "{topic} resolves to {resolved}");
+        }
         self.node
             .create_topic(
-                &topic_name(topic)?,
+                &topic_name(&resolved)?,
                 MessageTypeName::new(type_name.0, type_name.1),
                 qos,
             )
-            .map_err(|e| anyhow!("cannot create topic {topic}: {e:?}"))
+            .map_err(|e| anyhow!("cannot create topic {resolved}: {e:?}"))
     }
 
     pub fn publisher<M: Serialize>(

@@ -36,6 +36,12 @@ impl EstimateStream {
         self.pairer.counts
     }
 
+    /// Whether a frame stamped `stamp` is too old to pair (counted as stale if so): asked before
+    /// the frame is decoded and encoded, so late and duplicate frames cost nothing.
+    pub fn refuse_stale_frame(&mut self, stamp: Time) -> bool {
+        self.pairer.refuse_stale(stamp)
+    }
+
     /// A frame (already through the CNN) captured at `stamp`.
     pub fn frame(&mut self, stamp: Time, features: Features) -> Vec<Due> {
         let pairs = self.pairer.push_frame(stamp, features);

@@ -16,7 +16,7 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use futures::StreamExt;
@@ -24,17 +24,25 @@ use ros2_client::Publisher;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 
+use super::clock::RosClock;
 use super::context::{ImageTransport, RosNode, compressed_topic, topics, until_matched};
+use super::diagnostics::{self, DiagnosticArray, Health, InputRate, RateWindow};
 use super::estimate_stream::{Due, EstimateStream};
+use super::guard::{FUTURE_STAMP, WireGuard};
 use super::msgs::{
     CartPoleAction, CartPoleState, CompressedImage, Header, Image, Time, type_names,
 };
 use super::pairing::PairingCounts;
+use super::params::{self, ParameterServices, ParameterTable, Range};
 use super::qos::{self, ReliabilityKind};
+use super::ros_args::ParamValue;
 use super::stats::{Latencies, LatencySummary, Rejections};
 use crate::filter::FilterKind;
 use crate::perception::{Perception, PerceptionCounts};
-use crate::vision::{Crop, FRAME_BYTES, ImageError, Preprocessor, decode, decode_compressed};
+use crate::vision::{
+    Crop, FRAME_BYTES, ImageError, MAX_SIDE, Preprocessor, compressed_dimensions, decode,
+    decode_compressed,
+};
 
 #[derive(clap::Args, Debug, Clone, Serialize, Deserialize)]
 pub struct EstimatorNodeConfig {
@@ -76,6 +84,28 @@ pub struct EstimatorNodeConfig {
     pub applied_action_topic: String,
     #[arg(long, default_value = topics::ESTIMATED_STATE)]
     pub estimated_state_topic: String,
+    /// Refuse images with more pixels than this (width x height, read from the header before
+    /// any decoding); the default is 4096 x 4096.
+    #[arg(long, default_value_t = DEFAULT_MAX_PIXELS)]
+    #[serde(default = "default_max_pixels")]
+    pub max_image_pixels: u64,
+    /// Take "now" from `/clock` (rcl's `use_sim_time`; the camera sim in lockstep publishes
+    /// it), for the stale and future-stamp checks.
+    #[arg(long)]
+    #[serde(default)]
+    pub use_sim_time: bool,
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub input_rate: InputRate,
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub guard: WireGuard,
+}
+
+const DEFAULT_MAX_PIXELS: u64 = 4096 * 4096;
+
+fn default_max_pixels() -> u64 {
+    DEFAULT_MAX_PIXELS
 }
 
 /// The flags' defaults (a test checks they agree).
@@ -93,6 +123,10 @@ impl Default for EstimatorNodeConfig {
             image_topic: topics::IMAGE.into(),
             applied_action_topic: topics::APPLIED_ACTION.into(),
             estimated_state_topic: topics::ESTIMATED_STATE.into(),
+            max_image_pixels: DEFAULT_MAX_PIXELS,
+            use_sim_time: false,
+            input_rate: InputRate::default(),
+            guard: WireGuard::default(),
         }
     }
 }
@@ -124,14 +158,41 @@ pub struct EstimatorNodeReport {
 const NODE: &str = "estimator";
 
 pub async fn run(
-    cfg: EstimatorNodeConfig,
+    mut cfg: EstimatorNodeConfig,
     perception: Perception,
     mut shutdown: watch::Receiver<bool>,
     ready: Option<oneshot::Sender<()>>,
 ) -> Result<EstimatorNodeReport> {
-    // A bad camera file fails here, before any DDS traffic.
+    // A bad camera file or flag fails here, before any DDS traffic.
     let window = crate::perception::calibration::window_of(cfg.camera.as_deref())?;
+    cfg.guard.validate()?;
     let mut ros = RosNode::open(NODE)?;
+    // The filter can be switched off and on again while the node runs: keep the one it
+    // started with.
+    let spare_filter = perception.filter().cloned();
+    let has_filter = spare_filter.is_some();
+    let table = ParameterTable::from_config(&ros.fully_qualified_name(), &cfg)?
+        .live(
+            "filter",
+            None,
+            Box::new(move |v| match v {
+                ParamValue::String(s) if s == "none" => Ok(()),
+                ParamValue::String(s) if s == "ekf" && has_filter => Ok(()),
+                ParamValue::String(s) if s == "ekf" => Err(
+                    "this estimator started without a filter (--filter none or --paper): \
+                     restart it with --filter ekf"
+                        .into(),
+                ),
+                other => Err(format!("filter is ekf or none, not {other:?}")),
+            }),
+        )
+        .live(
+            "max_image_pixels",
+            Some(Range::Integer(1, 1 << 32)),
+            params::any_value(),
+        );
+    let (parameter_services, mut param_changes) = ParameterServices::start(&mut ros, table)?;
+    let clock = RosClock::for_node(&mut ros, cfg.use_sim_time)?;
     let image_qos = qos::image_subscription(cfg.image_reliability);
     let (raw_sub, compressed_sub) = match cfg.image_transport {
         ImageTransport::Raw => (
@@ -162,7 +223,7 @@ pub async fn run(
     let raw_images = raw_sub.as_ref().map(|s| {
         s.async_stream()
             .map(|m| {
-                m.map(|(img, _)| Incoming::Raw(img))
+                m.map(|(img, info)| (Incoming::Raw(img), info))
                     .map_err(|e| format!("{e:?}"))
             })
             .boxed()
@@ -170,7 +231,7 @@ pub async fn run(
     let compressed_images = compressed_sub.as_ref().map(|s| {
         s.async_stream()
             .map(|m| {
-                m.map(|(img, _)| Incoming::Compressed(img))
+                m.map(|(img, info)| (Incoming::Compressed(img), info))
                     .map_err(|e| format!("{e:?}"))
             })
             .boxed()
@@ -179,6 +240,22 @@ pub async fn run(
     let mut actions = Box::pin(action_sub.async_stream());
     let mut ready = ready;
 
+    let diag_pub = ros.publisher::<DiagnosticArray>(
+        diagnostics::TOPIC,
+        diagnostics::TYPE_NAME,
+        qos::state_and_action(),
+    )?;
+    let mut diag_tick = tokio::time::interval(diagnostics::PERIOD);
+    let mut frames_in = RateWindow::default();
+    // When the camera falls silent the ERROR goes out at once, not at the next period (as
+    // diagnostic_updater's force_update).
+    let mut silence_check = tokio::time::interval(Duration::from_millis(100));
+    let mut silence_flagged = false;
+    if let Some(rig) = &cfg.guard.rig {
+        rig.join(state_pub.gid());
+    }
+    let mut image_follower = cfg.guard.follower(&cfg.image_topic);
+    let mut action_follower = cfg.guard.follower(&cfg.applied_action_topic);
     let mut pre = Preprocessor::new(cfg.crop).with_window(window);
     let mut frame = [0u8; FRAME_BYTES];
     let mut publisher = EstimatePublisher {
@@ -187,6 +264,8 @@ pub async fn run(
         report: EstimatorNodeReport::default(),
         rejections: Rejections::default(),
         latencies: Latencies::default(),
+        window_latencies: Latencies::default(),
+        estimates_out: RateWindow::default(),
     };
     let image_publishers = || {
         raw_sub
@@ -215,21 +294,42 @@ pub async fn run(
             Some(msg) = images.next() => {
                 let received = Instant::now();
                 publisher.report.frames_received += 1;
-                let img = match msg {
-                    Ok(img) => img,
+                let (img, info) = match msg {
+                    Ok(m) => m,
                     Err(e) => {
                         publisher.rejections.reject(NODE, "undecodable image message", &e);
                         continue;
                     }
                 };
-                if let Incoming::Raw(raw) = &img && raw.is_bigendian > 1 {
-                    publisher.rejections.reject(NODE, "bad is_bigendian flag", &format_args!("is_bigendian = {}", raw.is_bigendian));
+                // Who, when and how big, before any decoding: a refused frame costs nothing.
+                let gid = info.publisher_gid();
+                if let Err(reason) = image_follower.admit(gid, received) {
+                    publisher.rejections.reject(NODE, reason, &format_args!("an image from {gid:?}"));
                     continue;
                 }
+                frames_in.add(received);
+                silence_flagged = false;
                 let stamp = img.stamp();
-                match img.to_rgb().and_then(|rgb| pre.to_frame64_into(&rgb, &mut frame)) {
-                    Ok(()) => {
-                        let features = publisher.stream.perception.encode(&frame);
+                if cfg.guard.from_the_future(stamp, clock.now()) {
+                    publisher.rejections.reject(NODE, FUTURE_STAMP, &format_args!("an image stamped {stamp:?}"));
+                    continue;
+                }
+                if publisher.stream.refuse_stale_frame(stamp) {
+                    continue;
+                }
+                if let Err(e) = img.check_size(cfg.max_image_pixels) {
+                    publisher.rejections.reject(NODE, e.reason(), &e);
+                    continue;
+                }
+                // Decoding and the CNN are milliseconds of CPU: off the reactor, so the other
+                // tasks on this runtime (the DDS spinner, other nodes of a launch) keep running.
+                let encoded = tokio::task::block_in_place(|| {
+                    img.to_rgb()
+                        .and_then(|rgb| pre.to_frame64_into(&rgb, &mut frame))
+                        .map(|()| publisher.stream.perception.encode(&frame))
+                });
+                match encoded {
+                    Ok(features) => {
                         let due = publisher.stream.frame(stamp, features);
                         publisher.publish(due, received).await;
                     }
@@ -239,20 +339,65 @@ pub async fn run(
             Some(msg) = actions.next() => {
                 let received = Instant::now();
                 publisher.report.actions_received += 1;
-                match msg {
-                    Ok((a, _)) => {
-                        let (step, action) = (a.step, a.action);
-                        match publisher.stream.action(a) {
-                            Some(due) => publisher.publish(due, received).await,
-                            None => publisher.rejections.reject(NODE, "action out of range", &format_args!("applied action {action} at step {step}")),
-                        }
+                let (a, info) = match msg {
+                    Ok(m) => m,
+                    Err(e) => {
+                        publisher.rejections.reject(NODE, "undecodable action message", &format_args!("{e:?}"));
+                        continue;
                     }
-                    Err(e) => publisher.rejections.reject(NODE, "undecodable action message", &format_args!("{e:?}")),
+                };
+                let gid = info.publisher_gid();
+                if let Err(reason) = action_follower.admit(gid, received) {
+                    publisher.rejections.reject(NODE, reason, &format_args!("an applied action from {gid:?}"));
+                    continue;
+                }
+                if cfg.guard.from_the_future(a.header.stamp, clock.now()) {
+                    publisher.rejections.reject(NODE, FUTURE_STAMP, &format_args!("an applied action stamped {:?}", a.header.stamp));
+                    continue;
+                }
+                let (step, action) = (a.step, a.action);
+                match publisher.stream.action(a) {
+                    Some(due) => publisher.publish(due, received).await,
+                    None => publisher.rejections.reject(NODE, "action out of range", &format_args!("applied action {action} at step {step}")),
+                }
+            }
+            _ = silence_check.tick(), if !silence_flagged => {
+                if frames_in.silent_for(Instant::now()).is_some_and(|s| s >= diagnostics::SILENCE_ERROR) {
+                    silence_flagged = true;
+                    diag_tick.reset_immediately();
+                }
+            }
+            _ = diag_tick.tick() => {
+                let now = Instant::now();
+                let status = Health::new(&ros.fully_qualified_name())
+                    .input("frames", frames_in.take_hz(now), frames_in.silent_for(now), cfg.input_rate.expected_rate_hz)
+                    .value("estimates out (Hz)", format!("{:.1}", publisher.estimates_out.take_hz(now)))
+                    .latency(&publisher.window_latencies.take_summary())
+                    .value("filter", if publisher.stream.perception.has_filter() { "ekf" } else { "none" })
+                    .value("filter NIS, mean over the period (4 when consistent)", publisher.stream.perception.take_filter_consistency().map_or("-".into(), |c| format!("{:.2} over {} estimates", c.mean_nis, c.count)))
+                    .value("model", cfg.model.as_ref().map_or("shipped".into(), |m| m.display().to_string()))
+                    .value("followed camera", format!("{:?}", image_follower.followed()))
+                    .value("followed actuator", format!("{:?}", action_follower.followed()))
+                    .rejections(&publisher.rejections.counts())
+                    .status();
+                if let Err(e) = diag_pub.async_publish(DiagnosticArray::one(status)).await {
+                    tracing::debug!(node = NODE, "diagnostics not sent: {e:?}");
                 }
             }
             _ = &mut matched, if ready.is_some() => {
                 let _ = ready.take().expect("checked").send(());
             }
+            Some(change) = param_changes.recv() => match change.name.as_str() {
+                // The stream starts over with the new filter (from the next fourth frame).
+                "filter" => publisher.stream.perception.set_filter(match change.value.choice() {
+                    Some(FilterKind::Ekf) => spare_filter.clone(),
+                    _ => None,
+                }),
+                "max_image_pixels" => {
+                    cfg.max_image_pixels = change.value.as_i64().expect("checked: an integer") as u64;
+                }
+                _ => {}
+            },
             _ = shutdown.changed() => break,
         }
     }
@@ -264,6 +409,9 @@ pub async fn run(
     drop(compressed_sub);
     drop(action_sub);
     drop(state_pub);
+    drop(diag_pub);
+    clock.close().await;
+    parameter_services.close().await;
     ros.close().await;
     Ok(report)
 }
@@ -282,6 +430,31 @@ impl Incoming {
         }
     }
 
+    /// Refuses an image whose header names more pixels than `max_pixels`, or a bad
+    /// `is_bigendian` flag, before any decoding.
+    fn check_size(&self, max_pixels: u64) -> Result<(), ImageError> {
+        let (width, height) = match self {
+            Incoming::Raw(img) => {
+                if img.is_bigendian > 1 {
+                    return Err(ImageError::BadEndianFlag(img.is_bigendian));
+                }
+                (img.width, img.height)
+            }
+            Incoming::Compressed(c) => compressed_dimensions(&c.format, &c.data)?,
+        };
+        if width > MAX_SIDE || height > MAX_SIDE {
+            return Err(ImageError::TooLarge { width, height });
+        }
+        if width as u64 * height as u64 > max_pixels {
+            return Err(ImageError::TooManyPixels {
+                width,
+                height,
+                limit: max_pixels,
+            });
+        }
+        Ok(())
+    }
+
     fn to_rgb(&self) -> Result<crate::vision::RgbImage, ImageError> {
         match self {
             Incoming::Raw(img) => decode(&img.view()),
@@ -297,6 +470,9 @@ struct EstimatePublisher<'a> {
     report: EstimatorNodeReport,
     rejections: Rejections,
     latencies: Latencies,
+    /// This diagnostics period's latencies and estimates.
+    window_latencies: Latencies,
+    estimates_out: RateWindow,
 }
 
 impl EstimatePublisher<'_> {
@@ -314,10 +490,14 @@ impl EstimatePublisher<'_> {
                 self.report.frames_before_first_estimate = Some(self.report.frames_received);
             }
             match self.state_pub.async_publish(msg).await {
-                Ok(()) => self.report.states_published += 1,
+                Ok(()) => {
+                    self.report.states_published += 1;
+                    self.estimates_out.add(Instant::now());
+                }
                 Err(e) => tracing::warn!(node = NODE, "estimate not sent: {e:?}"),
             }
             self.latencies.add(received.elapsed());
+            self.window_latencies.add(received.elapsed());
         }
     }
 

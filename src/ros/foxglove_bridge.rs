@@ -20,8 +20,8 @@ use super::recorder::default_topics;
 use super::tap::{Tapped, Taps};
 use super::types::{RosType, parse_topic_list};
 
-/// The JSON channel of command latencies.
-pub const LATENCY_TOPIC: &str = "/cartpole/latency";
+/// The JSON channel of command latencies (under the node's namespace).
+pub const LATENCY_TOPIC: &str = "latency";
 
 #[derive(clap::Args, Debug, Clone, Serialize, Deserialize)]
 pub struct FoxgloveBridgeConfig {
@@ -76,10 +76,18 @@ pub async fn run(
     mut shutdown: watch::Receiver<bool>,
     ready: Option<oneshot::Sender<u16>>,
 ) -> Result<FoxgloveBridgeReport> {
-    let specs = match &cfg.topics {
-        Some(list) => parse_topic_list(list)?,
-        None => default_topics(),
-    };
+    let identity = super::ros_args::installed().identity(NODE)?;
+    let specs = super::tap::resolved(
+        match &cfg.topics {
+            Some(list) => parse_topic_list(list)?,
+            None => default_topics(),
+        },
+        &identity,
+    )?;
+    let (commands, latency_topic) = (
+        identity.resolve(topics::ACTION)?,
+        identity.resolve(LATENCY_TOPIC)?,
+    );
     let ctx = Context::new();
     let mut channels: HashMap<String, Arc<RawChannel>> = HashMap::new();
     for s in &specs {
@@ -95,7 +103,7 @@ pub async fn run(
             .map_err(|e| anyhow!("cannot open the Foxglove channel {}: {e}", s.topic))?;
         channels.insert(s.topic.clone(), channel);
     }
-    let latency = ChannelBuilder::new(LATENCY_TOPIC)
+    let latency = ChannelBuilder::new(&latency_topic)
         .context(&ctx)
         .message_encoding("json")
         .schema(latency_schema())
@@ -137,7 +145,7 @@ pub async fn run(
         channels[&m.topic].log_with_meta(&m.cdr, meta);
         *report.forwarded.entry(m.topic.clone()).or_default() += 1;
         if m.ty == RosType::CartPoleAction
-            && m.topic == topics::ACTION
+            && m.topic == commands
             && let Ok(cmd) = super::cdr::decode::<CartPoleAction>(&m.cdr)
         {
             let ms = (m.receive_time as i64 - cmd.header.stamp.as_nanos()) as f64 * 1e-6;

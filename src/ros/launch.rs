@@ -9,10 +9,13 @@ use serde::Serialize;
 use tokio::sync::{oneshot, watch};
 
 use super::camera_sim::{self, CameraSimConfig, CameraSimReport};
-use super::context::ImageTransport;
+use super::context::{ImageTransport, topics};
 use super::controller_node::{self, ControllerNodeConfig, ControllerNodeReport};
+use super::diagnostics::InputRate;
 use super::estimator_node::{self, EstimatorNodeConfig, EstimatorNodeReport};
+use super::follow::Rig;
 use super::foxglove_bridge::{self, FoxgloveBridgeConfig, FoxgloveBridgeReport};
+use super::guard::WireGuard;
 use super::monitor::{self, Snapshot};
 use super::qos::ReliabilityKind;
 use super::recorder::{self, RecorderConfig, RecorderReport};
@@ -42,6 +45,11 @@ pub struct LaunchArgs {
     /// Wait for each step's command instead of ticking: reproduces `cartpole evaluate` exactly.
     #[arg(long)]
     pub lockstep: bool,
+    /// ROS time from the sim (rcl's `use_sim_time`): with `--lockstep`, the camera stamps with
+    /// its simulated clock (0.02 s a step) and every node reads `/clock`.
+    #[arg(long, requires = "lockstep")]
+    #[serde(default)]
+    pub use_sim_time: bool,
     /// Estimator model directory; default: the shipped one.
     #[arg(long)]
     pub estimator: Option<PathBuf>,
@@ -94,6 +102,13 @@ pub struct LaunchArgs {
     #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
     #[serde(default = "default_quality")]
     pub jpeg_quality: u8,
+    /// The controller acts on the true state (`/cartpole/true_state`, the full-state agent
+    /// unless `--agent`), as a rig driven from its encoders: a recording whose episodes run
+    /// whatever the camera, for `collect --from-bag` (docs/own_camera.md). The estimator still
+    /// runs and is scored.
+    #[arg(long, conflicts_with = "paper")]
+    #[serde(default)]
+    pub drive_on_true_state: bool,
 }
 
 fn default_quality() -> u8 {
@@ -106,6 +121,8 @@ pub struct LaunchReport {
     /// raw estimate; with `--paper`, the paper's configuration).
     pub filter: FilterKind,
     pub agent: PathBuf,
+    /// The controller acted on the true state (`--drive-on-true-state`).
+    pub driven_on_true_state: bool,
     pub seed: u64,
     pub lockstep: bool,
     pub width: usize,
@@ -144,14 +161,24 @@ impl LaunchArgs {
         resolve(self.estimator.as_deref(), Shipped::Estimator)
     }
 
-    /// `--agent`, else the shipped agent trained on what this loop's filter puts out.
+    /// `--agent`, else the shipped agent trained on what the controller sees: this loop's
+    /// filter's output, or the true state.
     pub fn agent_dir(&self) -> PathBuf {
-        resolve(self.agent.as_deref(), shipped_agent_for(self.filter_kind()))
+        let shipped = if self.drive_on_true_state {
+            Shipped::FullStateAgent
+        } else {
+            shipped_agent_for(self.filter_kind())
+        };
+        resolve(self.agent.as_deref(), shipped)
     }
 }
 
-/// Perception and the agent, loaded before any DDS traffic (a bad file fails here).
+/// Perception, the agent and the camera, loaded before any DDS traffic (a bad file fails here).
 fn load_models(args: &LaunchArgs) -> Result<(Perception, GreedyPolicy)> {
+    // A bad camera file stops the sim node at its start; said here, not as a discovery timeout.
+    if let Some(camera) = &args.camera {
+        crate::sim::CameraModel::load(camera)?;
+    }
     let perception = crate::perception::load(
         &args.estimator_dir(),
         args.filter_kind(),
@@ -179,8 +206,19 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
     let (snap_tx, snap_rx) = watch::channel(Snapshot::default());
     let timeout = Duration::from_secs_f64(args.discovery_timeout);
 
+    // This launch's nodes take input only from each other, whoever else is on the domain.
+    let rig = Rig::default();
+    let guard = WireGuard {
+        rig: Some(rig.clone()),
+        ..Default::default()
+    };
     let (mon_ready, mon_ready_rx) = oneshot::channel();
-    let monitor = tokio::spawn(monitor::run(snap_tx, stop_rx.clone(), Some(mon_ready)));
+    let monitor = tokio::spawn(monitor::run(
+        snap_tx,
+        Some(rig),
+        stop_rx.clone(),
+        Some(mon_ready),
+    ));
     let (ctl_ready, ctl_ready_rx) = oneshot::channel();
     let controller = tokio::spawn(controller_node::run(
         ControllerNodeConfig {
@@ -188,6 +226,14 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
             paper: args.paper,
             // In lockstep the sim waits for every command: age says nothing there.
             max_state_age_ms: if args.lockstep { 0.0 } else { 100.0 },
+            state_topic: if args.drive_on_true_state {
+                topics::TRUE_STATE.into()
+            } else {
+                topics::ESTIMATED_STATE.into()
+            },
+            input_rate: InputRate::of_loop(args.lockstep, args.rate),
+            use_sim_time: args.use_sim_time,
+            guard: guard.clone(),
             ..Default::default()
         },
         policy,
@@ -207,6 +253,9 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
                 .filter(|c| crate::perception::calibration::load(c).is_ok_and(|cal| cal.is_some())),
             filter: args.filter_kind(),
             filter_noise: args.filter_noise.clone(),
+            input_rate: InputRate::of_loop(args.lockstep, args.rate),
+            use_sim_time: args.use_sim_time,
+            guard: guard.clone(),
             ..Default::default()
         },
         perception,
@@ -223,11 +272,13 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
             episodes: (args.episodes > 0).then_some(args.episodes),
             duration: None,
             lockstep: args.lockstep,
+            use_sim_time: args.use_sim_time,
             lockstep_timeout_ms: 2000,
             wait_for_peers: args.discovery_timeout,
             image_transport: args.image_transport,
             jpeg_quality: args.jpeg_quality,
             camera: args.camera.clone(),
+            guard,
             ..Default::default()
         },
         stop_rx.clone(),
@@ -291,8 +342,8 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
     let mut sim = sim;
     let sim_report = tokio::select! {
         r = &mut sim => r,
-        _ = tokio::signal::ctrl_c() => {
-            tracing::info!("Ctrl-C: stopping");
+        signal = super::context::stop_requested() => {
+            tracing::info!("{signal}: stopping");
             let _ = stop_tx.send(true);
             sim.await
         }
@@ -326,6 +377,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
     let report = LaunchReport {
         filter: args.filter_kind(),
         agent: args.agent_dir(),
+        driven_on_true_state: args.drive_on_true_state,
         seed: args.seed,
         lockstep: args.lockstep,
         width: args.width,
@@ -369,7 +421,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
             std::fs::create_dir_all(dir)
                 .with_context(|| format!("cannot create {}", dir.display()))?;
         }
-        std::fs::write(path, serde_json::to_string_pretty(&report)? + "\n")
+        crate::atomic_file::write(path, serde_json::to_string_pretty(&report)? + "\n")
             .with_context(|| format!("cannot write {}", path.display()))?;
     }
     Ok(report)
@@ -444,6 +496,7 @@ pub fn summary_table(r: &LaunchReport) -> String {
             format!("{} Hz", r.rate_hz)
         },
         match r.filter {
+            _ if r.driven_on_true_state => format!("agent {} on the true state", r.agent.display()),
             FilterKind::Ekf => format!("agent {} on the EKF-filtered estimate", r.agent.display()),
             FilterKind::None => format!("agent {} on the raw estimate", r.agent.display()),
         },

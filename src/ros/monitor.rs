@@ -1,6 +1,8 @@
 //! A monitoring participant for the launcher and users: watches the true state, the estimate
 //! and the commands over DDS like any other subscriber, pairs estimate and truth by episode and
-//! step for the RMSE, and keeps the latest of each for the status line.
+//! step for the RMSE, and keeps the latest of each for the status line. Inside a launch it
+//! watches only the launch's own participants (another loop on the domain has the same topics,
+//! episodes and steps).
 
 use std::collections::HashMap;
 
@@ -9,6 +11,7 @@ use futures::StreamExt;
 use tokio::sync::{oneshot, watch};
 
 use super::context::{RosNode, topics, until_matched};
+use super::follow::{Participant, Rig};
 use super::msgs::{CartPoleAction, CartPoleState, type_names};
 use super::qos;
 use crate::metrics::RmseAccumulator;
@@ -31,9 +34,14 @@ pub struct MonitorReport {
 
 pub async fn run(
     snapshot: watch::Sender<Snapshot>,
+    rig: Option<Rig>,
     mut shutdown: watch::Receiver<bool>,
     ready: Option<oneshot::Sender<()>>,
 ) -> Result<MonitorReport> {
+    let ours = |info: &ros2_client::MessageInfo| {
+        rig.as_ref()
+            .is_none_or(|r| r.contains(Participant::of(info.publisher_gid())))
+    };
     let mut ros = RosNode::open("monitor")?;
     let q = qos::state_and_action();
     let truth_sub =
@@ -56,7 +64,10 @@ pub async fn run(
     let mut report = MonitorReport::default();
     loop {
         tokio::select! {
-            Some(Ok((s, _))) = truths.next() => {
+            Some(Ok((s, info))) = truths.next() => {
+                if !ours(&info) {
+                    continue;
+                }
                 report.states_seen += 1;
                 let key = (s.episode, s.step);
                 match estimate_of.remove(&key) {
@@ -65,7 +76,10 @@ pub async fn run(
                 }
                 snapshot.send_modify(|v| v.truth = Some(s));
             }
-            Some(Ok((s, _))) = estimates.next() => {
+            Some(Ok((s, info))) = estimates.next() => {
+                if !ours(&info) {
+                    continue;
+                }
                 report.estimates_seen += 1;
                 let key = (s.episode, s.step);
                 match truth_of.remove(&key) {
@@ -74,7 +88,10 @@ pub async fn run(
                 }
                 snapshot.send_modify(|v| v.estimate = Some(s));
             }
-            Some(Ok((c, _))) = commands.next() => {
+            Some(Ok((c, info))) = commands.next() => {
+                if !ours(&info) {
+                    continue;
+                }
                 report.commands_seen += 1;
                 snapshot.send_modify(|v| v.command = Some(c));
             }

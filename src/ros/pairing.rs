@@ -13,6 +13,10 @@ use super::msgs::{CartPoleAction, Time};
 /// Frames or actions waiting for their partner; beyond this the oldest are dropped (counted).
 pub const MAX_PENDING: usize = 8;
 
+/// A frame this much older than the newest one used means the source's clock went back (or
+/// had been ahead): the pairing starts over rather than refuse every frame from then on.
+pub const CLOCK_JUMP_S: f64 = 1.0;
+
 #[derive(Debug, Default, Clone, Copy, PartialEq, Eq, serde::Serialize)]
 pub struct PairingCounts {
     pub pairs: u64,
@@ -22,13 +26,17 @@ pub struct PairingCounts {
     pub actions_unpaired: u64,
     /// Frames older than one already paired (late or duplicate stamps).
     pub frames_stale: u64,
+    /// Times the pairing started over: the clock went back, or a new episode's actions were
+    /// older than the newest pair.
+    pub restarts: u64,
 }
 
 pub struct Pairer<F> {
     frames: VecDeque<(Time, F)>,
     actions: VecDeque<CartPoleAction>,
-    /// Stamp of the newest frame used; anything at or before it is stale.
-    last_paired: Option<Time>,
+    /// Stamp of the newest frame used, and its action's episode; anything at or before it is
+    /// stale.
+    last_paired: Option<(Time, u32)>,
     pub counts: PairingCounts,
 }
 
@@ -46,8 +54,7 @@ impl<F> Default for Pairer<F> {
 impl<F> Pairer<F> {
     /// Adds a frame; returns the pairs it completes, oldest first.
     pub fn push_frame(&mut self, stamp: Time, frame: F) -> Vec<(Time, F, CartPoleAction)> {
-        if self.last_paired.is_some_and(|t| stamp <= t) {
-            self.counts.frames_stale += 1;
+        if self.refuse_stale(stamp) {
             return Vec::new();
         }
         // Keep the queue sorted by stamp; a duplicate stamp replaces nothing (first one wins).
@@ -85,6 +92,33 @@ impl<F> Pairer<F> {
         }
     }
 
+    /// Whether a frame stamped `stamp` would be refused as stale (counted if so); a frame from
+    /// far in the past starts the pairing over. Callers may ask before decoding the frame.
+    pub fn refuse_stale(&mut self, stamp: Time) -> bool {
+        match self.last_paired {
+            Some((t, _)) if stamp <= t => {
+                if stamp.seconds_until(t) > CLOCK_JUMP_S {
+                    tracing::warn!(
+                        "a frame {:.3} s older than the newest paired one: the clock went back; \
+                         pairing starts over",
+                        stamp.seconds_until(t)
+                    );
+                    self.restart();
+                    false
+                } else {
+                    self.counts.frames_stale += 1;
+                    true
+                }
+            }
+            _ => false,
+        }
+    }
+
+    fn restart(&mut self) {
+        self.clear();
+        self.counts.restarts += 1;
+    }
+
     /// Forgets everything pending (a new episode, or a restart of the source).
     pub fn clear(&mut self) {
         self.counts.frames_unpaired += self.frames.len() as u64;
@@ -98,7 +132,17 @@ impl<F> Pairer<F> {
         let mut out = Vec::new();
         while let Some(action) = self.actions.front() {
             let t = action.header.stamp;
-            if self.last_paired.is_some_and(|p| t < p) {
+            if let Some((p, episode)) = self.last_paired
+                && t < p
+            {
+                if action.episode != episode {
+                    // A new episode from the past: the source restarted with its clock behind
+                    // (or ours had been pushed ahead); start over, this action included.
+                    let action = self.actions.pop_front().expect("front exists");
+                    self.restart();
+                    self.actions.push_back(action);
+                    continue;
+                }
                 // Its frame is older than one already used: it cannot pair any more.
                 self.actions.pop_front();
                 self.counts.actions_unpaired += 1;
@@ -119,7 +163,7 @@ impl<F> Pairer<F> {
                     self.counts.frames_unpaired += i as u64;
                     self.frames.drain(..i);
                     let (stamp, frame) = self.frames.pop_front().expect("picked frame");
-                    self.last_paired = Some(stamp);
+                    self.last_paired = Some((stamp, action.episode));
                     self.counts.pairs += 1;
                     out.push((stamp, frame, action));
                 }
@@ -216,6 +260,53 @@ mod tests {
         assert!(p.next_unpaired_frame().is_none());
     }
 
+    fn at(sec: i32) -> Time {
+        Time { sec, nanosec: 0 }
+    }
+
+    fn act_at(stamp: Time, episode: u32, step: u64) -> CartPoleAction {
+        CartPoleAction {
+            header: Header::new(stamp),
+            step,
+            episode,
+            action: 0,
+        }
+    }
+
+    #[test]
+    fn a_pair_at_the_end_of_time_does_not_stall_the_pairing() {
+        let mut p = Pairer::default();
+        p.push_frame(at(i32::MAX), 0);
+        assert_eq!(p.push_action(act_at(at(i32::MAX), 0, 0)).len(), 1);
+        // Real frames again: far older than the poisoned pair, so the pairing starts over.
+        assert!(p.push_frame(at(100), 1).is_empty());
+        assert_eq!(p.push_action(act_at(at(100), 0, 1)).len(), 1);
+        assert_eq!(p.push_action(act_at(at(101), 0, 2)).len(), 0);
+        assert_eq!(p.push_frame(at(101), 2).len(), 1);
+        assert_eq!(p.counts.restarts, 1);
+        assert_eq!(p.counts.pairs, 3);
+    }
+
+    #[test]
+    fn a_new_episode_with_an_older_clock_restarts_the_pairing() {
+        let mut p = Pairer::default();
+        let ms = |n: u32| Time {
+            sec: 50,
+            nanosec: n * 1_000_000,
+        };
+        p.push_frame(ms(500), 0);
+        p.push_action(act_at(ms(500), 3, 10));
+        // The source restarted 400 ms back in time (under CLOCK_JUMP_S): its frames look stale,
+        // but the first action of its new episode starts the pairing over.
+        assert!(p.push_frame(ms(100), 1).is_empty());
+        assert_eq!(p.counts.frames_stale, 1);
+        assert!(p.push_action(act_at(ms(100), 0, 0)).is_empty());
+        assert_eq!(p.counts.restarts, 1);
+        assert_eq!(p.push_frame(ms(133), 2).len(), 0);
+        assert_eq!(p.push_action(act_at(ms(133), 0, 1)).len(), 1);
+        assert_eq!(p.counts.pairs, 2);
+    }
+
     #[test]
     fn pending_queues_are_bounded() {
         let mut p = Pairer::default();
@@ -224,5 +315,64 @@ mod tests {
         }
         assert_eq!(p.frames.len(), MAX_PENDING);
         assert_eq!(p.counts.frames_unpaired, 12);
+    }
+
+    mod properties {
+        use super::*;
+        use proptest::prelude::*;
+
+        /// Anything a wire can carry: any stamp (nanoseconds beyond a second included), step
+        /// and episode, frames and actions in any order.
+        fn wire_event() -> impl Strategy<Value = (bool, i32, u32, u64, u32)> {
+            (
+                any::<bool>(),
+                any::<i32>(),
+                any::<u32>(),
+                any::<u64>(),
+                any::<u32>(),
+            )
+        }
+
+        proptest! {
+            #[test]
+            fn garbage_never_panics_grows_or_stalls_the_pairing(
+                garbage in proptest::collection::vec(wire_event(), 0..64),
+            ) {
+                let mut p = Pairer::default();
+                for (is_frame, sec, nanosec, step, episode) in garbage {
+                    let stamp = Time { sec, nanosec };
+                    if is_frame {
+                        p.push_frame(stamp, ());
+                    } else {
+                        p.push_action(CartPoleAction {
+                            header: Header::new(stamp),
+                            step,
+                            episode,
+                            action: 0,
+                        });
+                    }
+                    prop_assert!(p.frames.len() <= MAX_PENDING && p.actions.len() <= MAX_PENDING);
+                }
+                // Then a clean camera at 30 Hz: after a few seconds every step pairs again.
+                let base = 1_700_000_000i64 * 1_000_000_000;
+                let mut last_ok = 0;
+                for k in 0..150u64 {
+                    let stamp = Time::from_nanos(base + k as i64 * 33_333_333);
+                    p.push_frame(stamp, ());
+                    let pairs = p.push_action(CartPoleAction {
+                        header: Header::new(stamp),
+                        step: k,
+                        episode: 7,
+                        action: 0,
+                    });
+                    if pairs.len() == 1 && pairs[0].2.step == k {
+                        last_ok += 1;
+                    } else {
+                        last_ok = 0;
+                    }
+                }
+                prop_assert!(last_ok >= 50, "only the last {last_ok} clean steps paired");
+            }
+        }
     }
 }

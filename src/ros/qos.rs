@@ -47,10 +47,59 @@ pub fn image_subscription(kind: ReliabilityKind) -> QosProfile {
     }
 }
 
+/// The camera's per-frame topics (camera info, true state, applied action) where every sample
+/// must arrive: the camera's writers and a recorder's readers. Reliable with a deep history: a
+/// reliable keep-last writer may overwrite a sample a slow reader has not acknowledged yet, and
+/// a keep-last reader drops its oldest untaken sample; at lockstep rates (hundreds of steps/s)
+/// a recorder compressing a chunk can fall 10 samples behind. The samples are small, so 100
+/// costs nothing.
+pub fn per_frame_deep_history() -> QosProfile {
+    state_and_action().history(History::KeepLast { depth: 100 })
+}
+
+/// A node's subscription to its small per-step input (commands, applied actions, states).
+/// Reliable with a deep history: a keep-last reader drops its oldest untaken sample when a
+/// burst fills it, whoever sent the burst, so with the writers' depth of 10 a peer flooding
+/// the topic can push the followed publisher's sample out before the node takes it (with depth
+/// 10, one of three lockstep runs under the rclpy rogue's 17-commands-per-step flood missed a
+/// command; with 1000, none in the 15 runs checked since). The node takes and refuses a flood within
+/// microseconds per sample. For the camera sim's commands and the controller's states.
+///
+/// Not for the estimator's applied actions: its participant also reads the images, and there
+/// the reader's depth showed in memory under an image flood (RSS after 40 s of a second
+/// camera at 300 Hz, `ros_bad_input`'s flood test: depth 10 ~57 MB, 100 ~64 MB, 1000
+/// ~72 MB, still creeping). That reader keeps the writers' depth of 10.
+pub fn small_input() -> QosProfile {
+    state_and_action().history(History::KeepLast { depth: 1000 })
+}
+
 /// States and actions, both directions.
 pub fn state_and_action() -> QosProfile {
     QosProfile::subscription_default()
         .reliability(reliable())
         .durability(Durability::Volatile)
         .history(History::KeepLast { depth: 10 })
+}
+
+/// `/clock` as rclcpp's ClockQoS reads it: best effort, keep last 1 (any clock publisher
+/// matches, and only the newest time matters).
+pub fn clock_subscription() -> QosProfile {
+    state_and_action()
+        .reliability_best_effort()
+        .history(History::KeepLast { depth: 1 })
+}
+
+/// Our `/clock` writer: reliable (it serves best-effort readers too), keep last 1.
+pub fn clock_publisher() -> QosProfile {
+    state_and_action().history(History::KeepLast { depth: 1 })
+}
+
+/// Service requests and replies, as rclcpp's services default: reliable, volatile, keep last 10.
+pub fn services() -> QosProfile {
+    state_and_action()
+}
+
+/// `/parameter_events`, as rcl's profile: reliable, volatile, keep last 1000.
+pub fn parameter_events() -> QosProfile {
+    state_and_action().history(History::KeepLast { depth: 1000 })
 }

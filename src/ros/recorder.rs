@@ -15,7 +15,7 @@ use super::context::{RosNode, topics};
 use super::tap::{Tapped, Taps};
 use super::types::{RosType, TopicSpec, parse_topic_list};
 
-/// Every `/cartpole` topic of the pipeline.
+/// Every topic of the pipeline, relative: under the recorder's namespace (`/cartpole`).
 pub fn default_topics() -> Vec<TopicSpec> {
     [
         (topics::IMAGE, RosType::Image),
@@ -80,7 +80,8 @@ pub async fn run(
     mut shutdown: watch::Receiver<bool>,
     ready: Option<(oneshot::Sender<()>, usize)>,
 ) -> Result<RecorderReport> {
-    let specs = cfg.topic_specs()?;
+    let identity = super::ros_args::installed().identity(NODE)?;
+    let specs = super::tap::resolved(cfg.topic_specs()?, &identity)?;
     let mut bag = BagWriter::create(&cfg.out)?;
     for s in &specs {
         bag.add_topic(&s.topic, s.ty, &our_offered_qos(s.ty))?;

@@ -20,7 +20,7 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 
 use super::bag::{BagMessage, read_messages};
-use super::context::{RosNode, topics, until_matched};
+use super::context::{RosNode, WRITER_LINGER, topics, until_matched};
 use super::msgs::{
     CameraInfo, CartPoleAction, CartPoleState, CompressedImage, Header, Image, Time, type_names,
 };
@@ -365,9 +365,9 @@ pub async fn run(
             if let Some(stamp) = *frame_stamp {
                 report.frames += 1;
                 if cfg.rate == 0.0 {
-                    let due = step_of_stamp
-                        .get(&stamp)
-                        .is_none_or(|&step| step + 1 >= crate::perception::WINDOW as u64);
+                    let due = step_of_stamp.get(&stamp).is_none_or(|&step| {
+                        step.saturating_add(1) >= crate::perception::WINDOW as u64
+                    });
                     let shifted_stamp = Time::from_nanos(stamp.as_nanos() + shift_ns);
                     awaited = due.then_some(shifted_stamp);
                 }
@@ -378,8 +378,7 @@ pub async fn run(
             break;
         }
     }
-    // Let the last messages reach their readers before the participant goes.
-    tokio::time::sleep(Duration::from_millis(300)).await;
+    tokio::time::sleep(WRITER_LINGER).await;
     report.seconds = t0.elapsed().as_secs_f64();
     report.frames_per_s = report.frames as f64 / report.seconds.max(1e-9);
     drop(estimate_stream);

@@ -4,12 +4,21 @@
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
-use crate::metrics::percentile;
+use hdrhistogram::Histogram;
 
-/// Latency samples in milliseconds.
-#[derive(Debug, Default, Clone)]
+/// Latency samples, in a histogram of fixed size (3 significant digits from 1 µs to 1 hour,
+/// tens of kB), so a node that runs for weeks keeps its percentiles in bounded memory.
+#[derive(Debug, Clone)]
 pub struct Latencies {
-    ms: Vec<f64>,
+    us: Histogram<u64>,
+}
+
+impl Default for Latencies {
+    fn default() -> Self {
+        Self {
+            us: Histogram::new_with_bounds(1, 3_600_000_000, 3).expect("valid bounds"),
+        }
+    }
 }
 
 #[derive(Debug, Default, Clone, Copy, serde::Serialize)]
@@ -22,25 +31,35 @@ pub struct LatencySummary {
 
 impl Latencies {
     pub fn add(&mut self, d: Duration) {
-        self.ms.push(d.as_secs_f64() * 1e3);
+        self.us
+            .saturating_record(d.as_micros().clamp(1, u64::MAX as u128) as u64);
     }
 
     pub fn len(&self) -> usize {
-        self.ms.len()
+        self.us.len() as usize
     }
 
     pub fn is_empty(&self) -> bool {
-        self.ms.is_empty()
+        self.us.is_empty()
+    }
+
+    /// The summary so far, and a fresh start (the same histogram, zeroed: no allocation).
+    pub fn take_summary(&mut self) -> LatencySummary {
+        let summary = self.summary();
+        self.us.reset();
+        summary
     }
 
     pub fn summary(&self) -> LatencySummary {
-        let mut v = self.ms.clone();
-        v.sort_by(f64::total_cmp);
+        if self.us.is_empty() {
+            return LatencySummary::default();
+        }
+        let ms = |us: u64| us as f64 * 1e-3;
         LatencySummary {
-            samples: v.len(),
-            p50_ms: percentile(&v, 0.50),
-            p99_ms: percentile(&v, 0.99),
-            max_ms: v.last().copied().unwrap_or(0.0),
+            samples: self.len(),
+            p50_ms: ms(self.us.value_at_quantile(0.50)),
+            p99_ms: ms(self.us.value_at_quantile(0.99)),
+            max_ms: ms(self.us.max()),
         }
     }
 }
@@ -100,6 +119,27 @@ impl Rejections {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn latency_percentiles_hold_three_digits_in_fixed_memory() {
+        let mut l = Latencies::default();
+        for i in 1..=1000u64 {
+            l.add(Duration::from_micros(i * 10)); // 0.01 .. 10 ms
+        }
+        let s = l.summary();
+        assert_eq!(s.samples, 1000);
+        assert!((s.p50_ms - 5.0).abs() < 0.01, "{s:?}");
+        assert!((s.p99_ms - 9.9).abs() < 0.01, "{s:?}");
+        assert!((s.max_ms - 10.0).abs() < 0.01, "{s:?}");
+        let slots = l.us.distinct_values();
+        for _ in 0..100_000 {
+            l.add(Duration::from_millis(3));
+        }
+        assert_eq!(l.us.distinct_values(), slots); // no growth per sample
+        assert_eq!(l.take_summary().samples, 101_000);
+        assert_eq!(l.summary().samples, 0);
+        assert_eq!(Latencies::default().summary().samples, 0);
+    }
 
     #[test]
     fn rejections_count_every_one() {

@@ -2,6 +2,8 @@
 //! message re-serialized to the CDR bytes it arrived as (plain CDR is deterministic, so these
 //! are the publisher's bytes) and handed on with its publish and receive times.
 
+use std::time::Duration;
+
 use futures::StreamExt;
 use ros2_client::Subscription;
 use serde::Serialize;
@@ -12,6 +14,11 @@ use super::context::RosNode;
 use super::msgs::{CameraInfo, CartPoleAction, CartPoleState, CompressedImage, Image};
 use super::qos;
 use super::types::{RosType, TopicSpec};
+
+/// After the stop signal a tap reads on until its topic has been quiet this long...
+const DRAIN_QUIET: Duration = Duration::from_millis(300);
+/// ...but no longer than this in all.
+const DRAIN_AT_MOST: Duration = Duration::from_secs(3);
 
 /// One message as it arrived.
 #[derive(Debug)]
@@ -33,13 +40,31 @@ pub fn now_ns() -> u64 {
 }
 
 /// The subscription QoS for a tapped topic: best effort for images (so any camera driver
-/// matches; a reliable writer serves a best-effort reader), reliable for the rest.
+/// matches; a reliable writer serves a best-effort reader), reliable with a deep history for
+/// the rest.
 fn tap_qos(ty: RosType) -> ros2_client::QosProfile {
     if ty.is_image() {
         qos::image_subscription(qos::ReliabilityKind::BestEffort)
     } else {
-        qos::state_and_action()
+        qos::per_frame_deep_history()
     }
+}
+
+/// `specs` with each topic as `identity` resolves it (`--ros-args` namespace and remaps), so
+/// what the tap records and shows is the name on the wire.
+pub fn resolved(
+    specs: Vec<TopicSpec>,
+    identity: &super::names::NodeIdentity,
+) -> anyhow::Result<Vec<TopicSpec>> {
+    specs
+        .into_iter()
+        .map(|s| {
+            Ok(TopicSpec {
+                topic: identity.resolve(&s.topic)?,
+                ty: s.ty,
+            })
+        })
+        .collect()
 }
 
 /// How many publishers one tapped topic has matched.
@@ -96,10 +121,27 @@ impl Taps {
         self.tasks.push(tokio::spawn(async move {
             let mut undecodable = 0;
             let mut stream = Box::pin(sub.async_stream());
+            let mut draining_until = None;
             loop {
-                let msg = tokio::select! {
-                    Some(m) = stream.next() => m,
-                    _ = shutdown.changed() => break,
+                let msg = match draining_until {
+                    None => tokio::select! {
+                        Some(m) = stream.next() => m,
+                        _ = shutdown.changed() => {
+                            draining_until = Some(tokio::time::Instant::now() + DRAIN_AT_MOST);
+                            continue;
+                        }
+                    },
+                    // Told to stop: what the publishers sent last may still be in flight (a
+                    // loaded machine delays it by more than the launcher's grace period), so
+                    // read on until the topic has been quiet for a while.
+                    Some(until) => {
+                        let left = until.saturating_duration_since(tokio::time::Instant::now());
+                        let quiet = DRAIN_QUIET.min(left);
+                        match tokio::time::timeout(quiet, stream.next()).await {
+                            Ok(Some(m)) => m,
+                            _ => break,
+                        }
+                    }
                 };
                 let receive_time = now_ns();
                 let Ok((msg, info)) = msg else {

@@ -216,11 +216,17 @@ impl CameraModel {
     pub fn develop(&self, rgb: &mut [u8], width: usize, height: usize, rng: &mut impl Rng) {
         let l = &self.light;
         if l.gain != 1.0 || l.offset != 0.0 || l.balance != [1.0; 3] {
-            for px in rgb.chunks_exact_mut(3) {
-                for (v, b) in px.iter_mut().zip(l.balance) {
-                    *v = (*v as f64 * l.gain * b + l.offset)
+            // One lookup table per channel: the same affine map for every byte of the channel.
+            let luts: [[u8; 256]; 3] = std::array::from_fn(|c| {
+                std::array::from_fn(|v| {
+                    (v as f64 * l.gain * l.balance[c] + l.offset)
                         .round()
-                        .clamp(0.0, 255.0) as u8;
+                        .clamp(0.0, 255.0) as u8
+                })
+            });
+            for px in rgb.chunks_exact_mut(3) {
+                for (v, lut) in px.iter_mut().zip(&luts) {
+                    *v = lut[*v as usize];
                 }
             }
         }
@@ -231,10 +237,7 @@ impl CameraModel {
             gaussian_blur(rgb, width, height, sigma);
         }
         if self.noise_sigma > 0.0 {
-            let n = Normal::new(0.0, self.noise_sigma).expect("sigma > 0");
-            for v in rgb.iter_mut() {
-                *v = (*v as f64 + n.sample(rng)).round().clamp(0.0, 255.0) as u8;
-            }
+            add_noise(rgb, self.noise_sigma, rng);
         }
         if let Some(q) = self.jpeg_quality
             && let Ok(jpeg) = encode_compressed(Codec::Jpeg, q, width as u32, height as u32, rgb)
@@ -245,37 +248,67 @@ impl CameraModel {
     }
 }
 
-/// Separable Gaussian blur (kernel to 3 sigma), edges clamped.
-fn gaussian_blur(rgb: &mut [u8], w: usize, h: usize, sigma: f64) {
-    let r = (3.0 * sigma).ceil() as isize;
-    let k: Vec<f64> = (-r..=r)
-        .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp())
+/// Gaussian sensor noise of `sigma` levels, rounded. The pixel is an integer, so
+/// round(v + n) = v + round(n): the noise is drawn as rounded deviates from a table of 4096
+/// (redrawn per frame from `rng`), indexed by ChaCha8 seeded from it. A frame has
+/// hundreds of thousands of bytes; a full-precision normal draw per byte was most of the cost.
+fn add_noise(rgb: &mut [u8], sigma: f64, rng: &mut impl Rng) {
+    use rand::SeedableRng;
+    let n = Normal::new(0.0, sigma).expect("sigma > 0");
+    let table: Vec<i16> = (0..4096)
+        .map(|_| n.sample(rng).round().clamp(-255.0, 255.0) as i16)
         .collect();
-    let sum: f64 = k.iter().sum();
-    let k: Vec<f64> = k.iter().map(|v| v / sum).collect();
-    let mut tmp = vec![0f64; rgb.len()];
+    let mut fast = rand_chacha::ChaCha8Rng::seed_from_u64(rng.random());
+    for chunk in rgb.chunks_mut(5) {
+        // Five 12-bit indices from one 64-bit draw.
+        let mut bits: u64 = fast.random();
+        for v in chunk {
+            let d = table[(bits & 0xfff) as usize];
+            bits >>= 12;
+            *v = (*v as i16 + d).clamp(0, 255) as u8;
+        }
+    }
+}
+
+/// Separable Gaussian blur (kernel to 3 sigma), edges clamped. f32 with an unclamped interior:
+/// the blur runs on every 600x400 frame of a randomised collection.
+fn gaussian_blur(rgb: &mut [u8], w: usize, h: usize, sigma: f64) {
+    let r = (3.0 * sigma).ceil() as usize;
+    let k: Vec<f32> = (-(r as isize)..=r as isize)
+        .map(|i| (-(i * i) as f64 / (2.0 * sigma * sigma)).exp() as f32)
+        .collect();
+    let sum: f32 = k.iter().sum();
+    let k: Vec<f32> = k.iter().map(|v| v / sum).collect();
+    let src: Vec<f32> = rgb.iter().map(|&v| v as f32).collect();
+    let mut tmp = vec![0f32; rgb.len()];
+    // Horizontal: each row padded by r clamped pixels, so the taps need no bounds logic.
+    let mut row = vec![0f32; (w + 2 * r) * 3];
     for y in 0..h {
-        for x in 0..w {
-            for c in 0..3 {
-                let mut acc = 0.0;
-                for (j, kv) in k.iter().enumerate() {
-                    let xx = (x as isize + j as isize - r).clamp(0, w as isize - 1) as usize;
-                    acc += kv * rgb[(y * w + xx) * 3 + c] as f64;
-                }
-                tmp[(y * w + x) * 3 + c] = acc;
+        let line = &src[y * w * 3..(y + 1) * w * 3];
+        for x in 0..w + 2 * r {
+            let sx = x.saturating_sub(r).min(w - 1);
+            row[x * 3..x * 3 + 3].copy_from_slice(&line[sx * 3..sx * 3 + 3]);
+        }
+        let out = &mut tmp[y * w * 3..(y + 1) * w * 3];
+        for (j, &kv) in k.iter().enumerate() {
+            for (o, &v) in out.iter_mut().zip(&row[j * 3..j * 3 + w * 3]) {
+                *o += kv * v;
             }
         }
     }
+    // Vertical: whole rows at a time, the clamped row index per tap.
+    let mut acc = vec![0f32; w * 3];
     for y in 0..h {
-        for x in 0..w {
-            for c in 0..3 {
-                let mut acc = 0.0;
-                for (j, kv) in k.iter().enumerate() {
-                    let yy = (y as isize + j as isize - r).clamp(0, h as isize - 1) as usize;
-                    acc += kv * tmp[(yy * w + x) * 3 + c];
-                }
-                rgb[(y * w + x) * 3 + c] = acc.round().clamp(0.0, 255.0) as u8;
+        acc.iter_mut().for_each(|a| *a = 0.0);
+        for (j, &kv) in k.iter().enumerate() {
+            let sy = (y + j).saturating_sub(r).min(h - 1);
+            for (a, &v) in acc.iter_mut().zip(&tmp[sy * w * 3..(sy + 1) * w * 3]) {
+                *a += kv * v;
             }
+        }
+        for (o, &a) in rgb[y * w * 3..(y + 1) * w * 3].iter_mut().zip(&acc) {
+            // Non-negative, so adding a half and truncating rounds (no libm call).
+            *o = (a + 0.5).min(255.0) as u8;
         }
     }
 }

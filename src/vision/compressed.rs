@@ -55,29 +55,40 @@ impl Codec {
     }
 }
 
-/// Decodes a compressed image to RGB8 (grey and alpha images are converted).
-pub fn decode_compressed(format: &str, data: &[u8]) -> Result<RgbImage, ImageError> {
-    let codec = Codec::parse(format)?;
-    let corrupt = |e: image::ImageError| ImageError::CorruptCompressed {
+fn corrupt(codec: Codec, e: image::ImageError) -> ImageError {
+    ImageError::CorruptCompressed {
         codec: format!("{codec:?}").to_lowercase(),
         message: e.to_string(),
-    };
+    }
+}
+
+/// A compressed image's width and height, read from its header only (checked against the
+/// per-side limit).
+pub fn compressed_dimensions(format: &str, data: &[u8]) -> Result<(u32, u32), ImageError> {
+    let codec = Codec::parse(format)?;
     let (width, height) = ImageReader::with_format(Cursor::new(data), codec.image_format())
         .into_dimensions()
-        .map_err(corrupt)?;
+        .map_err(|e| corrupt(codec, e))?;
     if width == 0 || height == 0 {
         return Err(ImageError::ZeroSize { width, height });
     }
     if width > MAX_SIDE || height > MAX_SIDE {
         return Err(ImageError::TooLarge { width, height });
     }
+    Ok((width, height))
+}
+
+/// Decodes a compressed image to RGB8 (grey and alpha images are converted).
+pub fn decode_compressed(format: &str, data: &[u8]) -> Result<RgbImage, ImageError> {
+    let codec = Codec::parse(format)?;
+    compressed_dimensions(format, data)?;
     let mut reader = ImageReader::with_format(Cursor::new(data), codec.image_format());
     let mut limits = Limits::default();
     limits.max_image_width = Some(MAX_SIDE);
     limits.max_image_height = Some(MAX_SIDE);
     limits.max_alloc = Some(MAX_BYTES as u64);
     reader.limits(limits);
-    let rgb = reader.decode().map_err(corrupt)?.into_rgb8();
+    let rgb = reader.decode().map_err(|e| corrupt(codec, e))?.into_rgb8();
     let (w, h) = rgb.dimensions();
     Ok(RgbImage::new(w as usize, h as usize, rgb.into_raw()))
 }

@@ -57,6 +57,10 @@ pub enum ImageError {
     ZeroSize { width: u32, height: u32 },
     #[error("image size {width}x{height} exceeds the {MAX_SIDE}-pixel limit per side")]
     TooLarge { width: u32, height: u32 },
+    #[error("image size {width}x{height} exceeds the limit of {limit} pixels")]
+    TooManyPixels { width: u32, height: u32, limit: u64 },
+    #[error("is_bigendian = {0} (must be 0 or 1)")]
+    BadEndianFlag(u8),
     #[error("row step {step} is smaller than width {width} x {bpp} bytes per pixel")]
     StepTooSmall { step: u32, width: u32, bpp: usize },
     #[error("image data has {actual} bytes but step {step} x height {height} needs {expected}")]
@@ -93,6 +97,8 @@ impl ImageError {
             ImageError::UnsupportedEncoding(_) => "unsupported encoding",
             ImageError::ZeroSize { .. } => "zero image size",
             ImageError::TooLarge { .. } => "image too large",
+            ImageError::TooManyPixels { .. } => "image over the pixel limit",
+            ImageError::BadEndianFlag(_) => "bad is_bigendian flag",
             ImageError::StepTooSmall { .. } => "row step too small",
             ImageError::DataLength { .. } => "data length mismatch",
             ImageError::CropOutside { .. } => "crop outside the image",

@@ -40,6 +40,28 @@ pub fn in_netns(program: &str, args: &[&str]) -> Command {
     c
 }
 
+/// The loop most DDS tests run: `cartpole launch`, two lockstep episodes at 128x128
+/// (deterministic, so a run nothing disturbed is the same step for step), quiet, the summary
+/// as JSON in `json`. Add flags after it.
+pub fn lockstep_launch(json: &std::path::Path) -> Command {
+    let mut c = Command::new(cartpole_bin());
+    c.args([
+        "launch",
+        "--lockstep",
+        "--episodes",
+        "2",
+        "--width",
+        "128",
+        "--height",
+        "128",
+        "--quiet",
+        "--json",
+    ])
+    .arg(json)
+    .current_dir(repo());
+    c
+}
+
 /// Runs and returns the output; panics with both streams if it fails.
 pub fn run_ok(mut c: Command) -> Output {
     let out = c.output().expect("spawn");

@@ -3,19 +3,27 @@
   graph    -- our three nodes and their topics are in the ROS graph with the right types
   values   -- images decode (rgb8, size, payload) and estimated states track true states
   command  -- actions published from rclpy are what our sim applies
+  rosout   -- our nodes' warnings reach /rosout (rcl_interfaces/Log) under rcl's logger names
+  diagnostics -- each node reports OK on /diagnostics; with the camera stopped (--sim-pid),
+             the estimator reports ERROR within 2 s
 
 Prints one JSON line of figures; exits non-zero with the reason when a check fails.
 """
 import argparse
 import json
 import math
+import os
+import signal
 import sys
 import time
 
 import rclpy
+from probe_common import fail, spin_for
 from rclpy.qos import QoSProfile, ReliabilityPolicy, HistoryPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Image
 from cartpole_msgs.msg import CartPoleAction, CartPoleState
+from rcl_interfaces.msg import Log
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 
 NS = "/cartpole"
 WANT_TOPICS = {
@@ -27,17 +35,6 @@ WANT_TOPICS = {
 }
 RANGES = (4.8, 4.0, 0.418, 6.0)
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-
-
-def fail(msg, **figures):
-    print(json.dumps({"ok": False, "error": msg, **figures}))
-    sys.exit(1)
-
-
-def spin_for(node, seconds, until=lambda: False):
-    end = time.monotonic() + seconds
-    while time.monotonic() < end and not until():
-        rclpy.spin_once(node, timeout_sec=0.05)
 
 
 def check_graph(node, args):
@@ -143,9 +140,74 @@ def check_commands(node, args):
     return {"commands_checked": len(keys), "applied_as_sent": agree}
 
 
+def check_rosout(node, args):
+    """A second camera on the estimator's topic: the estimator refuses it with a warning, which
+    must arrive on /rosout as a WARN from logger `cartpole.estimator`."""
+    logs = []
+    node.create_subscription(Log, "/rosout", logs.append, QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    pub = node.create_publisher(Image, "/cartpole/image_raw", RELIABLE)
+    spin_for(node, args.timeout, lambda: pub.get_subscription_count() > 0)
+    spin_for(node, 1.0)
+
+    def found():
+        return any(m.name == "cartpole.estimator" and int(m.level) == 30 and "refusing" in m.msg for m in logs)
+
+    img = Image()
+    img.width = img.height = 8
+    img.encoding, img.step = "rgb8", 24
+    img.data = bytes(192)
+    end = time.monotonic() + args.seconds
+    while time.monotonic() < end and not found():
+        img.header.stamp = node.get_clock().now().to_msg()
+        pub.publish(img)
+        spin_for(node, 0.2)
+    hits = [m for m in logs if m.name == "cartpole.estimator" and int(m.level) == 30 and "refusing" in m.msg]
+    if not hits:
+        fail("no WARN from cartpole.estimator about the second camera on /rosout",
+             seen=sorted({(m.name, int(m.level)) for m in logs}))
+    return {"rosout_loggers": sorted({m.name for m in logs}), "example": hits[0].msg[:200]}
+
+
+def check_diagnostics(node, args):
+    latest = {}
+    errors = []
+
+    def on_diag(m):
+        for st in m.status:
+            level = int.from_bytes(st.level, "little") if isinstance(st.level, bytes) else int(st.level)
+            latest[st.name] = (level, st.message, {kv.key: kv.value for kv in st.values}, time.monotonic())
+            if st.name == "/cartpole/estimator" and level == 2:
+                errors.append((time.monotonic(), st.message))
+
+    node.create_subscription(DiagnosticArray, "/diagnostics", on_diag, RELIABLE)
+    want = ["/cartpole/camera_sim", "/cartpole/estimator", "/cartpole/controller"]
+
+    def all_ok():
+        return all(n in latest and latest[n][0] == 0 for n in want)
+
+    spin_for(node, args.timeout, all_ok)
+    if not all_ok():
+        fail("not every node reported OK on /diagnostics",
+             latest={n: latest[n][:2] for n in latest})
+    ok = {n: latest[n][2] for n in want}
+    # The camera stops: the estimator must say ERROR within 2 s.
+    errors.clear()
+    os.kill(args.sim_pid, signal.SIGINT)
+    stopped = time.monotonic()
+    spin_for(node, 4.0, lambda: bool(errors))
+    if not errors:
+        fail("no ERROR from the estimator after the camera stopped",
+             estimator=latest.get("/cartpole/estimator", (None,))[:2])
+    delay = errors[0][0] - stopped
+    if delay > 2.0:
+        fail(f"the estimator's ERROR came {delay:.2f} s after the camera stopped", message=errors[0][1])
+    return {"ok_values": ok, "error_after_s": round(delay, 3), "error_message": errors[0][1]}
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("check", choices=["graph", "values", "command"])
+    p.add_argument("check", choices=["graph", "values", "command", "rosout", "diagnostics"])
+    p.add_argument("--sim-pid", type=int, help="diagnostics: the camera node to stop")
     p.add_argument("--seconds", type=float, default=5.0)
     p.add_argument("--timeout", type=float, default=20.0)
     p.add_argument("--width", type=int, default=128)
@@ -161,6 +223,10 @@ def main():
             figures = check_graph(node, args)
         elif args.check == "values":
             figures = check_values(node, args)
+        elif args.check == "rosout":
+            figures = check_rosout(node, args)
+        elif args.check == "diagnostics":
+            figures = check_diagnostics(node, args)
         else:
             figures = check_commands(node, args)
     finally:

@@ -19,7 +19,8 @@ cleanup() {
 trap cleanup EXIT
 
 "$bin" --log warn node camera-sim --width 600 --height 400 >"$logs/sim.json" 2>"$logs/sim.log" &
-pids+=($!)
+sim=$!
+pids+=($sim)
 "$bin" --log warn node estimator --image-reliability reliable --filter ekf >"$logs/est.json" 2>"$logs/est.log" &
 pids+=($!)
 "$bin" --log warn node controller >"$logs/ctl.json" 2>"$logs/ctl.log" &
@@ -28,6 +29,13 @@ pids+=($ctl)
 
 "$py" "$here/rclpy_probe.py" graph --timeout 30
 "$py" "$here/rclpy_probe.py" values --seconds 6 --width 600 --height 400 --want-covariance
+"$py" "$here/rclpy_probe.py" rosout --seconds 5
+# Health from rclpy: OK from each node, then the camera stops and the estimator says ERROR; a
+# new camera takes its place for the checks after.
+"$py" "$here/rclpy_probe.py" diagnostics --sim-pid "$sim"
+wait "$sim" || true
+"$bin" --log warn node camera-sim --width 600 --height 400 >"$logs/sim2.json" 2>"$logs/sim2.log" &
+pids+=($!)
 # The shipped rclpy tool, as a user without ros2cli runs it.
 tool="$repo/launch_scripts/ros_tool.py"
 "$py" "$tool" node list | tee "$logs/nodes.txt" >&2

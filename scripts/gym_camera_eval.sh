@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# An estimator on gymnasium-rendered episodes through drawn cameras (scripts/gym_camera_bags.py):
+# for each camera, RMSE % on its evaluation bag as it is, and through a calibration from its
+# 10 s calibration bag. Prints a markdown table (docs/cameras.md).
+# Usage: scripts/gym_camera_eval.sh MODEL_DIR BAGS_DIR
+set -euo pipefail
+repo="$(cd "$(dirname "$0")/.." && pwd)"
+model="$1"
+bags="$2"
+bin="$repo/target/release/cartpole"
+work="$(mktemp -d)"
+trap 'rm -rf "$work"' EXIT
+rmse() { python3 -c "import json,sys; r=json.load(open(sys.argv[1]))['rmse_pct']; print(' | '.join(f'{v:.2f}' for v in r))" "$1"; }
+echo "| camera | as it is: x | x_dot | theta | theta_dot | calibrated: x | x_dot | theta | theta_dot |"
+echo "|---|---|---|---|---|---|---|---|---|"
+for cam in "$bags"/cam_*; do
+  name="$(basename "$cam")"
+  : > "$work/$name.toml"
+  "$bin" --log error calibrate --bag "$cam/calibration" --state-topic /rig/encoders --seconds 10 \
+    --camera "$work/$name.toml" > /dev/null
+  "$bin" --log error estimate --bag "$cam/evaluation" --state-topic /rig/encoders --model "$model" \
+    --json "$work/raw.json" > /dev/null 2>> "$work/log"
+  "$bin" --log error estimate --bag "$cam/evaluation" --state-topic /rig/encoders --model "$model" \
+    --camera "$work/$name.toml" --json "$work/cal.json" > /dev/null 2>> "$work/log"
+  echo "| $name | $(rmse "$work/raw.json") | $(rmse "$work/cal.json") |"
+done

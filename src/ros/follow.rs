@@ -1,0 +1,277 @@
+//! Whom a node listens to. Without DDS Security anyone on the domain can publish on our topics,
+//! so each input follows one publisher at a time, by its GID: the first one heard, until it has
+//! been silent for a while (gone, or restarted under a new GID); every other publisher's
+//! messages are refused and counted, and the first of each is logged with its GID. A second
+//! camera, controller or launch on the domain therefore changes nothing.
+//!
+//! The nodes of one `cartpole launch` know each other: each announces its DDS participant in a
+//! shared [`Rig`], and their inputs take only those participants, so two launches on one domain
+//! each keep their own loop whichever publisher was heard first.
+
+use std::collections::BTreeSet;
+use std::fmt;
+use std::sync::{Arc, RwLock};
+use std::time::{Duration, Instant};
+
+use ros2_client::Gid;
+
+/// A DDS participant: the GUID prefix (first 12 bytes) that all its entities' GIDs share.
+#[derive(Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Participant([u8; 12]);
+
+impl Participant {
+    pub fn of(gid: Gid) -> Self {
+        let mut p = [0u8; 12];
+        p.copy_from_slice(&gid.as_bytes()[..12]);
+        Self(p)
+    }
+}
+
+impl fmt::Display for Participant {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        self.0.iter().try_for_each(|b| write!(f, "{b:02x}"))
+    }
+}
+
+impl fmt::Debug for Participant {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        fmt::Display::fmt(self, f)
+    }
+}
+
+/// The participants of one launch's nodes, filled in as each node comes up.
+#[derive(Debug, Clone, Default)]
+pub struct Rig(Arc<RwLock<Vec<Participant>>>);
+
+impl Rig {
+    /// A node of this launch says who it is (by any of its entities' GIDs).
+    pub fn join(&self, gid: Gid) {
+        let p = Participant::of(gid);
+        let mut members = self.0.write().unwrap_or_else(|e| e.into_inner());
+        if !members.contains(&p) {
+            members.push(p);
+        }
+    }
+
+    pub fn contains(&self, p: Participant) -> bool {
+        self.0
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .contains(&p)
+    }
+
+    fn members(&self) -> Vec<Participant> {
+        self.0.read().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+}
+
+/// Why a message was not taken from its publisher.
+pub const NOT_IN_RIG: &str = "publisher outside this launch";
+pub const SECOND_PUBLISHER: &str = "a second publisher";
+pub const OVER_RATE: &str = "over the input rate limit";
+
+/// A token bucket: `rate` messages a second on average, bursts of a tenth of a second.
+struct Throttle {
+    rate: f64,
+    tokens: f64,
+    last: Option<Instant>,
+}
+
+impl Throttle {
+    fn new(rate: f64) -> Self {
+        Self {
+            rate,
+            tokens: Self::burst(rate),
+            last: None,
+        }
+    }
+
+    fn burst(rate: f64) -> f64 {
+        (rate * 0.1).max(1.0)
+    }
+
+    fn allow(&mut self, now: Instant) -> bool {
+        if let Some(last) = self.last {
+            let refill = now.saturating_duration_since(last).as_secs_f64() * self.rate;
+            self.tokens = (self.tokens + refill).min(Self::burst(self.rate));
+        }
+        self.last = Some(now);
+        if self.tokens >= 1.0 {
+            self.tokens -= 1.0;
+            true
+        } else {
+            false
+        }
+    }
+}
+
+/// Follows one publisher of one input.
+pub struct Follower {
+    topic: String,
+    /// After this long without a message the followed publisher counts as gone.
+    silence: Duration,
+    /// Inside a launch: the only participants this input takes.
+    pinned: Option<Rig>,
+    followed: Option<(Gid, Instant)>,
+    /// Publishers already logged as refused (bounded: a peer can make GIDs without end).
+    logged: BTreeSet<Gid>,
+    /// The followed publisher's messages beyond this rate are refused (a flood from it must
+    /// not starve the node); `None`: no limit.
+    throttle: Option<Throttle>,
+    pub switches: u64,
+}
+
+impl Follower {
+    const LOGGED_KEPT: usize = 64;
+
+    pub fn new(topic: &str, silence: Duration, pinned: Option<Rig>) -> Self {
+        Self {
+            topic: topic.to_string(),
+            silence,
+            pinned,
+            followed: None,
+            logged: BTreeSet::new(),
+            throttle: None,
+            switches: 0,
+        }
+    }
+
+    /// Refuses the followed publisher's messages beyond `rate` a second (0: no limit).
+    pub fn with_rate_limit(mut self, rate: f64) -> Self {
+        self.throttle = (rate > 0.0).then(|| Throttle::new(rate));
+        self
+    }
+
+    /// Whether to take a message from `gid` received at `now`; the refusal's reason if not
+    /// (the caller counts it). A newly followed or refused publisher is logged once.
+    pub fn admit(&mut self, gid: Gid, now: Instant) -> Result<(), &'static str> {
+        self.choose(gid, now)?;
+        match self.throttle.as_mut().map(|t| t.allow(now)) {
+            Some(false) => Err(OVER_RATE),
+            _ => Ok(()),
+        }
+    }
+
+    fn choose(&mut self, gid: Gid, now: Instant) -> Result<(), &'static str> {
+        if let Some(rig) = &self.pinned {
+            if rig.contains(Participant::of(gid)) {
+                self.followed = Some((gid, now));
+                return Ok(());
+            }
+            self.log_refused(gid, NOT_IN_RIG);
+            return Err(NOT_IN_RIG);
+        }
+        match self.followed {
+            Some((g, _)) if g == gid => {}
+            Some((_, last)) if now.saturating_duration_since(last) < self.silence => {
+                self.log_refused(gid, SECOND_PUBLISHER);
+                return Err(SECOND_PUBLISHER);
+            }
+            Some((g, last)) => {
+                self.switches += 1;
+                tracing::info!(
+                    topic = self.topic,
+                    "publisher {g:?} silent for {:.1} s: now following {gid:?}",
+                    now.saturating_duration_since(last).as_secs_f64()
+                );
+            }
+            None => tracing::info!(topic = self.topic, "following publisher {gid:?}"),
+        }
+        self.followed = Some((gid, now));
+        Ok(())
+    }
+
+    /// The publisher followed now.
+    pub fn followed(&self) -> Option<Gid> {
+        self.followed.map(|(g, _)| g)
+    }
+
+    fn log_refused(&mut self, gid: Gid, reason: &str) {
+        if self.logged.len() < Self::LOGGED_KEPT && self.logged.insert(gid) {
+            let following = match (&self.pinned, self.followed) {
+                (Some(rig), _) => format!("this launch's participants {:?}", rig.members()),
+                (None, Some((g, _))) => format!("{g:?}"),
+                (None, None) => "none".into(),
+            };
+            tracing::warn!(
+                topic = self.topic,
+                "refusing {reason} {gid:?} (following {following}); its messages are counted, \
+                 not used"
+            );
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn gid(participant: u8, entity: u8) -> Gid {
+        // Gid has no public constructor; its serde form is its bytes.
+        let mut bytes = [0u8; ros2_client::gid::GID_LENGTH];
+        bytes[0] = participant;
+        bytes[15] = entity;
+        let cdr = cdr_encoding::to_vec::<_, byteorder::LittleEndian>(&bytes).unwrap();
+        cdr_encoding::from_bytes::<Gid, byteorder::LittleEndian>(&cdr)
+            .unwrap()
+            .0
+    }
+
+    #[test]
+    fn follows_the_first_publisher_until_it_falls_silent() {
+        let t0 = Instant::now();
+        let ms = |n| t0 + Duration::from_millis(n);
+        let mut f = Follower::new("/t", Duration::from_millis(1000), None);
+        let (a, b) = (gid(1, 1), gid(2, 1));
+        assert_eq!(f.admit(a, ms(0)), Ok(()));
+        assert_eq!(f.admit(b, ms(10)), Err(SECOND_PUBLISHER));
+        assert_eq!(f.admit(a, ms(900)), Ok(()));
+        assert_eq!(f.admit(b, ms(1800)), Err(SECOND_PUBLISHER)); // a spoke 900 ms ago
+        assert_eq!(f.admit(b, ms(1901)), Ok(())); // a silent for 1 s: b takes over
+        assert_eq!(f.followed(), Some(b));
+        assert_eq!(f.admit(a, ms(1902)), Err(SECOND_PUBLISHER));
+        assert_eq!(f.switches, 1);
+    }
+
+    #[test]
+    fn inside_a_launch_only_its_own_participant_is_taken() {
+        let rig = Rig::default();
+        let t = Instant::now();
+        let mut f = Follower::new("/t", Duration::from_millis(1), Some(rig.clone()));
+        let (ours, theirs) = (gid(1, 3), gid(2, 3));
+        // Heard before our camera is up: refused, however long it has been talking.
+        assert_eq!(f.admit(ours, t), Err(NOT_IN_RIG));
+        rig.join(gid(1, 7)); // another entity of the same participant
+        rig.join(gid(1, 8));
+        assert_eq!(rig.members().len(), 1);
+        assert_eq!(f.admit(ours, t), Ok(()));
+        assert_eq!(f.followed(), Some(ours));
+        assert_eq!(f.admit(theirs, t + Duration::from_secs(5)), Err(NOT_IN_RIG));
+    }
+
+    #[test]
+    fn a_flood_from_the_followed_publisher_is_cut_to_the_rate_limit() {
+        let t0 = Instant::now();
+        let mut f = Follower::new("/t", Duration::from_secs(1), None).with_rate_limit(100.0);
+        let a = gid(1, 1);
+        // 1,000 messages in one second (10x the limit): about 100 pass, plus the first burst.
+        let passed = (0..1000)
+            .filter(|i| f.admit(a, t0 + Duration::from_millis(*i)).is_ok())
+            .count();
+        assert!((100..=111).contains(&passed), "{passed}");
+        // At the limit nothing is refused.
+        let t1 = t0 + Duration::from_secs(10);
+        assert!((0..100).all(|i| f.admit(a, t1 + Duration::from_millis(i * 10)).is_ok()));
+    }
+
+    #[test]
+    fn refused_publishers_are_logged_a_bounded_number_of_times() {
+        let t = Instant::now();
+        let mut f = Follower::new("/t", Duration::from_secs(1), None);
+        f.admit(gid(0, 0), t).unwrap();
+        for i in 0..200u8 {
+            let _ = f.admit(gid(1, i), t);
+        }
+        assert_eq!(f.logged.len(), Follower::LOGGED_KEPT);
+    }
+}
