@@ -13,7 +13,11 @@ COPY msgs ./msgs
 RUN cargo build --release --locked --bin cartpole
 
 FROM debian:bookworm-slim AS runtime
-RUN useradd --create-home --uid 1000 cartpole
+# DDS Security links OpenSSL (the build stage's image has its headers).
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends libssl3 \
+    && rm -rf /var/lib/apt/lists/* \
+    && useradd --create-home --uid 1000 cartpole
 WORKDIR /opt/cartpole
 COPY --from=build /src/target/release/cartpole /usr/local/bin/cartpole
 # The binary looks for the shipped models where it was built unless told otherwise.

@@ -201,3 +201,104 @@ fn nodes_survive_restarts_of_each_other() {
     );
     assert!(ctl_report["actions_published"].as_u64().unwrap() > 10);
 }
+
+/// A node stopped cleanly (Ctrl-C) disposes its writers, and its readers' nodes let go of it at
+/// once: with a silence window far longer than the test, the sim takes a new controller's
+/// commands, and the estimator a new camera's frames, from their first.
+#[test]
+fn a_cleanly_stopped_publisher_is_replaced_at_once() {
+    if rerun_in_netns("a_cleanly_stopped_publisher_is_replaced_at_once") {
+        return;
+    }
+    const LONG_SILENCE_MS: &str = "600000";
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let node = |label: &str, args: &[&str]| {
+        let mut all = args.to_vec();
+        all.extend(["--publisher-silence-ms", LONG_SILENCE_MS]);
+        NodeProcess::start(d, label, &all)
+    };
+    let sim_args = ["node", "camera-sim", "--width", "128", "--height", "128"];
+    let est = node(
+        "estimator",
+        &["node", "estimator", "--image-reliability", "reliable"],
+    );
+    let ctl0 = node("controller0", &["node", "controller"]);
+    let sim0 = node("sim0", &sim_args);
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let (sim0_report, ctl1, sim1) = rt.block_on(async move {
+        let mut ros = RosNode::open("departure_observer").unwrap();
+        let q = qos::state_and_action();
+        let est_sub = ros
+            .subscription::<CartPoleState>(
+                "/cartpole/estimated_state",
+                type_names::STATE,
+                q.clone(),
+            )
+            .unwrap();
+        let applied_sub = ros
+            .subscription::<CartPoleAction>(
+                "/cartpole/applied_action",
+                type_names::ACTION,
+                q.clone(),
+            )
+            .unwrap();
+        let cmd_sub = ros
+            .subscription::<CartPoleAction>("/cartpole/action", type_names::ACTION, q)
+            .unwrap();
+        let watch = |secs: f64| {
+            observe(
+                &est_sub,
+                &applied_sub,
+                &cmd_sub,
+                Duration::from_secs_f64(secs),
+            )
+        };
+        let until = |what: &'static str, enough: fn(&Seen) -> bool| {
+            let watch = &watch;
+            async move {
+                let t0 = Instant::now();
+                loop {
+                    let s = watch(1.0).await;
+                    if enough(&s) {
+                        return;
+                    }
+                    assert!(t0.elapsed() < Duration::from_secs(30), "{what}: {s:?}");
+                }
+            }
+        };
+        until("the loop never started", |s| {
+            s.estimates > 20 && s.commands > 20
+        })
+        .await;
+
+        // The controller stops cleanly; its successor drives the sim from its first commands.
+        ctl0.stop();
+        let ctl1 = node("controller1", &["node", "controller"]);
+        until("no commands from the second controller", |s| {
+            s.commands > 20
+        })
+        .await;
+        watch(2.0).await;
+        let sim0_report = sim0.stop();
+
+        // The camera stops cleanly; the estimator serves its successor.
+        let sim1 = node("sim1", &sim_args);
+        until("no estimates from the second camera", |s| s.estimates > 20).await;
+        (sim0_report, ctl1, sim1)
+    });
+    sim1.stop();
+    ctl1.stop();
+    let est_report = est.stop();
+    let refused = |r: &serde_json::Value| r["rejected"]["a second publisher"].as_u64().unwrap_or(0);
+    eprintln!(
+        "sim0: {} commands applied, {} refused from a second publisher; estimator refused {}",
+        sim0_report["commands_applied"],
+        refused(&sim0_report),
+        refused(&est_report)
+    );
+    // Without the departure the sim would refuse every command of the second controller (the
+    // silence window is ten minutes); a command in flight as the first one left may be refused.
+    assert!(refused(&sim0_report) <= 2, "{sim0_report}");
+    assert!(refused(&est_report) <= 2, "{est_report}");
+}

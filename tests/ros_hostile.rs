@@ -12,7 +12,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{cartpole_bin, lockstep_launch, repo, rerun_in_netns, run_ok, venv_python};
+use common::{RoguePeer, cartpole_bin, lockstep_launch, repo, rerun_in_netns, run_ok};
 
 const NOT_IN_RIG: &str = "publisher outside this launch";
 
@@ -66,34 +66,9 @@ fn discovery_complete(sent: &serde_json::Value) -> bool {
 /// One attacked run: starts the rogue, runs the launch beside it, stops the rogue; returns
 /// what the launch reported and what the rogue sent.
 fn attacked_run(dir: &Path, attempt: usize) -> (serde_json::Value, serde_json::Value) {
-    let (ready, sent) = (
-        dir.join(format!("rogue{attempt}.ready")),
-        dir.join(format!("rogue{attempt}.json")),
-    );
-    let mut rogue = Command::new(venv_python())
-        .arg(repo().join("tests/interop/rogue_peer.py"))
-        .arg("--ready")
-        .arg(&ready)
-        .arg("--out")
-        .arg(&sent)
-        .stdout(Stdio::null())
-        .spawn()
-        .expect("start the rogue peer");
-    let t0 = Instant::now();
-    while !ready.exists() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(60),
-            "the rogue peer did not start"
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let rogue = RoguePeer::start(dir, &format!("rogue{attempt}"));
     let attacked = long_launch(dir, &format!("attacked{attempt}.json"));
-    // The rogue stops on SIGTERM and says what it sent.
-    let _ = Command::new("kill")
-        .args(["-TERM", &rogue.id().to_string()])
-        .status();
-    assert!(rogue.wait().unwrap().success());
-    (attacked, read_json(&sent))
+    (attacked, rogue.stop())
 }
 
 fn refused(report: &serde_json::Value, node: &str) -> u64 {

@@ -28,6 +28,10 @@ pub struct BenchPipelineArgs {
     /// Write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Run every node with DDS Security (a new keystore; each node its own enclave), to
+    /// measure what authentication, signing and encryption cost.
+    #[arg(long)]
+    pub secure: bool,
 }
 
 #[derive(Debug, Serialize, Default, Clone)]
@@ -88,8 +92,15 @@ struct Watched {
 }
 
 impl Watched {
-    fn spawn(bin: &Path, args: &[&str], out: &Path) -> Result<Self> {
-        let child = Command::new(bin)
+    /// Starts `bin args`; with a keystore, secured as rcl's environment says.
+    fn spawn(bin: &Path, args: &[&str], out: &Path, keystore: Option<&Path>) -> Result<Self> {
+        let mut c = Command::new(bin);
+        if let Some(ks) = keystore {
+            c.env("ROS_SECURITY_ENABLE", "true")
+                .env("ROS_SECURITY_STRATEGY", "Enforce")
+                .env("ROS_SECURITY_KEYSTORE", ks);
+        }
+        let child = c
             .args(["--log", "warn"])
             .args(args)
             .stdout(std::fs::File::create(out)?)
@@ -155,7 +166,13 @@ fn parse_size(s: &str) -> Result<(usize, usize)> {
     Ok((w.trim().parse()?, h.trim().parse()?))
 }
 
-fn run_size(bin: &Path, size: &str, args: &BenchPipelineArgs, dir: &Path) -> Result<SizeResult> {
+fn run_size(
+    bin: &Path,
+    size: &str,
+    args: &BenchPipelineArgs,
+    dir: &Path,
+    keystore: Option<&Path>,
+) -> Result<SizeResult> {
     let (w, h) = parse_size(size)?;
     let (ws, hs) = (w.to_string(), h.to_string());
     let total = args.seconds + args.warmup;
@@ -164,8 +181,14 @@ fn run_size(bin: &Path, size: &str, args: &BenchPipelineArgs, dir: &Path) -> Res
         bin,
         &["node", "estimator", "--image-reliability", "reliable"],
         &dir.join("estimator.json"),
+        keystore,
     )?;
-    let mut ctl = Watched::spawn(bin, &["node", "controller"], &dir.join("controller.json"))?;
+    let mut ctl = Watched::spawn(
+        bin,
+        &["node", "controller"],
+        &dir.join("controller.json"),
+        keystore,
+    )?;
     let mut sim = Watched::spawn(
         bin,
         &[
@@ -179,6 +202,7 @@ fn run_size(bin: &Path, size: &str, args: &BenchPipelineArgs, dir: &Path) -> Res
             &dur,
         ],
         &dir.join("camera_sim.json"),
+        keystore,
     )?;
     let t0 = Instant::now();
     let bar = indicatif::ProgressBar::new(total.ceil() as u64);
@@ -236,18 +260,23 @@ fn run_size(bin: &Path, size: &str, args: &BenchPipelineArgs, dir: &Path) -> Res
     })
 }
 
-fn run_lockstep(bin: &Path, size: &str, episodes: usize, dir: &Path) -> Result<LockstepResult> {
+fn run_lockstep(
+    bin: &Path,
+    size: &str,
+    episodes: usize,
+    dir: &Path,
+    keystore: Option<&Path>,
+) -> Result<LockstepResult> {
     let (w, h) = parse_size(size)?;
     let json = dir.join("lockstep.json");
-    let status = Command::new(bin)
-        .args([
-            "--log",
-            "warn",
-            "launch",
-            "--lockstep",
-            "--quiet",
-            "--episodes",
-        ])
+    let mut c = Command::new(bin);
+    if let Some(ks) = keystore {
+        c.arg("launch").arg("--secure").arg("--keystore").arg(ks);
+    } else {
+        c.arg("launch");
+    }
+    let status = c
+        .args(["--log", "warn", "--lockstep", "--quiet", "--episodes"])
         .arg(episodes.to_string())
         .args([
             "--width",
@@ -275,13 +304,28 @@ pub fn run(args: &BenchPipelineArgs) -> Result<()> {
     let bin = std::env::current_exe().context("cannot find the cartpole binary")?;
     let dir = std::env::temp_dir().join(format!("cartpole-bench-{}", std::process::id()));
     std::fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let keystore = dir.join("keystore");
+    if args.secure {
+        let namespace = crate::ros::names::DEFAULT_NAMESPACE;
+        crate::ros::keystore::create(
+            &keystore,
+            &crate::ros::keystore::pipeline_policies(namespace)?,
+        )?;
+    }
+    let keystore = args.secure.then_some(keystore.as_path());
     let mut sizes = Vec::new();
     for size in &args.sizes {
-        sizes.push(run_size(&bin, size, args, &dir)?);
+        sizes.push(run_size(&bin, size, args, &dir, keystore)?);
     }
     let mut lockstep = Vec::new();
     for size in &args.sizes {
-        lockstep.push(run_lockstep(&bin, size, args.lockstep_episodes, &dir)?);
+        lockstep.push(run_lockstep(
+            &bin,
+            size,
+            args.lockstep_episodes,
+            &dir,
+            keystore,
+        )?);
     }
     let _ = std::fs::remove_dir_all(&dir);
     println!(
@@ -327,8 +371,12 @@ pub fn run(args: &BenchPipelineArgs) -> Result<()> {
         );
     }
     if let Some(path) = &args.json {
-        let v =
-            serde_json::json!({ "at_30_hz": sizes, "lockstep": lockstep, "seconds": args.seconds });
+        let v = serde_json::json!({
+            "at_30_hz": sizes,
+            "lockstep": lockstep,
+            "seconds": args.seconds,
+            "secure": args.secure,
+        });
         crate::atomic_file::write(path, serde_json::to_string_pretty(&v)? + "\n")
             .with_context(|| format!("cannot write {}", path.display()))?;
     }

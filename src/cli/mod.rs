@@ -16,6 +16,7 @@ mod log_filter;
 pub mod nodes;
 pub mod reproduce;
 pub mod ros_params;
+pub mod security;
 pub mod simulation;
 
 use clap::{Parser, Subcommand};
@@ -74,6 +75,9 @@ pub enum Command {
     /// Run one ROS 2 node on its own (to mix with rclpy tools or a real camera).
     #[command(subcommand)]
     Node(nodes::NodeCommand),
+    /// DDS Security (SROS2): make the keystore the nodes run with.
+    #[command(subcommand)]
+    Security(security::SecurityCommand),
     /// Benchmarks that print a table.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -119,6 +123,7 @@ pub const SUBCOMMANDS: &[&str] = &[
     "launch",
     "record",
     "node",
+    "security",
     "bench",
 ];
 
@@ -149,6 +154,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Evaluate(a) => agents::evaluate(&a).map(|_| ()),
         Command::Reproduce(a) => reproduce::run(&a),
         Command::Launch(a) => nodes::run_launch(&a),
+        Command::Security(c) => security::run(&c),
         Command::Record(a) => nodes::run_record(&a),
         Command::Node(n) => nodes::run_node(&n),
         Command::Bench(BenchCommand::Sim { frames }) => bench_sim::run(frames),

@@ -11,9 +11,12 @@ use crate::ros::camera_sim::{self, CameraSimConfig};
 use crate::ros::controller_node::{self, ControllerNodeConfig};
 use crate::ros::estimator_node::{self, EstimatorNodeConfig};
 use crate::ros::foxglove_bridge::{self, FoxgloveBridgeConfig};
+use crate::ros::keystore;
 use crate::ros::launch::{LaunchArgs, launch};
+use crate::ros::names::DEFAULT_NAMESPACE;
 use crate::ros::recorder::{self, RecorderConfig};
 use crate::ros::replay::{self, ReplayConfig};
+use crate::ros::security;
 
 #[derive(Subcommand, Debug)]
 pub enum NodeCommand {
@@ -38,6 +41,25 @@ fn runtime() -> Result<tokio::runtime::Runtime> {
 }
 
 pub fn run_launch(args: &LaunchArgs) -> Result<()> {
+    // Kept until the launch ends: a keystore made for this run only.
+    let _keystore = if args.secure {
+        let (dir, temp) = match &args.keystore {
+            Some(dir) => (dir.clone(), None),
+            None => {
+                let temp = tempfile::Builder::new()
+                    .prefix("cartpole-keystore-")
+                    .tempdir()?;
+                let dir = temp.path().join("keystore");
+                keystore::create(&dir, &keystore::pipeline_policies(DEFAULT_NAMESPACE)?)?;
+                tracing::info!("--secure: a new keystore in {}", dir.display());
+                (dir, Some(temp))
+            }
+        };
+        security::install(security::Settings::enforced(&dir))?;
+        temp
+    } else {
+        None
+    };
     runtime()?.block_on(launch(args)).map(|_| ())
 }
 

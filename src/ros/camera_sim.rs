@@ -22,7 +22,7 @@ use super::context::{
     ImageTransport, RosNode, WRITER_LINGER, compressed_topic, topics, until_matched,
 };
 use super::diagnostics::{self, DiagnosticArray, Health, RateWindow};
-use super::follow::Follower;
+use super::follow::{Departures, Follower};
 use super::guard::{FUTURE_STAMP, WireGuard};
 use super::msgs::{
     CameraInfo, CartPoleAction, CartPoleState, CompressedImage, Header, Image, Time, type_names,
@@ -548,7 +548,7 @@ pub async fn run(
     let mut steps_missing = 0u64;
     let mut last_diag = Instant::now();
     let t0 = Instant::now();
-    let mut desk = CommandDesk::new(&cfg);
+    let mut desk = CommandDesk::new(&cfg, &ros.departures());
     let mut ep = Episode::start(cfg.seed, 0);
     lens.start_episode(&mut renderer, ep.record.seed);
     let mut last_action = Action::PushLeft;
@@ -759,10 +759,10 @@ struct CommandDesk {
 impl CommandDesk {
     const SENT_KEPT: usize = 64;
 
-    fn new(cfg: &CameraSimConfig) -> Self {
+    fn new(cfg: &CameraSimConfig, departures: &Departures) -> Self {
         Self {
             pending: PendingCommands::default(),
-            follower: cfg.guard.follower(&cfg.action_topic),
+            follower: cfg.guard.follower(&cfg.action_topic, departures),
             guard: cfg.guard.clone(),
             report: CameraSimReport::default(),
             rejections: Rejections::default(),

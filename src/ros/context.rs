@@ -136,11 +136,29 @@ pub struct RosNode {
 impl RosNode {
     /// Opens the node our code calls `name`; `--ros-args` may rename it and move it.
     pub fn open(name: &str) -> Result<Self> {
-        let identity = super::ros_args::installed().identity(name)?;
+        let ros_args = super::ros_args::installed();
+        let identity = ros_args.identity(name)?;
         let domain = domain_id_from_env()?;
-        let context = Context::with_options(ContextOptions::new().domain_id(domain))
-            .map_err(|e| anyhow!("cannot open DDS domain {domain}: {e:?}"))?;
         let fqn = identity.fully_qualified_name();
+        let own_enclave = format!(
+            "{}/{}",
+            identity.namespace.trim_end_matches('/'),
+            super::security::role_of(name)
+        );
+        let keys =
+            super::security::installed()?.enclave_dir(ros_args.enclave.as_deref(), &own_enclave)?;
+        let mut options = ContextOptions::new().domain_id(domain);
+        if let Some(dir) = &keys {
+            // The keys are unencrypted PKCS#8, as SROS2 writes them: no password.
+            options = options.enable_security(dir, String::new());
+        }
+        let context = Context::with_options(options).map_err(|e| match &keys {
+            Some(dir) => anyhow!(
+                "cannot open DDS domain {domain} with the keys in {}: {e:?}",
+                dir.display()
+            ),
+            None => anyhow!("cannot open DDS domain {domain}: {e:?}"),
+        })?;
         let mut node = context
             .new_node(
                 NodeName::new(&identity.namespace, &identity.name)
@@ -162,7 +180,8 @@ impl RosNode {
             }
         });
         super::rosout::register(name, &identity, node.logging_handle());
-        tracing::info!(node = name, name = fqn, domain, "node up");
+        let enclave = keys.as_ref().map(|d| d.display().to_string());
+        tracing::info!(node = name, name = fqn, domain, ?enclave, "node up");
         Ok(Self {
             node,
             identity,
@@ -186,6 +205,11 @@ impl RosNode {
         drop(node);
         let _ = tokio::time::timeout(std::time::Duration::from_secs(2), spinner).await;
         drop(context);
+    }
+
+    /// What this node's participant knows of publishers that left the graph.
+    pub fn departures(&self) -> super::follow::Departures {
+        super::follow::Departures::of(&self.context.domain_participant())
     }
 
     /// The name our code opened the node under (the `node` field of its log events).

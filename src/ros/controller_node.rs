@@ -172,7 +172,7 @@ pub async fn run(
     if let Some(rig) = &cfg.guard.rig {
         rig.join(action_pub.gid());
     }
-    let mut follower = cfg.guard.follower(&cfg.state_topic);
+    let mut follower = cfg.guard.follower(&cfg.state_topic, &ros.departures());
     let diag_pub = ros.publisher::<DiagnosticArray>(
         diagnostics::TOPIC,
         diagnostics::TYPE_NAME,

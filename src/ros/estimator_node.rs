@@ -254,8 +254,9 @@ pub async fn run(
     if let Some(rig) = &cfg.guard.rig {
         rig.join(state_pub.gid());
     }
-    let mut image_follower = cfg.guard.follower(&cfg.image_topic);
-    let mut action_follower = cfg.guard.follower(&cfg.applied_action_topic);
+    let departures = ros.departures();
+    let mut image_follower = cfg.guard.follower(&cfg.image_topic, &departures);
+    let mut action_follower = cfg.guard.follower(&cfg.applied_action_topic, &departures);
     let mut pre = Preprocessor::new(cfg.crop).with_window(window);
     let mut frame = [0u8; FRAME_BYTES];
     let mut publisher = EstimatePublisher {

@@ -1,6 +1,7 @@
 //! Whom a node listens to. Without DDS Security anyone on the domain can publish on our topics,
-//! so each input follows one publisher at a time, by its GID: the first one heard, until it has
-//! been silent for a while (gone, or restarted under a new GID); every other publisher's
+//! so each input follows one publisher at a time, by its GID: the first one heard, until the DDS
+//! graph reports it gone (its writer disposed, its participant lost) or it has been silent for a
+//! while (killed, or restarted under a new GID); every other publisher's
 //! messages are refused and counted, and the first of each is logged with its GID. A second
 //! camera, controller or launch on the domain therefore changes nothing.
 //!
@@ -14,6 +15,7 @@ use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};
 
 use ros2_client::Gid;
+use ros2_client::dds::rustdds::{DomainParticipant, GUID};
 
 /// A DDS participant: the GUID prefix (first 12 bytes) that all its entities' GIDs share.
 #[derive(Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -65,6 +67,38 @@ impl Rig {
     }
 }
 
+/// Whether a publisher is still on the DDS graph, from the participant's discovery database: a
+/// writer leaves it when its node disposes it (a clean stop) or when its participant's lease
+/// runs out. A follower lets go of a departed publisher at once instead of waiting out its
+/// silence, so a controller restarted by hand is followed from its first command.
+///
+/// The database, not ros2-client's graph events: those reach a listener through a channel of 8
+/// that drops what does not fit, and a participant leaving sends one event per entity (17 for
+/// our controller); measured, the event for the followed writer was lost in 3 of 5 handovers.
+#[derive(Clone, Default)]
+pub struct Departures(Option<DomainParticipant>);
+
+impl Departures {
+    /// The departures `participant` sees. A handle to it: the participant is closed when the
+    /// last follower holding it is dropped, after the node's endpoints (the order RustDDS
+    /// needs for a quiet shutdown).
+    pub fn of(participant: &DomainParticipant) -> Self {
+        Self(Some(participant.clone()))
+    }
+
+    /// Whether the publisher `gid` has left the graph (never, without a participant).
+    pub fn has_left(&self, gid: Gid) -> bool {
+        let Some(participant) = &self.0 else {
+            return false;
+        };
+        let guid = GUID::from(gid);
+        !participant
+            .discovered_writers()
+            .iter()
+            .any(|w| w.writer_proxy.remote_writer_guid == guid)
+    }
+}
+
 /// Why a message was not taken from its publisher.
 pub const NOT_IN_RIG: &str = "publisher outside this launch";
 pub const SECOND_PUBLISHER: &str = "a second publisher";
@@ -112,6 +146,10 @@ pub struct Follower {
     silence: Duration,
     /// Inside a launch: the only participants this input takes.
     pinned: Option<Rig>,
+    departures: Departures,
+    /// When the graph was last asked about the followed publisher (at most every
+    /// `DEPARTURE_CHECK`: a flood from another publisher must not turn into database scans).
+    departure_checked: Option<Instant>,
     followed: Option<(Gid, Instant)>,
     /// Publishers already logged as refused (bounded: a peer can make GIDs without end).
     logged: BTreeSet<Gid>,
@@ -123,12 +161,20 @@ pub struct Follower {
 
 impl Follower {
     const LOGGED_KEPT: usize = 64;
+    const DEPARTURE_CHECK: Duration = Duration::from_millis(50);
 
-    pub fn new(topic: &str, silence: Duration, pinned: Option<Rig>) -> Self {
+    pub fn new(
+        topic: &str,
+        silence: Duration,
+        pinned: Option<Rig>,
+        departures: Departures,
+    ) -> Self {
         Self {
             topic: topic.to_string(),
             silence,
             pinned,
+            departures,
+            departure_checked: None,
             followed: None,
             logged: BTreeSet::new(),
             throttle: None,
@@ -161,11 +207,21 @@ impl Follower {
             self.log_refused(gid, NOT_IN_RIG);
             return Err(NOT_IN_RIG);
         }
-        match self.followed {
+        let followed = self.followed;
+        match followed {
             Some((g, _)) if g == gid => {}
-            Some((_, last)) if now.saturating_duration_since(last) < self.silence => {
+            Some((g, last))
+                if now.saturating_duration_since(last) < self.silence && !self.departed(g, now) =>
+            {
                 self.log_refused(gid, SECOND_PUBLISHER);
                 return Err(SECOND_PUBLISHER);
+            }
+            Some((g, last)) if now.saturating_duration_since(last) < self.silence => {
+                self.switches += 1;
+                tracing::info!(
+                    topic = self.topic,
+                    "publisher {g:?} left the graph: now following {gid:?}"
+                );
             }
             Some((g, last)) => {
                 self.switches += 1;
@@ -179,6 +235,19 @@ impl Follower {
         }
         self.followed = Some((gid, now));
         Ok(())
+    }
+
+    /// Whether the followed publisher `g` has left the graph, asking at most every
+    /// `DEPARTURE_CHECK`.
+    fn departed(&mut self, g: Gid, now: Instant) -> bool {
+        if self
+            .departure_checked
+            .is_some_and(|t| now.saturating_duration_since(t) < Self::DEPARTURE_CHECK)
+        {
+            return false;
+        }
+        self.departure_checked = Some(now);
+        self.departures.has_left(g)
     }
 
     /// The publisher followed now.
@@ -221,7 +290,12 @@ mod tests {
     fn follows_the_first_publisher_until_it_falls_silent() {
         let t0 = Instant::now();
         let ms = |n| t0 + Duration::from_millis(n);
-        let mut f = Follower::new("/t", Duration::from_millis(1000), None);
+        let mut f = Follower::new(
+            "/t",
+            Duration::from_millis(1000),
+            None,
+            Departures::default(),
+        );
         let (a, b) = (gid(1, 1), gid(2, 1));
         assert_eq!(f.admit(a, ms(0)), Ok(()));
         assert_eq!(f.admit(b, ms(10)), Err(SECOND_PUBLISHER));
@@ -237,7 +311,12 @@ mod tests {
     fn inside_a_launch_only_its_own_participant_is_taken() {
         let rig = Rig::default();
         let t = Instant::now();
-        let mut f = Follower::new("/t", Duration::from_millis(1), Some(rig.clone()));
+        let mut f = Follower::new(
+            "/t",
+            Duration::from_millis(1),
+            Some(rig.clone()),
+            Departures::default(),
+        );
         let (ours, theirs) = (gid(1, 3), gid(2, 3));
         // Heard before our camera is up: refused, however long it has been talking.
         assert_eq!(f.admit(ours, t), Err(NOT_IN_RIG));
@@ -252,7 +331,8 @@ mod tests {
     #[test]
     fn a_flood_from_the_followed_publisher_is_cut_to_the_rate_limit() {
         let t0 = Instant::now();
-        let mut f = Follower::new("/t", Duration::from_secs(1), None).with_rate_limit(100.0);
+        let mut f = Follower::new("/t", Duration::from_secs(1), None, Departures::default())
+            .with_rate_limit(100.0);
         let a = gid(1, 1);
         // 1,000 messages in one second (10x the limit): about 100 pass, plus the first burst.
         let passed = (0..1000)
@@ -267,7 +347,7 @@ mod tests {
     #[test]
     fn refused_publishers_are_logged_a_bounded_number_of_times() {
         let t = Instant::now();
-        let mut f = Follower::new("/t", Duration::from_secs(1), None);
+        let mut f = Follower::new("/t", Duration::from_secs(1), None, Departures::default());
         f.admit(gid(0, 0), t).unwrap();
         for i in 0..200u8 {
             let _ = f.admit(gid(1, i), t);

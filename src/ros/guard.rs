@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use serde::{Deserialize, Serialize};
 
-use super::follow::{Follower, Rig};
+use super::follow::{Departures, Follower, Rig};
 use super::msgs::Time;
 
 pub const FUTURE_STAMP: &str = "stamp in the future";
@@ -15,7 +15,8 @@ pub const FUTURE_STAMP: &str = "stamp in the future";
 pub struct WireGuard {
     /// A followed publisher silent this long counts as gone, and the next one heard on that
     /// topic is followed; until then every other publisher is refused (0: take every
-    /// publisher, as before following existed).
+    /// publisher, as before following existed). One that leaves the DDS graph (stopped
+    /// cleanly) is let go at once.
     #[arg(long, default_value_t = 1000.0)]
     #[serde(default = "default_silence_ms")]
     pub publisher_silence_ms: f64,
@@ -73,12 +74,13 @@ impl WireGuard {
         Ok(())
     }
 
-    /// The follower of one input topic.
-    pub fn follower(&self, topic: &str) -> Follower {
+    /// The follower of one input topic; `departures` are the node's (`RosNode::departures`).
+    pub fn follower(&self, topic: &str, departures: &Departures) -> Follower {
         Follower::new(
             topic,
             Duration::from_secs_f64(self.publisher_silence_ms * 1e-3),
             self.rig.clone(),
+            departures.clone(),
         )
         .with_rate_limit(self.max_input_rate_hz)
     }

@@ -109,6 +109,16 @@ pub struct LaunchArgs {
     #[arg(long, conflicts_with = "paper")]
     #[serde(default)]
     pub drive_on_true_state: bool,
+    /// DDS Security (SROS2): each node opens its participant with its own enclave's keys and
+    /// may publish only its own topics; only authenticated participants join, and data is
+    /// encrypted. Uses `--keystore`, else a new keystore in a temporary directory.
+    #[arg(long)]
+    #[serde(default)]
+    pub secure: bool,
+    /// The keystore `--secure` runs with (`cartpole security create-keystore DIR`).
+    #[arg(long, requires = "secure")]
+    #[serde(default)]
+    pub keystore: Option<PathBuf>,
 }
 
 fn default_quality() -> u8 {
@@ -123,6 +133,8 @@ pub struct LaunchReport {
     pub agent: PathBuf,
     /// The controller acted on the true state (`--drive-on-true-state`).
     pub driven_on_true_state: bool,
+    /// The nodes ran with DDS Security (`--secure`).
+    pub secure: bool,
     pub seed: u64,
     pub lockstep: bool,
     pub width: usize,
@@ -378,6 +390,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
         filter: args.filter_kind(),
         agent: args.agent_dir(),
         driven_on_true_state: args.drive_on_true_state,
+        secure: args.secure,
         seed: args.seed,
         lockstep: args.lockstep,
         width: args.width,

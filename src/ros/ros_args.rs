@@ -188,6 +188,8 @@ pub struct RosArgs {
     pub logger_levels: Vec<(String, LogLevel)>,
     pub rosout_logs: bool,
     pub stdout_logs: bool,
+    /// `-e/--enclave`: the SROS2 enclave the process's nodes take their keys from.
+    pub enclave: Option<String>,
 }
 
 impl Default for RosArgs {
@@ -202,6 +204,7 @@ impl Default for RosArgs {
             logger_levels: vec![],
             rosout_logs: true,
             stdout_logs: true,
+            enclave: None,
         }
     }
 }
@@ -264,18 +267,20 @@ impl RosArgs {
                     // Our external library is the DDS stack, whose logs are quiet unless asked
                     // for with --log-level rustdds:=debug.
                     "--enable-external-lib-logs" | "--disable-external-lib-logs" => {}
-                    "-e" | "--enclave" => bail!(
-                        "--ros-args {a}: this build has no DDS Security (SROS2 enclaves); \
-                         run without it"
-                    ),
+                    "-e" | "--enclave" => {
+                        let enclave = value(&a)?;
+                        names::validate_namespace(&enclave)
+                            .with_context(|| format!("--ros-args {a} {enclave:?}"))?;
+                        ros.enclave = Some(enclave);
+                    }
                     "--log-config-file" => bail!(
                         "--ros-args --log-config-file: logging is configured with \
                          --log-level (or RUST_LOG), not a log4cxx/spdlog file"
                     ),
                     other => bail!(
                         "unknown ROS argument {other:?} (known: -r/--remap, -p/--param, \
-                         --params-file, --log-level, --enable-/--disable-rosout-logs, \
-                         --enable-/--disable-stdout-logs)"
+                         --params-file, -e/--enclave, --log-level, \
+                         --enable-/--disable-rosout-logs, --enable-/--disable-stdout-logs)"
                     ),
                 }
             }
@@ -647,7 +652,10 @@ mod tests {
                 &["--ros-args", "--log-level", "loud"][..],
                 "unknown log level",
             ),
-            (&["--ros-args", "-e", "/enclave"][..], "DDS Security"),
+            (
+                &["--ros-args", "-e", "no_slash"][..],
+                "-e \"no_slash\": bad namespace",
+            ),
             (&["--ros-args", "--frobnicate"][..], "unknown ROS argument"),
         ] {
             let e = format!("{:#}", split(args).unwrap_err());

@@ -206,3 +206,47 @@ pub fn threads_and_rss(pid: u32) -> (u64, f64) {
     };
     (field("Threads:") as u64, field("VmRSS:") / 1024.0)
 }
+
+/// `tests/interop/rogue_peer.py`: a plain rclpy participant (no keys) that commands the cart and
+/// sends garbage on the loop's topics while it runs (needs the ROS 2 venv).
+pub struct RoguePeer {
+    child: std::process::Child,
+    out: PathBuf,
+}
+
+impl RoguePeer {
+    /// Starts it and waits until its publishers exist.
+    pub fn start(dir: &std::path::Path, label: &str) -> Self {
+        let (ready, out) = (
+            dir.join(format!("{label}.ready")),
+            dir.join(format!("{label}.json")),
+        );
+        let child = Command::new(venv_python())
+            .arg(repo().join("tests/interop/rogue_peer.py"))
+            .arg("--ready")
+            .arg(&ready)
+            .arg("--out")
+            .arg(&out)
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .expect("start the rogue peer");
+        let t0 = std::time::Instant::now();
+        while !ready.exists() {
+            assert!(
+                t0.elapsed() < std::time::Duration::from_secs(60),
+                "the rogue peer did not start"
+            );
+            std::thread::sleep(std::time::Duration::from_millis(100));
+        }
+        Self { child, out }
+    }
+
+    /// Stops it (SIGTERM) and returns what it sent and heard.
+    pub fn stop(mut self) -> serde_json::Value {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+        assert!(self.child.wait().unwrap().success());
+        serde_json::from_str(&std::fs::read_to_string(&self.out).unwrap()).unwrap()
+    }
+}

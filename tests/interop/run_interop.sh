@@ -13,8 +13,13 @@ export RMW_IMPLEMENTATION=rmw_fastrtps_cpp
 logs="$(mktemp -d)"
 pids=()
 cleanup() {
+  local rc=$?
   for p in "${pids[@]}"; do kill -INT "$p" 2>/dev/null || true; done
   wait 2>/dev/null || true
+  # A failed check names what it saw; the nodes' own logs say why.
+  if [ "$rc" != 0 ]; then
+    for f in "$logs"/*.log; do echo "--- $(basename "$f") (last 20 lines)" >&2; tail -n 20 "$f" >&2; done
+  fi
 }
 trap cleanup EXIT
 
@@ -55,4 +60,9 @@ sys.exit(0 if ok else 1)
 PY
 kill -INT "$ctl"
 wait "$ctl" || true
+# The sim follows one commander: it lets go of the stopped controller when the graph reports
+# its writer disposed, or else after 1 s of silence (--publisher-silence-ms), and refuses
+# rclpy's commands until then (CI once saw 8 of 148 refused, before the sim watched the graph).
+# The probe starts after that second: this check is about rclpy, not about the handover.
+sleep 1.5
 "$py" "$here/rclpy_probe.py" command --seconds 6
