@@ -1,17 +1,16 @@
-//! DDS Security over real DDS, inside a loopback-only namespace: a launch secured with a
-//! keystore from `cartpole security create-keystore` plays the same episodes as an unsecured
-//! one with none of its data readable on the wire (a raw-socket sniffer finds the unsecured
-//! loop's frames and headers in the clear, the secured one's nowhere), while a keyless rclpy
-//! participant (`tests/interop/rogue_peer.py`, the attacker of
-//! `ros_hostile`) matches none of its readers, hears none of its states and reaches no node;
-//! and a participant holding the estimator's keys is refused the command topic.
+//! DDS Security over real DDS, inside a loopback-only namespace: `cartpole launch --secure`
+//! plays the same episodes as an unsecured launch with none of its data readable on the wire (a
+//! raw-socket sniffer finds the unsecured loop's frames and headers in the clear, the secured
+//! one's nowhere), while a keyless rclpy participant (`tests/interop/rogue_peer.py`, the attacker
+//! of `ros_hostile`) matches none of its readers, hears none of its states and reaches no node;
+//! and a participant holding the estimator's keys from `cartpole security create-keystore` is
+//! refused the command topic.
 
 mod common;
 
 use std::process::Command;
 
 use cartpole::ros::context::RosNode;
-use cartpole::ros::keystore;
 use cartpole::ros::msgs::{CartPoleAction, CartPoleState, type_names};
 use cartpole::ros::qos;
 use cartpole::ros::security::{self, Settings};
@@ -67,10 +66,6 @@ fn a_keyless_participant_sees_and_changes_nothing_in_a_secured_launch() {
     }
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let ks = d.join("keystore");
-    let mut create = Command::new(cartpole_bin());
-    create.args(["security", "create-keystore"]).arg(&ks);
-    run_ok(create);
 
     let sniffer = Sniffer::start(d, "plain");
     let plain = d.join("plain.json");
@@ -82,7 +77,8 @@ fn a_keyless_participant_sees_and_changes_nothing_in_a_secured_launch() {
     let sniffer = Sniffer::start(d, "secured");
     let secured = d.join("secured.json");
     let mut launch = lockstep_launch(&secured);
-    launch.arg("--secure").arg("--keystore").arg(&ks);
+    // A keystore of its own, made for this run.
+    launch.arg("--secure");
     run_ok(launch);
     let secured_wire = sniffer.stop();
     let sent = rogue.stop();
@@ -152,7 +148,9 @@ fn a_participant_with_the_estimators_keys_cannot_publish_commands() {
     }
     let dir = tempfile::tempdir().unwrap();
     let ks = dir.path().join("keystore");
-    keystore::create(&ks, &keystore::pipeline_policies("/cartpole").unwrap()).unwrap();
+    let mut create = Command::new(cartpole_bin());
+    create.args(["security", "create-keystore"]).arg(&ks);
+    run_ok(create);
     security::install(Settings {
         enclave_override: Some("/cartpole/estimator".into()),
         ..Settings::enforced(&ks)

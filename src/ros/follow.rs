@@ -162,6 +162,7 @@ pub struct Follower {
 impl Follower {
     const LOGGED_KEPT: usize = 64;
     const DEPARTURE_CHECK: Duration = Duration::from_millis(50);
+    const DEPARTURE_QUIET: Duration = Duration::from_millis(100);
 
     pub fn new(
         topic: &str,
@@ -211,7 +212,8 @@ impl Follower {
         match followed {
             Some((g, _)) if g == gid => {}
             Some((g, last))
-                if now.saturating_duration_since(last) < self.silence && !self.departed(g, now) =>
+                if now.saturating_duration_since(last) < self.silence
+                    && !self.departed(g, last, now) =>
             {
                 self.log_refused(gid, SECOND_PUBLISHER);
                 return Err(SECOND_PUBLISHER);
@@ -237,12 +239,16 @@ impl Follower {
         Ok(())
     }
 
-    /// Whether the followed publisher `g` has left the graph, asking at most every
-    /// `DEPARTURE_CHECK`.
-    fn departed(&mut self, g: Gid, now: Instant) -> bool {
-        if self
-            .departure_checked
-            .is_some_and(|t| now.saturating_duration_since(t) < Self::DEPARTURE_CHECK)
+    /// Whether the followed publisher `g`, last heard at `last`, has left the graph. Asked only
+    /// once it has been quiet for `DEPARTURE_QUIET` (one that is talking has not left) and at
+    /// most every `DEPARTURE_CHECK`: asked every 50 ms during a 300 Hz flood from a second
+    /// camera and commander, the sim went without a command on 5-33 of ~575 steps
+    /// (`ros_bad_input`, three runs), 3 with the quiet rule (three runs).
+    fn departed(&mut self, g: Gid, last: Instant, now: Instant) -> bool {
+        if now.saturating_duration_since(last) < Self::DEPARTURE_QUIET
+            || self
+                .departure_checked
+                .is_some_and(|t| now.saturating_duration_since(t) < Self::DEPARTURE_CHECK)
         {
             return false;
         }
