@@ -58,6 +58,15 @@ impl Sniffer {
     }
 }
 
+impl Drop for Sniffer {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
 #[test]
 #[ignore = "needs the ROS 2 venv from scripts/setup_ros_venv.sh; scripts/test builds it and runs this"]
 fn a_keyless_participant_sees_and_changes_nothing_in_a_secured_launch() {

@@ -528,6 +528,16 @@ pub async fn run(
             _ = shutdown.changed() => return Ok(CameraSimReport::default()),
         }
     }
+    // Secured participants are matched before their keys are: until each pair has exchanged
+    // them, RustDDS drops what it cannot encrypt or decrypt, and a reliable sample can then
+    // take seconds to be repaired. Measured at 30 Hz: decryption errors for ~1 s after every
+    // reader matched, none during the episode after, and one command late at the start.
+    if ros.secured() && cfg.wait_for_peers > 0.0 {
+        tokio::select! {
+            _ = tokio::time::sleep(SECURE_SETTLE) => {}
+            _ = shutdown.changed() => return Ok(CameraSimReport::default()),
+        }
+    }
     tracing::info!(
         node = "camera_sim",
         width = cfg.width,
@@ -743,6 +753,9 @@ pub async fn run(
     report.seconds = t0.elapsed().as_secs_f64();
     Ok(report)
 }
+
+/// How long a secured sim waits after its peers matched before the first frame (above).
+const SECURE_SETTLE: Duration = Duration::from_secs(2);
 
 /// Incoming commands and what the sim counts about them.
 struct CommandDesk {

@@ -131,6 +131,8 @@ pub struct RosNode {
     // Kept so the participant outlives the node and its spinner.
     context: Context,
     name: String,
+    /// The participant runs DDS Security (with an enclave's keys).
+    secured: bool,
 }
 
 impl RosNode {
@@ -188,6 +190,7 @@ impl RosNode {
             spinner,
             context,
             name: name.to_string(),
+            secured: keys.is_some(),
         })
     }
 
@@ -200,11 +203,17 @@ impl RosNode {
             spinner,
             context,
             name,
+            secured: _,
         } = self;
         super::rosout::unregister(&name);
         drop(node);
         let _ = tokio::time::timeout(std::time::Duration::from_secs(2), spinner).await;
         drop(context);
+    }
+
+    /// Whether the node's participant runs DDS Security.
+    pub fn secured(&self) -> bool {
+        self.secured
     }
 
     /// What this node's participant knows of publishers that left the graph.

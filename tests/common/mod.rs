@@ -193,6 +193,16 @@ impl NodeProcess {
     }
 }
 
+/// A test that fails midway leaves no node running (they would load every later test).
+impl Drop for NodeProcess {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
 /// Threads and RSS (MB) of a process.
 pub fn threads_and_rss(pid: u32) -> (u64, f64) {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
@@ -248,5 +258,14 @@ impl RoguePeer {
             .status();
         assert!(self.child.wait().unwrap().success());
         serde_json::from_str(&std::fs::read_to_string(&self.out).unwrap()).unwrap()
+    }
+}
+
+impl Drop for RoguePeer {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
     }
 }
