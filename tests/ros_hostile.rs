@@ -64,11 +64,31 @@ fn discovery_complete(sent: &serde_json::Value) -> bool {
 }
 
 /// One attacked run: starts the rogue, runs the launch beside it, stops the rogue; returns
-/// what the launch reported and what the rogue sent.
-fn attacked_run(dir: &Path, attempt: usize) -> (serde_json::Value, serde_json::Value) {
+/// what the launch reported and what the rogue sent, or `None` when the launch's nodes never
+/// found each other. That is RustDDS's discovery deadlock (`src/cli/nodes.rs`, `block_on`),
+/// seen once in a launch started beside the rogue; the launch exits with its discovery error
+/// instead of hanging, and the run is repeated like one whose discovery was incomplete.
+fn attacked_run(dir: &Path, attempt: usize) -> Option<(serde_json::Value, serde_json::Value)> {
     let rogue = RoguePeer::start(dir, &format!("rogue{attempt}"));
-    let attacked = long_launch(dir, &format!("attacked{attempt}.json"));
-    (attacked, rogue.stop())
+    let json = dir.join(format!("attacked{attempt}.json"));
+    let mut c = lockstep_launch(&json);
+    c.args(["--episodes", ATTACKED_EPISODES]);
+    let out = c.output().expect("spawn the launch");
+    let sent = rogue.stop();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    if !out.status.success() && stderr.contains("did not discover its peers") {
+        eprintln!(
+            "attempt {attempt}: the launch's nodes never found each other:\n{}",
+            common::tail(&stderr, 5)
+        );
+        return None;
+    }
+    assert!(
+        out.status.success(),
+        "the attacked launch failed:\n{}",
+        common::tail(&stderr, 40)
+    );
+    Some((read_json(&json), sent))
 }
 
 fn refused(report: &serde_json::Value, node: &str) -> u64 {
@@ -87,7 +107,13 @@ fn a_rogue_participant_changes_nothing_in_a_launch() {
     let mut attempt = 0;
     let (attacked, sent) = loop {
         attempt += 1;
-        let (attacked, sent) = attacked_run(dir.path(), attempt);
+        let Some((attacked, sent)) = attacked_run(dir.path(), attempt) else {
+            assert!(
+                attempt < 3,
+                "three attacked launches in a row failed discovery"
+            );
+            continue;
+        };
         eprintln!(
             "attempt {attempt}: rogue sent {sent}; refused: camera_sim {}, estimator {}, \
              controller {}; commands missing {}",

@@ -32,12 +32,24 @@ pub enum NodeCommand {
     FoxgloveBridge(FoxgloveBridgeConfig),
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
+/// Runs `work` on a fresh runtime, then gives its tasks at most `SHUTDOWN_GRACE` to end.
+///
+/// RustDDS 0.15.1 can deadlock a participant: its discovery thread blocks on a full channel to
+/// the participant's event loop while it holds the discovery database's read lock, a thread
+/// creating an endpoint waits for the write lock, and the event loop, waiting for a read lock
+/// behind that writer, never drains the channel (seen once here, with gdb, in a launch started
+/// beside an rclpy participant). Dropping that participant's endpoints at shutdown then blocks
+/// for ever; with the grace the process exits with its error instead of hanging.
+fn block_on<T>(work: impl std::future::Future<Output = Result<T>>) -> Result<T> {
+    const SHUTDOWN_GRACE: std::time::Duration = std::time::Duration::from_secs(5);
+    let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
-        .context("cannot start the tokio runtime")
+        .context("cannot start the tokio runtime")?;
+    let out = rt.block_on(work);
+    rt.shutdown_timeout(SHUTDOWN_GRACE);
+    out
 }
 
 pub fn run_launch(args: &LaunchArgs) -> Result<()> {
@@ -60,7 +72,7 @@ pub fn run_launch(args: &LaunchArgs) -> Result<()> {
     } else {
         None
     };
-    runtime()?.block_on(launch(args)).map(|_| ())
+    block_on(launch(args)).map(|_| ())
 }
 
 /// Stops on Ctrl-C or SIGTERM (what `docker stop` and process managers send).
@@ -74,7 +86,7 @@ fn stop_on_signal(stop_tx: watch::Sender<bool>) {
 
 /// `cartpole record`: records until Ctrl-C, SIGTERM or `--duration`, then prints its report.
 pub fn run_record(cfg: &RecorderConfig) -> Result<()> {
-    runtime()?.block_on(async {
+    block_on(async {
         let (stop_tx, stop_rx) = watch::channel(false);
         stop_on_signal(stop_tx);
         let report = recorder::run(cfg.clone(), stop_rx, None).await?;
@@ -97,8 +109,7 @@ pub fn run_record(cfg: &RecorderConfig) -> Result<()> {
 
 /// Runs one node until Ctrl-C (or, for the sim, `--episodes`), then prints its report as JSON.
 pub fn run_node(cmd: &NodeCommand) -> Result<()> {
-    let rt = runtime()?;
-    rt.block_on(async {
+    block_on(async {
         let (stop_tx, stop_rx) = watch::channel(false);
         stop_on_signal(stop_tx);
         let json = match cmd {
