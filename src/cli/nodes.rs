@@ -13,7 +13,6 @@ use crate::ros::estimator_node::{self, EstimatorNodeConfig};
 use crate::ros::foxglove_bridge::{self, FoxgloveBridgeConfig};
 use crate::ros::keystore;
 use crate::ros::launch::{LaunchArgs, launch};
-use crate::ros::names::DEFAULT_NAMESPACE;
 use crate::ros::recorder::{self, RecorderConfig};
 use crate::ros::replay::{self, ReplayConfig};
 use crate::ros::security;
@@ -62,7 +61,11 @@ pub fn run_launch(args: &LaunchArgs) -> Result<()> {
                     .prefix("cartpole-keystore-")
                     .tempdir()?;
                 let dir = temp.path().join("keystore");
-                keystore::create(&dir, &keystore::pipeline_policies(DEFAULT_NAMESPACE)?)?;
+                // The enclaves and topics under the namespace the launch's nodes run in.
+                let namespace = crate::ros::ros_args::installed()
+                    .identity("camera_sim")?
+                    .namespace;
+                keystore::create(&dir, &keystore::pipeline_policies(&namespace)?)?;
                 tracing::info!("--secure: a new keystore in {}", dir.display());
                 (dir, Some(temp))
             }
