@@ -52,15 +52,18 @@ const OUR_READERS: [(&str, u64); 4] = [
 /// DDS participants usually completes within the first tick, but in 2 of 21 runs here (and
 /// once in CI) a node of ours had nothing to refuse; where the counts were printed, the rogue
 /// had never matched that node's reader in the whole run. Such a run proves nothing about that
-/// node.
+/// node. The other direction too: once every reader of ours had matched, the rogue's own
+/// reader of the true state had not matched the sim's writer (it heard 0 states and so sent no
+/// command), a run that proves nothing about the sim.
 fn discovery_complete(sent: &serde_json::Value) -> bool {
-    OUR_READERS.iter().all(|(key, want)| {
+    let readers_matched = OUR_READERS.iter().all(|(key, want)| {
         let ticks = sent["readers"][key].as_array().cloned().unwrap_or_default();
         ticks
             .get(ticks.len() / 2)
             .and_then(|v| v.as_u64())
             .is_some_and(|n| n >= *want)
-    })
+    });
+    readers_matched && sent["states_heard"].as_u64().unwrap_or(0) > 100
 }
 
 /// One attacked run: starts the rogue, runs the launch beside it, stops the rogue; returns
@@ -130,7 +133,8 @@ fn a_rogue_participant_changes_nothing_in_a_launch() {
         }
         assert!(
             attempt < 3,
-            "three runs in a row without the rogue matching all our readers: {sent}"
+            "three runs in a row without the rogue matching all our readers and hearing our \
+             states: {sent}"
         );
     };
 
