@@ -22,73 +22,85 @@ struct Seen {
     commands: usize,
 }
 
-async fn observe(
-    est: &Subscription<CartPoleState>,
-    applied: &Subscription<CartPoleAction>,
-    cmd: &Subscription<CartPoleAction>,
-    for_: Duration,
-) -> Seen {
-    let mut seen = Seen::default();
-    let (mut e, mut a, mut c) = (
-        Box::pin(est.async_stream()),
-        Box::pin(applied.async_stream()),
-        Box::pin(cmd.async_stream()),
-    );
-    let end = tokio::time::Instant::now() + for_;
-    loop {
-        tokio::select! {
-            Some(_) = e.next() => seen.estimates += 1,
-            Some(_) = a.next() => seen.applied += 1,
-            Some(_) = c.next() => seen.commands += 1,
-            _ = tokio::time::sleep_until(end) => return seen,
+/// The estimates, applied actions and commands on the loop's topics, as a bystander hears them.
+struct Observer {
+    est: Subscription<CartPoleState>,
+    applied: Subscription<CartPoleAction>,
+    cmd: Subscription<CartPoleAction>,
+    // Kept for the subscriptions' sake.
+    _ros: RosNode,
+}
+
+impl Observer {
+    fn open(name: &str) -> Self {
+        let mut ros = RosNode::open(name).unwrap();
+        let q = qos::state_and_action();
+        let est = ros
+            .subscription("/cartpole/estimated_state", type_names::STATE, q.clone())
+            .unwrap();
+        let applied = ros
+            .subscription("/cartpole/applied_action", type_names::ACTION, q.clone())
+            .unwrap();
+        let cmd = ros
+            .subscription("/cartpole/action", type_names::ACTION, q)
+            .unwrap();
+        Self {
+            est,
+            applied,
+            cmd,
+            _ros: ros,
+        }
+    }
+
+    /// What arrived in the next `secs` seconds.
+    async fn watch(&self, secs: f64) -> Seen {
+        let mut seen = Seen::default();
+        let (mut e, mut a, mut c) = (
+            Box::pin(self.est.async_stream()),
+            Box::pin(self.applied.async_stream()),
+            Box::pin(self.cmd.async_stream()),
+        );
+        let end = tokio::time::Instant::now() + Duration::from_secs_f64(secs);
+        loop {
+            tokio::select! {
+                Some(_) = e.next() => seen.estimates += 1,
+                Some(_) = a.next() => seen.applied += 1,
+                Some(_) = c.next() => seen.commands += 1,
+                _ = tokio::time::sleep_until(end) => return seen,
+            }
+        }
+    }
+
+    /// Watches second by second until `enough` holds; fails naming `what` after 30 s.
+    async fn until(&self, what: &str, enough: impl Fn(&Seen) -> bool) {
+        let t0 = Instant::now();
+        loop {
+            let s = self.watch(1.0).await;
+            if enough(&s) {
+                return;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(30), "{what}: {s:?}");
         }
     }
 }
 
-fn start_sim(dir: &std::path::Path, label: &str) -> NodeProcess {
-    NodeProcess::start(
-        dir,
-        label,
-        &[
-            "node",
-            "camera-sim",
-            "--width",
-            "128",
-            "--height",
-            "128",
-            "--publisher-silence-ms",
-            SILENCE_MS,
-        ],
-    )
-}
-
-/// The nodes here follow one publisher per input and switch once it has been silent for
-/// 400 ms (the default is 1 s): a killed node's successor comes up 500 ms after it here, and
-/// with the default the estimator would refuse a restarted camera's first half second (measured:
-/// 54 commands applied in the last sim's run instead of over 60).
+/// The nodes of `nodes_survive_restarts_of_each_other` follow one publisher per input and
+/// switch once it has been silent for 400 ms (the default is 1 s): a killed node's successor
+/// comes up 500 ms after it there, and with the default the estimator would refuse a restarted
+/// camera's first half second (measured: 54 commands applied in the last sim's run instead of
+/// over 60).
 const SILENCE_MS: &str = "400";
 
-fn start_estimator(dir: &std::path::Path, label: &str) -> NodeProcess {
-    NodeProcess::start(
-        dir,
-        label,
-        &[
-            "node",
-            "estimator",
-            "--image-reliability",
-            "reliable",
-            "--publisher-silence-ms",
-            SILENCE_MS,
-        ],
-    )
-}
-
-fn start_controller(dir: &std::path::Path, label: &str) -> NodeProcess {
-    NodeProcess::start(
-        dir,
-        label,
-        &["node", "controller", "--publisher-silence-ms", SILENCE_MS],
-    )
+/// A node of the loop (`camera-sim` at 128x128, `estimator` on reliable images, `controller`),
+/// following a publisher until it has been silent for `silence_ms`.
+fn start(dir: &std::path::Path, label: &str, node: &str, silence_ms: &str) -> NodeProcess {
+    let mut args = vec!["node", node, "--publisher-silence-ms", silence_ms];
+    match node {
+        "camera-sim" => args.extend(["--width", "128", "--height", "128"]),
+        "estimator" => args.extend(["--image-reliability", "reliable"]),
+        _ => {}
+    }
+    NodeProcess::start(dir, label, &args)
 }
 
 #[test]
@@ -98,27 +110,15 @@ fn nodes_survive_restarts_of_each_other() {
     }
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let mut est = start_estimator(d, "estimator0");
-    let mut ctl = start_controller(d, "controller0");
-    let mut sim = start_sim(d, "sim0");
+    let mut est = start(d, "estimator0", "estimator", SILENCE_MS);
+    let mut ctl = start(d, "controller0", "controller", SILENCE_MS);
+    let mut sim = start(d, "sim0", "camera-sim", SILENCE_MS);
     let rt = tokio::runtime::Runtime::new().unwrap();
     let (sim, est, ctl) = rt.block_on(async move {
-        let mut ros = RosNode::open("fault_observer").unwrap();
-        let q = qos::state_and_action();
-        let est_sub = ros.subscription::<CartPoleState>("/cartpole/estimated_state", type_names::STATE, q.clone()).unwrap();
-        let applied_sub = ros.subscription::<CartPoleAction>("/cartpole/applied_action", type_names::ACTION, q.clone()).unwrap();
-        let cmd_sub = ros.subscription::<CartPoleAction>("/cartpole/action", type_names::ACTION, q).unwrap();
-        let watch = |secs: f64| observe(&est_sub, &applied_sub, &cmd_sub, Duration::from_secs_f64(secs));
+        let obs = Observer::open("fault_observer");
 
         // Steady state: everything flows.
-        let t0 = Instant::now();
-        loop {
-            let s = watch(1.0).await;
-            if s.estimates > 20 && s.commands > 20 {
-                break;
-            }
-            assert!(t0.elapsed() < Duration::from_secs(30), "the loop never started: {s:?}");
-        }
+        obs.until("the loop never started", |s| s.estimates > 20 && s.commands > 20).await;
 
         // The sim restarts three times; the estimator keeps serving each new sim, and its
         // threads and memory do not grow with the reconnects.
@@ -126,15 +126,8 @@ fn nodes_survive_restarts_of_each_other() {
         for i in 1..=3 {
             sim.kill();
             tokio::time::sleep(Duration::from_millis(500)).await;
-            sim = start_sim(d, &format!("sim{i}"));
-            let t = Instant::now();
-            loop {
-                let s = watch(1.0).await;
-                if s.estimates > 10 && s.commands > 10 {
-                    break;
-                }
-                assert!(t.elapsed() < Duration::from_secs(30), "no estimates after sim restart {i}: {s:?}");
-            }
+            sim = start(d, &format!("sim{i}"), "camera-sim", SILENCE_MS);
+            obs.until(&format!("no estimates after sim restart {i}"), |s| s.estimates > 10 && s.commands > 10).await;
         }
         let (threads1, rss1) = threads_and_rss(est.pid());
         eprintln!("estimator across 3 sim restarts: threads {threads0} -> {threads1}, RSS {rss0:.1} -> {rss1:.1} MB");
@@ -143,33 +136,19 @@ fn nodes_survive_restarts_of_each_other() {
 
         // The estimator dies: no estimates, the sim goes on (holding its action).
         est.kill();
-        let s = watch(1.5).await;
+        let s = obs.watch(1.5).await;
         assert!(s.applied > 30, "the sim stopped with the estimator: {s:?}");
         assert!(s.estimates < 3 && s.commands < 3, "estimates without an estimator: {s:?}");
-        est = start_estimator(d, "estimator1");
-        let t = Instant::now();
-        loop {
-            let s = watch(1.0).await;
-            if s.estimates > 10 {
-                break;
-            }
-            assert!(t.elapsed() < Duration::from_secs(30), "no estimates after the estimator's return: {s:?}");
-        }
+        est = start(d, "estimator1", "estimator", SILENCE_MS);
+        obs.until("no estimates after the estimator's return", |s| s.estimates > 10).await;
 
         // The controller dies: estimates go on, commands stop, then resume with a new one.
         ctl.kill();
-        let s = watch(1.5).await;
+        let s = obs.watch(1.5).await;
         assert!(s.estimates > 30 || s.applied > 30, "{s:?}");
         assert!(s.commands < 3, "commands without a controller: {s:?}");
-        ctl = start_controller(d, "controller1");
-        let t = Instant::now();
-        loop {
-            let s = watch(1.0).await;
-            if s.commands > 10 {
-                break;
-            }
-            assert!(t.elapsed() < Duration::from_secs(30), "no commands after the controller's return: {s:?}");
-        }
+        ctl = start(d, "controller1", "controller", SILENCE_MS);
+        obs.until("no commands after the controller's return", |s| s.commands > 10).await;
         (sim, est, ctl)
     });
 
@@ -213,78 +192,31 @@ fn a_cleanly_stopped_publisher_is_replaced_at_once() {
     const LONG_SILENCE_MS: &str = "600000";
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let node = |label: &str, args: &[&str]| {
-        let mut all = args.to_vec();
-        all.extend(["--publisher-silence-ms", LONG_SILENCE_MS]);
-        NodeProcess::start(d, label, &all)
-    };
-    let sim_args = ["node", "camera-sim", "--width", "128", "--height", "128"];
-    let est = node(
-        "estimator",
-        &["node", "estimator", "--image-reliability", "reliable"],
-    );
-    let ctl0 = node("controller0", &["node", "controller"]);
-    let sim0 = node("sim0", &sim_args);
+    let est = start(d, "estimator", "estimator", LONG_SILENCE_MS);
+    let ctl0 = start(d, "controller0", "controller", LONG_SILENCE_MS);
+    let sim0 = start(d, "sim0", "camera-sim", LONG_SILENCE_MS);
     let rt = tokio::runtime::Runtime::new().unwrap();
     let (sim0_report, ctl1, sim1) = rt.block_on(async move {
-        let mut ros = RosNode::open("departure_observer").unwrap();
-        let q = qos::state_and_action();
-        let est_sub = ros
-            .subscription::<CartPoleState>(
-                "/cartpole/estimated_state",
-                type_names::STATE,
-                q.clone(),
-            )
-            .unwrap();
-        let applied_sub = ros
-            .subscription::<CartPoleAction>(
-                "/cartpole/applied_action",
-                type_names::ACTION,
-                q.clone(),
-            )
-            .unwrap();
-        let cmd_sub = ros
-            .subscription::<CartPoleAction>("/cartpole/action", type_names::ACTION, q)
-            .unwrap();
-        let watch = |secs: f64| {
-            observe(
-                &est_sub,
-                &applied_sub,
-                &cmd_sub,
-                Duration::from_secs_f64(secs),
-            )
-        };
-        let until = |what: &'static str, enough: fn(&Seen) -> bool| {
-            let watch = &watch;
-            async move {
-                let t0 = Instant::now();
-                loop {
-                    let s = watch(1.0).await;
-                    if enough(&s) {
-                        return;
-                    }
-                    assert!(t0.elapsed() < Duration::from_secs(30), "{what}: {s:?}");
-                }
-            }
-        };
-        until("the loop never started", |s| {
+        let obs = Observer::open("departure_observer");
+        obs.until("the loop never started", |s| {
             s.estimates > 20 && s.commands > 20
         })
         .await;
 
         // The controller stops cleanly; its successor drives the sim from its first commands.
         ctl0.stop();
-        let ctl1 = node("controller1", &["node", "controller"]);
-        until("no commands from the second controller", |s| {
+        let ctl1 = start(d, "controller1", "controller", LONG_SILENCE_MS);
+        obs.until("no commands from the second controller", |s| {
             s.commands > 20
         })
         .await;
-        watch(2.0).await;
+        obs.watch(2.0).await;
         let sim0_report = sim0.stop();
 
         // The camera stops cleanly; the estimator serves its successor.
-        let sim1 = node("sim1", &sim_args);
-        until("no estimates from the second camera", |s| s.estimates > 20).await;
+        let sim1 = start(d, "sim1", "camera-sim", LONG_SILENCE_MS);
+        obs.until("no estimates from the second camera", |s| s.estimates > 20)
+            .await;
         (sim0_report, ctl1, sim1)
     });
     sim1.stop();

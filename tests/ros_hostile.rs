@@ -12,13 +12,9 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{RoguePeer, cartpole_bin, lockstep_launch, repo, rerun_in_netns, run_ok};
+use common::{PythonPeer, cartpole_bin, lockstep_launch, read_json, repo, rerun_in_netns, run_ok};
 
 const NOT_IN_RIG: &str = "publisher outside this launch";
-
-fn read_json(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
 
 fn launch(dir: &Path, name: &str) -> serde_json::Value {
     let json = dir.join(name);
@@ -72,7 +68,7 @@ fn discovery_complete(sent: &serde_json::Value) -> bool {
 /// seen once in a launch started beside the rogue; the launch exits with its discovery error
 /// instead of hanging, and the run is repeated like one whose discovery was incomplete.
 fn attacked_run(dir: &Path, attempt: usize) -> Option<(serde_json::Value, serde_json::Value)> {
-    let rogue = RoguePeer::start(dir, &format!("rogue{attempt}"));
+    let rogue = PythonPeer::start(dir, &format!("rogue{attempt}"), "rogue_peer.py");
     let json = dir.join(format!("attacked{attempt}.json"));
     let mut c = lockstep_launch(&json);
     c.args(["--episodes", ATTACKED_EPISODES]);

@@ -14,58 +14,7 @@ use cartpole::ros::context::RosNode;
 use cartpole::ros::msgs::{CartPoleAction, CartPoleState, type_names};
 use cartpole::ros::qos;
 use cartpole::ros::security::{self, Settings};
-use common::{RoguePeer, cartpole_bin, lockstep_launch, rerun_in_netns, run_ok, venv_python};
-
-fn read_json(path: &std::path::Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
-
-/// `tests/interop/sniff.py` on this namespace's loopback: counts datagrams that carry the
-/// pipeline's data in the clear.
-struct Sniffer {
-    child: std::process::Child,
-    out: std::path::PathBuf,
-}
-
-impl Sniffer {
-    fn start(dir: &std::path::Path, label: &str) -> Self {
-        let (ready, out) = (
-            dir.join(format!("sniff_{label}.ready")),
-            dir.join(format!("sniff_{label}.json")),
-        );
-        let child = Command::new(venv_python())
-            .arg(common::repo().join("tests/interop/sniff.py"))
-            .arg("--ready")
-            .arg(&ready)
-            .arg("--out")
-            .arg(&out)
-            .spawn()
-            .expect("start the sniffer");
-        let t0 = std::time::Instant::now();
-        while !ready.exists() {
-            assert!(t0.elapsed().as_secs() < 30, "the sniffer did not start");
-            std::thread::sleep(std::time::Duration::from_millis(50));
-        }
-        Self { child, out }
-    }
-
-    fn stop(mut self) -> serde_json::Value {
-        let _ = Command::new("kill")
-            .args(["-TERM", &self.child.id().to_string()])
-            .status();
-        assert!(self.child.wait().unwrap().success());
-        read_json(&self.out)
-    }
-}
-
-impl Drop for Sniffer {
-    fn drop(&mut self) {
-        if let Ok(None) = self.child.try_wait() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
-}
+use common::{PythonPeer, cartpole_bin, lockstep_launch, read_json, rerun_in_netns, run_ok};
 
 #[test]
 #[ignore = "needs the ROS 2 venv from scripts/setup_ros_venv.sh; scripts/test builds it and runs this"]
@@ -76,14 +25,16 @@ fn a_keyless_participant_sees_and_changes_nothing_in_a_secured_launch() {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
 
-    let sniffer = Sniffer::start(d, "plain");
+    // `tests/interop/sniff.py` on this namespace's loopback: it counts datagrams that carry
+    // the pipeline's data in the clear.
+    let sniffer = PythonPeer::start(d, "sniff_plain", "sniff.py");
     let plain = d.join("plain.json");
     run_ok(lockstep_launch(&plain));
     let plain_wire = sniffer.stop();
     let plain = read_json(&plain);
 
-    let rogue = RoguePeer::start(d, "rogue");
-    let sniffer = Sniffer::start(d, "secured");
+    let rogue = PythonPeer::start(d, "rogue", "rogue_peer.py");
+    let sniffer = PythonPeer::start(d, "sniff_secured", "sniff.py");
     let secured = d.join("secured.json");
     let mut launch = lockstep_launch(&secured);
     // A keystore of its own, made for this run.

@@ -92,15 +92,9 @@ struct Watched {
 }
 
 impl Watched {
-    /// Starts `bin args`; with a keystore, secured as rcl's environment says.
+    /// Starts `bin args`; with a keystore, secured.
     fn spawn(bin: &Path, args: &[&str], out: &Path, keystore: Option<&Path>) -> Result<Self> {
-        let mut c = Command::new(bin);
-        if let Some(ks) = keystore {
-            c.env("ROS_SECURITY_ENABLE", "true")
-                .env("ROS_SECURITY_STRATEGY", "Enforce")
-                .env("ROS_SECURITY_KEYSTORE", ks);
-        }
-        let child = c
+        let child = command(bin, keystore)
             .args(["--log", "warn"])
             .args(args)
             .stdout(std::fs::File::create(out)?)
@@ -152,6 +146,18 @@ impl Watched {
         self.child.kill()?;
         bail!("a node did not stop within 10 s of Ctrl-C")
     }
+}
+
+/// `bin`, secured as rcl's environment says when there is a keystore: each node takes its own
+/// enclave in it.
+fn command(bin: &Path, keystore: Option<&Path>) -> Command {
+    let mut c = Command::new(bin);
+    if let Some(ks) = keystore {
+        c.env("ROS_SECURITY_ENABLE", "true")
+            .env("ROS_SECURITY_STRATEGY", "Enforce")
+            .env("ROS_SECURITY_KEYSTORE", ks);
+    }
+    c
 }
 
 fn read_json(path: &Path) -> Result<serde_json::Value> {
@@ -269,14 +275,15 @@ fn run_lockstep(
 ) -> Result<LockstepResult> {
     let (w, h) = parse_size(size)?;
     let json = dir.join("lockstep.json");
-    let mut c = Command::new(bin);
-    if let Some(ks) = keystore {
-        c.arg("launch").arg("--secure").arg("--keystore").arg(ks);
-    } else {
-        c.arg("launch");
-    }
-    let status = c
-        .args(["--log", "warn", "--lockstep", "--quiet", "--episodes"])
+    let status = command(bin, keystore)
+        .args([
+            "--log",
+            "warn",
+            "launch",
+            "--lockstep",
+            "--quiet",
+            "--episodes",
+        ])
         .arg(episodes.to_string())
         .args([
             "--width",

@@ -208,29 +208,22 @@ impl Follower {
             self.log_refused(gid, NOT_IN_RIG);
             return Err(NOT_IN_RIG);
         }
-        let followed = self.followed;
-        match followed {
+        match self.followed {
             Some((g, _)) if g == gid => {}
-            Some((g, last))
-                if now.saturating_duration_since(last) < self.silence
-                    && !self.departed(g, last, now) =>
-            {
-                self.log_refused(gid, SECOND_PUBLISHER);
-                return Err(SECOND_PUBLISHER);
-            }
-            Some((g, last)) if now.saturating_duration_since(last) < self.silence => {
-                self.switches += 1;
-                tracing::info!(
-                    topic = self.topic,
-                    "publisher {g:?} left the graph: now following {gid:?}"
-                );
-            }
             Some((g, last)) => {
+                let quiet = now.saturating_duration_since(last);
+                let why = if quiet >= self.silence {
+                    format!("silent for {:.1} s", quiet.as_secs_f64())
+                } else if self.departed(g, quiet, now) {
+                    "left the graph".to_string()
+                } else {
+                    self.log_refused(gid, SECOND_PUBLISHER);
+                    return Err(SECOND_PUBLISHER);
+                };
                 self.switches += 1;
                 tracing::info!(
                     topic = self.topic,
-                    "publisher {g:?} silent for {:.1} s: now following {gid:?}",
-                    now.saturating_duration_since(last).as_secs_f64()
+                    "publisher {g:?} {why}: now following {gid:?}"
                 );
             }
             None => tracing::info!(topic = self.topic, "following publisher {gid:?}"),
@@ -239,13 +232,13 @@ impl Follower {
         Ok(())
     }
 
-    /// Whether the followed publisher `g`, last heard at `last`, has left the graph. Asked only
+    /// Whether the followed publisher `g`, quiet for `quiet`, has left the graph. Asked only
     /// once it has been quiet for `DEPARTURE_QUIET` (one that is talking has not left) and at
     /// most every `DEPARTURE_CHECK`: asked every 50 ms during a 300 Hz flood from a second
     /// camera and commander, the sim went without a command on 5-33 of ~575 steps
     /// (`ros_bad_input`, three runs), 3 with the quiet rule (three runs).
-    fn departed(&mut self, g: Gid, last: Instant, now: Instant) -> bool {
-        if now.saturating_duration_since(last) < Self::DEPARTURE_QUIET
+    fn departed(&mut self, g: Gid, quiet: Duration, now: Instant) -> bool {
+        if quiet < Self::DEPARTURE_QUIET
             || self
                 .departure_checked
                 .is_some_and(|t| now.saturating_duration_since(t) < Self::DEPARTURE_CHECK)

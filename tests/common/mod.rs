@@ -62,6 +62,13 @@ pub fn lockstep_launch(json: &std::path::Path) -> Command {
     c
 }
 
+/// A JSON file a node or launch wrote.
+pub fn read_json(path: &std::path::Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text)
+        .unwrap_or_else(|e| panic!("{} is not JSON ({e}): {text}", path.display()))
+}
+
 /// Runs and returns the output; panics with both streams if it fails.
 pub fn run_ok(mut c: Command) -> Output {
     let out = c.output().expect("spawn");
@@ -217,51 +224,52 @@ pub fn threads_and_rss(pid: u32) -> (u64, f64) {
     (field("Threads:") as u64, field("VmRSS:") / 1024.0)
 }
 
-/// `tests/interop/rogue_peer.py`: a plain rclpy participant (no keys) that commands the cart and
-/// sends garbage on the loop's topics while it runs (needs the ROS 2 venv).
-pub struct RoguePeer {
+/// A Python script of `tests/interop` run from the ROS 2 venv that touches `--ready` once it
+/// listens or publishes, and writes one JSON object to `--out` when SIGTERM stops it: the rclpy
+/// attacker (`rogue_peer.py`), the wire sniffer (`sniff.py`).
+pub struct PythonPeer {
     child: std::process::Child,
     out: PathBuf,
 }
 
-impl RoguePeer {
-    /// Starts it and waits until its publishers exist.
-    pub fn start(dir: &std::path::Path, label: &str) -> Self {
+impl PythonPeer {
+    /// Starts `tests/interop/SCRIPT` and waits until it is ready.
+    pub fn start(dir: &std::path::Path, label: &str, script: &str) -> Self {
         let (ready, out) = (
             dir.join(format!("{label}.ready")),
             dir.join(format!("{label}.json")),
         );
         let child = Command::new(venv_python())
-            .arg(repo().join("tests/interop/rogue_peer.py"))
+            .arg(repo().join("tests/interop").join(script))
             .arg("--ready")
             .arg(&ready)
             .arg("--out")
             .arg(&out)
             .stdout(std::process::Stdio::null())
             .spawn()
-            .expect("start the rogue peer");
+            .unwrap_or_else(|e| panic!("start {script}: {e}"));
         let t0 = std::time::Instant::now();
         while !ready.exists() {
             assert!(
                 t0.elapsed() < std::time::Duration::from_secs(60),
-                "the rogue peer did not start"
+                "{script} did not start"
             );
             std::thread::sleep(std::time::Duration::from_millis(100));
         }
         Self { child, out }
     }
 
-    /// Stops it (SIGTERM) and returns what it sent and heard.
+    /// Stops it (SIGTERM) and returns what it wrote.
     pub fn stop(mut self) -> serde_json::Value {
         let _ = Command::new("kill")
             .args(["-TERM", &self.child.id().to_string()])
             .status();
         assert!(self.child.wait().unwrap().success());
-        serde_json::from_str(&std::fs::read_to_string(&self.out).unwrap()).unwrap()
+        read_json(&self.out)
     }
 }
 
-impl Drop for RoguePeer {
+impl Drop for PythonPeer {
     fn drop(&mut self) {
         if let Ok(None) = self.child.try_wait() {
             let _ = self.child.kill();
