@@ -6,7 +6,7 @@ set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 model="${1:-$repo/models/estimator}"
 episodes="${2:-30}"
-bin="$repo/target/release/cartpole"
+bin="${CARGO_TARGET_DIR:-$repo/target}/release/cartpole"
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 echo "| camera | x | x_dot | theta | theta_dot |"

@@ -7,7 +7,7 @@ set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
 model="$1"
 bags="$2"
-bin="$repo/target/release/cartpole"
+bin="${CARGO_TARGET_DIR:-$repo/target}/release/cartpole"
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 rmse() { python3 -c "import json,sys; r=json.load(open(sys.argv[1]))['rmse_pct']; print(' | '.join(f'{v:.2f}' for v in r))" "$1"; }

@@ -44,6 +44,8 @@ fn rate<W: Fn(&mut Worker, &State) + Sync>(states: &[State], parallel: bool, wor
 struct Worker {
     big: Renderer,
     pre: Preprocessor,
+    /// Through a calibrated window of a camera rolled 1.5 deg (sampled upright first).
+    rolled: Preprocessor,
     direct: FrameMaker,
     out: Vec<u8>,
     big_buf: Vec<u8>,
@@ -54,6 +56,13 @@ impl Worker {
         Self {
             big: Renderer::new(600, 400).expect("valid"),
             pre: Preprocessor::new(None),
+            rolled: Preprocessor::new(None).with_window(Some(crate::vision::Window {
+                x: 5.0,
+                y: 12.0,
+                width: 590.0,
+                height: 380.0,
+                roll_deg: 1.5,
+            })),
             direct: FrameMaker::new(RenderPath::Direct64),
             out: vec![0; FRAME_BYTES],
             big_buf: vec![0; 600 * 400 * 3],
@@ -65,7 +74,7 @@ pub fn run(frames: usize) -> Result<()> {
     let states = random_states(frames);
     let threads = rayon::current_num_threads();
     type Job = fn(&mut Worker, &State);
-    let jobs: [(&str, Job); 3] = [
+    let jobs: [(&str, Job); 4] = [
         ("render 600x400", |w, s| {
             w.big.render_into(s, &mut w.big_buf);
             std::hint::black_box(&w.big_buf);
@@ -73,6 +82,11 @@ pub fn run(frames: usize) -> Result<()> {
         ("render 600x400 + area resize to 64x64", |w, s| {
             let img = w.big.render(s);
             let f = w.pre.to_frame64(&img).expect("valid frame");
+            std::hint::black_box(f);
+        }),
+        ("render 600x400 + rolled window to 64x64", |w, s| {
+            let img = w.big.render(s);
+            let f = w.rolled.to_frame64(&img).expect("valid frame");
             std::hint::black_box(f);
         }),
         ("render 64x64 directly", |w, s| {

@@ -103,8 +103,8 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
     let t = cal.track;
     println!(
         "{} frames ({} without a measured state within {} ms, {} without a visible cart) of {w}x{h} from {}:\n\
-         track centre at column {:.2}, {:.2} px per metre, cart row {:.2}; residual {:.2} px\n\
-         window {:.1},{:.1} {:.1}x{:.1} written to {}",
+         track centre at column {:.2}, {:.2} px per metre, cart row {:.2}, roll {:.2} deg; residual {:.2} px\n\
+         window {:.1},{:.1} {:.1}x{:.1} rolled {:.2} deg written to {}",
         t.frames,
         unmatched,
         args.max_stamp_gap_ms,
@@ -113,11 +113,13 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         t.centre_px,
         t.px_per_m,
         t.cart_row_px,
+        t.roll_deg,
         t.residual_px,
         cal.window.x,
         cal.window.y,
         cal.window.width,
         cal.window.height,
+        cal.window.roll_deg,
         args.camera.display()
     );
     Ok(())

@@ -46,6 +46,12 @@ pub struct CollectArgs {
     /// pose, background, light, blur, noise, JPEG. Frames then render at 600x400 through it.
     #[arg(long)]
     pub camera_randomize: Option<PathBuf>,
+    /// With --camera-randomize: the share of episodes seen through their camera's calibrated
+    /// window (the track where our renderer shows it, up to a calibration's error), so x and
+    /// x_dot can be learnt from them; the others keep their drawn pose and teach only theta
+    /// and theta_dot (docs/cameras.md).
+    #[arg(long, default_value_t = 0.5, requires = "camera_randomize")]
+    pub calibrated_share: f64,
     /// Play the episodes with this DQN agent (a model directory) on the true state instead of
     /// random actions: windows from where a balancing controller keeps the pole.
     #[arg(long)]
@@ -125,6 +131,7 @@ pub fn run(args: &CollectArgs) -> Result<()> {
             .as_deref()
             .map(crate::sim::CameraRanges::load)
             .transpose()?,
+        calibrated_share: args.calibrated_share,
         agent: args.policy.as_ref().map(|policy| AgentBehaviour {
             policy: policy.clone(),
             epsilon: args.epsilon,

@@ -50,6 +50,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         targeted_ranges: ResetRanges::TARGETED,
         render: crate::sim::camera::RenderPath::Direct64,
         camera_randomize: None,
+        calibrated_share: 0.0,
         policy: None,
         epsilon: 0.0,
         from_bag: None,

@@ -13,6 +13,29 @@ pub struct HostBatch {
     pub frames: Vec<f32>,
     pub actions: Vec<f32>,
     pub targets: Vec<f32>,
+    /// Per window, whether its x and x_dot carry loss ([`Dataset::track_calibrated`]).
+    pub track_calibrated: Vec<bool>,
+}
+
+/// A batch as tensors: frames [B, 4, 3, 64, 64], actions [B, 4], normalised targets [B, 4], and
+/// the loss weight of each target [B, 4] where some window's x and x_dot carry none.
+pub struct Batch {
+    pub frames: Tensor<5>,
+    pub actions: Tensor<2>,
+    pub targets: Tensor<2>,
+    pub weights: Option<Tensor<2>>,
+}
+
+/// Mean squared error over the targets that carry loss (all of them without `weights`).
+pub fn masked_mse(pred: Tensor<2>, targets: Tensor<2>, weights: Option<Tensor<2>>) -> Tensor<1> {
+    let sq = (pred - targets).powi_scalar(2);
+    match weights {
+        None => sq.mean(),
+        Some(w) => {
+            let count = w.clone().sum();
+            (sq * w).sum() / count
+        }
+    }
 }
 
 /// Window `w`'s action inputs and the state they should give, for a network estimating `target`.
@@ -33,7 +56,9 @@ impl HostBatch {
         let mut frames = Vec::with_capacity(windows.len() * WINDOW * FRAME_BYTES);
         let mut actions = Vec::with_capacity(windows.len() * WINDOW);
         let mut targets = Vec::with_capacity(windows.len() * 4);
+        let mut track_calibrated = Vec::with_capacity(windows.len());
         for &w in windows {
+            track_calibrated.push(ds.track_calibrated[w]);
             for f in ds.window_frames(w) {
                 to_chw_f32(f, &mut frames);
             }
@@ -46,11 +71,11 @@ impl HostBatch {
             frames,
             actions,
             targets,
+            track_calibrated,
         }
     }
 
-    /// Frames [B, 4, 3, 64, 64], actions [B, 4], normalised targets [B, 4].
-    pub fn to_tensors(self, device: &Device) -> (Tensor<5>, Tensor<2>, Tensor<2>) {
+    pub fn to_tensors(self, device: &Device) -> Batch {
         let s = FRAME_SIDE;
         let frames = Tensor::from_data(
             TensorData::new(self.frames, [self.len, WINDOW, 3, s, s]),
@@ -58,7 +83,21 @@ impl HostBatch {
         );
         let actions = Tensor::from_data(TensorData::new(self.actions, [self.len, WINDOW]), device);
         let targets = Tensor::from_data(TensorData::new(self.targets, [self.len, 4]), device);
-        (frames, actions, targets)
+        // Every window calibrated (our camera's datasets): the plain mean, as always.
+        let weights = (!self.track_calibrated.iter().all(|&c| c)).then(|| {
+            let w: Vec<f32> = self
+                .track_calibrated
+                .iter()
+                .flat_map(|&c| if c { [1.0; 4] } else { [0.0, 0.0, 1.0, 1.0] })
+                .collect();
+            Tensor::from_data(TensorData::new(w, [self.len, 4]), device)
+        });
+        Batch {
+            frames,
+            actions,
+            targets,
+            weights,
+        }
     }
 }
 
@@ -69,4 +108,26 @@ pub fn rows4(t: Tensor<2>) -> Vec<[f32; 4]> {
     v.chunks_exact(4)
         .map(|r| [r[0], r[1], r[2], r[3]])
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn masked_targets_carry_no_loss() {
+        let device = Device::flex();
+        let t = |v: Vec<f32>| Tensor::<2>::from_data(TensorData::new(v, [2, 4]), &device);
+        let pred = t(vec![1.0, 1.0, 1.0, 1.0, 9.0, 9.0, 2.0, 3.0]);
+        let targets = t(vec![0.0; 8]);
+        // Window 2's x and x_dot are unknown: only its theta and theta_dot count.
+        let weights = t(vec![1.0, 1.0, 1.0, 1.0, 0.0, 0.0, 1.0, 1.0]);
+        let masked: f32 = masked_mse(pred.clone(), targets.clone(), Some(weights)).into_scalar();
+        assert!((masked - (4.0 + 4.0 + 9.0) / 6.0).abs() < 1e-6, "{masked}");
+        let plain: f32 = masked_mse(pred, targets, None).into_scalar();
+        assert!(
+            (plain - (4.0 + 81.0 * 2.0 + 4.0 + 9.0) / 8.0).abs() < 1e-5,
+            "{plain}"
+        );
+    }
 }

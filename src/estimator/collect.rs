@@ -87,6 +87,11 @@ pub struct CollectConfig {
     /// and are area-resized, whatever `render` says).
     #[serde(default)]
     pub camera_ranges: Option<crate::sim::CameraRanges>,
+    /// With `camera_ranges`: the share of episodes seen through their camera's calibrated
+    /// window (x and x_dot readable); the others keep the drawn pose, and their windows are
+    /// marked uncalibrated (no x, x_dot loss).
+    #[serde(default)]
+    pub calibrated_share: f64,
 }
 
 impl Default for CollectConfig {
@@ -100,6 +105,7 @@ impl Default for CollectConfig {
             render: RenderPath::Direct64,
             agent: None,
             camera_ranges: None,
+            calibrated_share: 0.0,
         }
     }
 }
@@ -127,6 +133,10 @@ pub fn collect(
     anyhow::ensure!(
         (0.0..=1.0).contains(&cfg.targeted_fraction),
         "the targeted fraction must be in [0, 1]"
+    );
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&cfg.calibrated_share),
+        "the calibrated share must be in [0, 1]"
     );
     let source = ActionSource::new(cfg.agent.as_ref(), policy)?;
     let bar = progress_bar(progress, cfg.samples as u64, "planning windows");
@@ -220,12 +230,23 @@ pub fn collect(
         frame_states.len() < u32::MAX as usize,
         "too many frames for a u32 index"
     );
-    // One camera per episode, drawn from its own stream so the windows do not depend on it.
-    let cameras: Vec<Option<crate::sim::CameraModel>> = {
+    // One camera per episode, drawn from its own stream so the windows do not depend on it;
+    // each seen through its calibrated window or as it is.
+    let (cameras, calibrated): (Vec<Option<crate::sim::CameraModel>>, Vec<bool>) = {
         let mut cam_rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0xCA_3E_7A_00);
         (0..planned.len())
-            .map(|_| cfg.camera_ranges.as_ref().map(|r| r.sample(&mut cam_rng)))
-            .collect()
+            .map(|_| match &cfg.camera_ranges {
+                None => (None, true),
+                Some(r) => {
+                    let camera = r.sample(&mut cam_rng);
+                    if cam_rng.random_bool(cfg.calibrated_share) {
+                        (Some(camera.calibrated_view(&mut cam_rng)), true)
+                    } else {
+                        (Some(camera), false)
+                    }
+                }
+            })
+            .unzip()
     };
 
     let bar = progress_bar(progress, frame_states.len() as u64, "rendering frames");
@@ -271,6 +292,7 @@ pub fn collect(
             },
             bin_counts: counts,
             camera_ranges: cfg.camera_ranges.clone(),
+            calibrated_share: cfg.camera_ranges.as_ref().map(|_| cfg.calibrated_share),
             agent: cfg.agent.clone(),
             source: None,
             crate_version: env!("CARGO_PKG_VERSION").to_string(),
@@ -279,6 +301,7 @@ pub fn collect(
         frame_states: frame_states.iter().map(|s| s.to_array()).collect(),
         window_start,
         actions: window_actions,
+        track_calibrated: episodes.iter().map(|&ep| calibrated[ep as usize]).collect(),
         targets,
         episodes,
     })
@@ -339,6 +362,40 @@ mod tests {
         // Frames of one episode share a camera: the same state looks the same within it.
         let again = collect(&cfg, None, false).unwrap();
         assert_eq!(again.frames, seen.frames, "seeded: the same cameras again");
+        // Drawn poses, never calibrated: no window's x can be read.
+        assert!(seen.track_calibrated.iter().all(|&c| !c));
+        assert!(plain.track_calibrated.iter().all(|&c| c));
+    }
+
+    #[test]
+    fn a_calibrated_share_of_episodes_is_marked_per_episode() {
+        let cfg = CollectConfig {
+            samples: 120,
+            camera_ranges: Some(crate::sim::CameraRanges::default()),
+            calibrated_share: 0.5,
+            ..small(6)
+        };
+        let ds = collect(&cfg, None, false).unwrap();
+        assert_eq!(ds.manifest.calibrated_share, Some(0.5));
+        let calibrated = ds.track_calibrated.iter().filter(|&&c| c).count();
+        assert!(
+            calibrated > 0 && calibrated < ds.len(),
+            "{calibrated} of {}",
+            ds.len()
+        );
+        for w in 1..ds.len() {
+            if ds.episodes[w] == ds.episodes[w - 1] {
+                assert_eq!(ds.track_calibrated[w], ds.track_calibrated[w - 1]);
+            }
+        }
+        let dir = tempfile::tempdir().unwrap();
+        ds.save(dir.path()).unwrap();
+        assert_eq!(Dataset::load(dir.path()).unwrap(), ds);
+        let bad = CollectConfig {
+            calibrated_share: 1.5,
+            ..cfg
+        };
+        assert!(collect(&bad, None, false).is_err());
     }
 
     #[test]

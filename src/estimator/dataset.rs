@@ -10,6 +10,7 @@
 //! | actions.npy   | u8    | [N, 4]       | action applied after each of the 4 frames   |
 //! | targets.npy   | f64   | [N, 4]       | state after the 4th action                  |
 //! | episodes.npy  | u32   | [N]          | episode each window came from               |
+//! | track_calibrated.npy | u8 | [N]       | 1: the frames show the track where the reference camera does, so x and x_dot can be read; 0: a camera's uncalibrated pose (absent file: all 1) |
 
 use std::fs::File;
 use std::io::{BufReader, Seek, SeekFrom};
@@ -31,6 +32,9 @@ pub const WINDOW: usize = 4;
 /// Bumped whenever the on-disk layout changes.
 pub const DATASET_FORMAT_VERSION: u32 = 1;
 const FRAMES_FILE: &str = "frames.npz";
+/// Optional: datasets written before it existed are all calibrated (our camera, or bags cut
+/// through a calibration).
+const TRACK_CALIBRATED_FILE: &str = "track_calibrated.npy";
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Manifest {
@@ -54,6 +58,10 @@ pub struct Manifest {
     /// The ranges each episode's camera was drawn from; absent: gymnasium's camera.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub camera_ranges: Option<crate::sim::CameraRanges>,
+    /// With `camera_ranges`: the share of episodes seen through their camera's calibrated
+    /// window (see `Dataset::track_calibrated`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub calibrated_share: Option<f64>,
     /// The recording the frames came from (`collect --from-bag`); absent: simulated.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub source: Option<RecordedSource>,
@@ -83,6 +91,11 @@ pub struct Dataset {
     pub actions: Vec<[u8; WINDOW]>,
     pub targets: Vec<[f64; 4]>,
     pub episodes: Vec<u32>,
+    /// Per window: its frames show the track where the reference camera (our renderer) does,
+    /// ours or a camera cut through its calibrated window, so x and x_dot can be read from them.
+    /// False: a camera's uncalibrated pose, where no frame tells a moved camera from a moved
+    /// cart; training gives such a window's x and x_dot no loss.
+    pub track_calibrated: Vec<bool>,
 }
 
 impl Dataset {
@@ -117,6 +130,8 @@ impl Dataset {
         self.targets.extend_from_slice(&other.targets);
         self.episodes
             .extend(other.episodes.iter().map(|e| e + episode_offset));
+        self.track_calibrated
+            .extend_from_slice(&other.track_calibrated);
         self.manifest.samples += other.manifest.samples;
         self.manifest.frames += other.manifest.frames;
         self.manifest.episodes += other.manifest.episodes;
@@ -161,6 +176,10 @@ impl Dataset {
         write_npy(
             &dir.join("episodes.npy"),
             &Array1::from_vec(self.episodes.clone()),
+        )?;
+        write_npy(
+            &dir.join(TRACK_CALIBRATED_FILE),
+            &Array1::from_iter(self.track_calibrated.iter().map(|&c| u8::from(c))),
         )?;
         let json = serde_json::to_string_pretty(&self.manifest)?;
         crate::atomic_file::write(dir.join("manifest.json"), json + "\n")?;
@@ -230,6 +249,18 @@ impl Dataset {
             "episodes.npy has {} entries, expected {n}",
             episodes.len()
         );
+        let track_calibrated: Vec<bool> = match dir.join(TRACK_CALIBRATED_FILE) {
+            path if path.exists() => {
+                let flags: Array1<u8> = read_npy(&path)?;
+                ensure!(
+                    flags.len() == n && flags.iter().all(|&f| f <= 1),
+                    "{} must hold {n} flags of 0 or 1",
+                    path.display()
+                );
+                flags.iter().map(|&f| f == 1).collect()
+            }
+            _ => vec![true; n],
+        };
         ensure!(
             n == manifest.samples,
             "manifest says {} samples, the arrays hold {n}",
@@ -269,6 +300,7 @@ impl Dataset {
                 .map(|r| [r[0], r[1], r[2], r[3]])
                 .collect(),
             episodes: episodes.to_vec(),
+            track_calibrated,
         })
     }
 }

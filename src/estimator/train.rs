@@ -16,7 +16,7 @@ use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use super::batch::{HostBatch, rows4, window_example};
+use super::batch::{Batch, HostBatch, masked_mse, rows4, window_example};
 use super::dataset::Dataset;
 use super::model::{EstimateTarget, Estimator, EstimatorConfig, STATE_RANGES, denormalise};
 use crate::progress::progress_bar;
@@ -233,22 +233,27 @@ pub fn evaluate(
     target: EstimateTarget,
     device: &Device,
 ) -> (f64, [f64; 4]) {
-    let mut sq = [0f64; 4];
+    let (mut sq, mut n) = ([0f64; 4], [0usize; 4]);
     for chunk in windows.chunks(128) {
-        let (frames, actions, _) = HostBatch::from_windows(ds, chunk, target).to_tensors(device);
-        let pred = rows4(model.forward(frames, actions));
+        let batch = HostBatch::from_windows(ds, chunk, target).to_tensors(device);
+        let pred = rows4(model.forward(batch.frames, batch.actions));
         for (p, &w) in pred.iter().zip(chunk) {
             let p = denormalise(*p);
             let (_, truth) = window_example(ds, w, target);
-            for d in 0..4 {
+            // An uncalibrated camera's x and x_dot are not in the frames: not scored.
+            let scored = if ds.track_calibrated[w] { 0 } else { 2 };
+            for d in scored..4 {
                 let e = (p[d] - truth[d]) / STATE_RANGES[d];
                 sq[d] += e * e;
+                n[d] += 1;
             }
         }
     }
-    let n = windows.len().max(1) as f64;
-    let mse = sq.iter().sum::<f64>() / (4.0 * n);
-    (mse, sq.map(|s| 100.0 * (s / n).sqrt()))
+    let mse = (0..4).map(|d| sq[d] / n[d].max(1) as f64).sum::<f64>() / 4.0;
+    (
+        mse,
+        std::array::from_fn(|d| 100.0 * (sq[d] / n[d].max(1) as f64).sqrt()),
+    )
 }
 
 /// Trains per `cfg`, resuming from the run directory's checkpoint when asked. `on_evaluation`
@@ -390,9 +395,13 @@ pub fn train(
     let mut stop_reason = "window budget reached";
     while state.windows < total {
         let host = rx.recv().context("batch producer stopped")?;
-        let (frames, actions, targets) = host.to_tensors(&train_device);
-        let pred = model.forward(frames, actions);
-        let loss = (pred - targets).powi_scalar(2).mean();
+        let Batch {
+            frames,
+            actions,
+            targets,
+            weights,
+        } = host.to_tensors(&train_device);
+        let loss = masked_mse(model.forward(frames, actions), targets, weights);
         let loss_value: f32 = loss.clone().into_scalar::<f32>();
         anyhow::ensure!(
             loss_value.is_finite(),

@@ -38,21 +38,25 @@ pub fn cart_centre(img: &RgbImage) -> Option<(f64, f64)> {
     (n >= min).then(|| (sx / n as f64, sy / n as f64))
 }
 
-/// A camera's track geometry: column of x = 0, pixels per metre along the track, and the
-/// row of the cart's centre.
+/// A camera's track geometry: the image point of x = 0 (column, and the cart centre's row
+/// there), pixels per metre along the track, and the track's roll in the image.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct TrackFit {
     pub centre_px: f64,
     pub px_per_m: f64,
     pub cart_row_px: f64,
+    /// Counter-clockwise (as seen) tilt of the track; 0 in files written before it was fitted.
+    #[serde(default)]
+    pub roll_deg: f64,
     /// Frames the fit used.
     pub frames: usize,
-    /// RMS of the cart column around the fitted line, pixels.
+    /// RMS distance of the cart's centre from the fitted track, pixels.
     pub residual_px: f64,
 }
 
-/// Least squares of the cart's column on its position x (u = px_per_m x + centre), and the
-/// mean row. Needs at least 2 frames spread along the track.
+/// Least squares of the cart's centre on its position x: column and row each a line in x,
+/// (u, v) = (u0, v0) + x px_per_m (cos roll, -sin roll). Needs at least 2 frames spread along
+/// the track.
 pub fn fit(samples: &[(f64, (f64, f64))]) -> Option<TrackFit> {
     let n = samples.len() as f64;
     if samples.len() < 2 {
@@ -60,23 +64,33 @@ pub fn fit(samples: &[(f64, (f64, f64))]) -> Option<TrackFit> {
     }
     let mx = samples.iter().map(|s| s.0).sum::<f64>() / n;
     let mu = samples.iter().map(|s| s.1.0).sum::<f64>() / n;
+    let mv = samples.iter().map(|s| s.1.1).sum::<f64>() / n;
     let sxx: f64 = samples.iter().map(|s| (s.0 - mx).powi(2)).sum();
     if sxx < 1e-6 * n {
         return None;
     }
-    let sxu: f64 = samples.iter().map(|s| (s.0 - mx) * (s.1.0 - mu)).sum();
-    let a = sxu / sxx;
-    let b = mu - a * mx;
+    let au = samples
+        .iter()
+        .map(|s| (s.0 - mx) * (s.1.0 - mu))
+        .sum::<f64>()
+        / sxx;
+    let av = samples
+        .iter()
+        .map(|s| (s.0 - mx) * (s.1.1 - mv))
+        .sum::<f64>()
+        / sxx;
+    let (bu, bv) = (mu - au * mx, mv - av * mx);
     let residual = (samples
         .iter()
-        .map(|s| (s.1.0 - a * s.0 - b).powi(2))
+        .map(|s| (s.1.0 - au * s.0 - bu).powi(2) + (s.1.1 - av * s.0 - bv).powi(2))
         .sum::<f64>()
         / n)
         .sqrt();
     Some(TrackFit {
-        centre_px: b,
-        px_per_m: a,
-        cart_row_px: samples.iter().map(|s| s.1.1).sum::<f64>() / n,
+        centre_px: bu,
+        px_per_m: au.hypot(av),
+        cart_row_px: bv,
+        roll_deg: (-av).atan2(au).to_degrees(),
         frames: samples.len(),
         residual_px: residual,
     })
@@ -96,15 +110,21 @@ pub fn reference(width: usize, height: usize) -> TrackFit {
 }
 
 /// The region of a `width` x `height` camera image that shows what the reference camera's whole
-/// image shows (same track centre, scale and cart row).
+/// image shows (same track centre, scale, cart row and roll).
 pub fn window(camera: &TrackFit, width: usize, height: usize) -> Window {
     let r = reference(width, height);
     let k = camera.px_per_m / r.px_per_m;
+    let roll_deg = camera.roll_deg - r.roll_deg;
+    // The window's corner lies from x = 0's point as the reference image's corner does from
+    // its own, scaled and turned with the track.
+    let (sin, cos) = roll_deg.to_radians().sin_cos();
+    let (du, dv) = (r.centre_px * k, r.cart_row_px * k);
     Window {
-        x: camera.centre_px - r.centre_px * k,
-        y: camera.cart_row_px - r.cart_row_px * k,
+        x: camera.centre_px - (du * cos + dv * sin),
+        y: camera.cart_row_px - (-du * sin + dv * cos),
         width: width as f64 * k,
         height: height as f64 * k,
+        roll_deg,
     }
 }
 
@@ -201,14 +221,10 @@ mod tests {
     use crate::sim::CameraModel;
     use crate::sim::camera_model::Pose;
 
-    #[test]
-    fn a_moved_and_zoomed_camera_is_found_and_undone() {
-        let pose = Pose {
-            offset_x_px: 30.0,
-            offset_y_px: -12.0,
-            zoom: 0.85,
-            roll_deg: 0.0,
-        };
+    /// Calibrates a camera at `pose` from frames of the cart along the track and returns the
+    /// calibration with the mean |difference| (of 255) between the reference camera's 64x64
+    /// frame and the camera's seen through the window, and without it.
+    fn calibrate_and_compare(pose: Pose) -> (Calibration, f64, f64) {
         let cam = CameraModel {
             pose,
             ..Default::default()
@@ -220,6 +236,34 @@ mod tests {
             .filter_map(|x| cart_centre(&r.render(&State::new(x, 0.0, 0.02, 0.0))).map(|c| (x, c)))
             .collect();
         let cal = Calibration::from_samples(&samples, 600, 400).unwrap();
+        let s = State::new(0.7, 0.0, 0.05, 0.0);
+        let reference = crate::vision::Preprocessor::new(None)
+            .to_frame64(&Renderer::new(600, 400).unwrap().render(&s))
+            .unwrap();
+        let mean_diff = |frame: &[u8]| {
+            frame
+                .iter()
+                .zip(&reference)
+                .map(|(a, b)| a.abs_diff(*b) as f64)
+                .sum::<f64>()
+                / frame.len() as f64
+        };
+        let mut pre = crate::vision::Preprocessor::new(None).with_window(Some(cal.window));
+        let through = mean_diff(&pre.to_frame64(&r.render(&s)).unwrap());
+        let raw = crate::vision::Preprocessor::new(None)
+            .to_frame64(&r.render(&s))
+            .unwrap();
+        (cal, through, mean_diff(&raw))
+    }
+
+    #[test]
+    fn a_moved_and_zoomed_camera_is_found_and_undone() {
+        let (cal, through, raw) = calibrate_and_compare(Pose {
+            offset_x_px: 30.0,
+            offset_y_px: -12.0,
+            zoom: 0.85,
+            roll_deg: 0.0,
+        });
         // The zoom scales the metre; the shift moves the centre.
         assert!(
             (cal.track.px_per_m / (125.0 * 0.85) - 1.0).abs() < 0.01,
@@ -229,33 +273,27 @@ mod tests {
             (cal.track.centre_px - (300.0 + 30.0)).abs() < 1.0,
             "{cal:?}"
         );
+        assert!(cal.track.roll_deg.abs() < 0.05, "{cal:?}");
         // Through the window the camera's frame resizes to the reference camera's.
-        let s = State::new(0.7, 0.0, 0.05, 0.0);
-        let mut pre = crate::vision::Preprocessor::new(None).with_window(Some(cal.window));
-        let through = pre.to_frame64(&r.render(&s)).unwrap();
-        let reference = crate::vision::Preprocessor::new(None)
-            .to_frame64(&Renderer::new(600, 400).unwrap().render(&s))
-            .unwrap();
-        let mean_diff = through
-            .iter()
-            .zip(&reference)
-            .map(|(a, b)| a.abs_diff(*b) as f64)
-            .sum::<f64>()
-            / through.len() as f64;
+        assert!(through < 2.0, "mean |diff| {through}/255 after calibration");
+        assert!(raw > 3.0 * through, "{raw} vs {through}");
+    }
+
+    #[test]
+    fn a_rolled_camera_is_found_and_turned_upright() {
+        let (cal, through, raw) = calibrate_and_compare(Pose {
+            offset_x_px: -18.0,
+            offset_y_px: 10.0,
+            zoom: 1.05,
+            roll_deg: 1.8,
+        });
+        assert!((cal.track.roll_deg - 1.8).abs() < 0.05, "{cal:?}");
         assert!(
-            mean_diff < 2.0,
-            "mean |diff| {mean_diff}/255 after calibration"
+            (cal.track.px_per_m / (125.0 * 1.05) - 1.0).abs() < 0.01,
+            "{cal:?}"
         );
-        let raw = crate::vision::Preprocessor::new(None)
-            .to_frame64(&r.render(&s))
-            .unwrap();
-        let before = raw
-            .iter()
-            .zip(&reference)
-            .map(|(a, b)| a.abs_diff(*b) as f64)
-            .sum::<f64>()
-            / raw.len() as f64;
-        assert!(before > 3.0 * mean_diff, "{before} vs {mean_diff}");
+        assert!(through < 2.0, "mean |diff| {through}/255 after calibration");
+        assert!(raw > 3.0 * through, "{raw} vs {through}");
     }
 
     #[test]

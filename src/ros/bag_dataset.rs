@@ -191,6 +191,7 @@ pub fn dataset_from_bag(
             bin_counts: vec![0; cfg.binning.cells()],
             agent: None,
             camera_ranges: None,
+            calibrated_share: None,
             source: Some(RecordedSource {
                 bag: bag.to_path_buf(),
                 image_topic,
@@ -206,6 +207,8 @@ pub fn dataset_from_bag(
         actions: Vec::new(),
         targets: Vec::new(),
         episodes: Vec::new(),
+        // One rig's camera, fixed: its own pose is learnt with it, calibrated or not.
+        track_calibrated: Vec::new(),
     };
     for run in runs.into_iter().filter(|r| !r.is_empty()) {
         // A window needs 4 frames and the state after its 4th action (the next frame's).
@@ -226,6 +229,7 @@ pub fn dataset_from_bag(
                 .push(std::array::from_fn(|k| run[i + k].0.action.action));
             ds.targets.push(target);
             ds.episodes.push(episode);
+            ds.track_calibrated.push(true);
             ds.manifest.bin_counts[cfg.binning.cell(&State::from_array(target))] += 1;
         }
         ds.manifest.episodes += 1;

@@ -313,6 +313,37 @@ fn gaussian_blur(rgb: &mut [u8], w: usize, h: usize, sigma: f64) {
     }
 }
 
+/// What a calibration leaves of a camera's pose: through its calibrated window a camera shows
+/// the track where the reference camera (our renderer) does, up to these errors (standard
+/// deviations). `cartpole calibrate` from 5-10 s of a moving cart: centre within ~0.3 px, scale
+/// within ~0.3 %, roll within ~0.1 deg (docs/cameras.md); the draws are a little wider.
+pub const CALIBRATION_RESIDUAL: Pose = Pose {
+    offset_x_px: 0.4,
+    offset_y_px: 0.4,
+    zoom: 0.005,
+    roll_deg: 0.1,
+};
+
+impl CameraModel {
+    /// The camera as seen through its calibrated window: everything but the pose kept, the pose
+    /// replaced by a draw of what a calibration leaves ([`CALIBRATION_RESIDUAL`]).
+    pub fn calibrated_view(&self, rng: &mut impl Rng) -> CameraModel {
+        let r = CALIBRATION_RESIDUAL;
+        let mut n =
+            |sigma: f64| sigma * Distribution::<f64>::sample(&rand_distr::StandardNormal, rng);
+        CameraModel {
+            pose: Pose {
+                offset_x_px: n(r.offset_x_px),
+                offset_y_px: n(r.offset_y_px),
+                zoom: 1.0 + n(r.zoom),
+                roll_deg: n(r.roll_deg),
+            },
+            calibration: None,
+            ..self.clone()
+        }
+    }
+}
+
 /// Ranges a camera is drawn from, per episode (`--camera-randomize FILE.toml`). Each `[lo, hi]`
 /// is uniform; `jpeg_quality` `[0, 0]` means no JPEG.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -517,6 +548,26 @@ mod tests {
         cam.develop(&mut noisy, 120, 80, &mut rng);
         let diff = noisy.iter().zip(&clean).filter(|(a, b)| a != b).count();
         assert!(diff > clean.len() / 2, "{diff}");
+    }
+
+    #[test]
+    fn a_calibrated_view_keeps_the_camera_but_its_pose() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let cam = CameraRanges::default().sample(&mut rng);
+        let seen = cam.calibrated_view(&mut rng);
+        assert_eq!(seen.light, cam.light);
+        assert_eq!(seen.background, cam.background);
+        assert_eq!(seen.jpeg_quality, cam.jpeg_quality);
+        let p = seen.pose;
+        assert!(
+            p.offset_x_px.abs() < 2.0 && p.offset_y_px.abs() < 2.0,
+            "{p:?}"
+        );
+        assert!(
+            (p.zoom - 1.0).abs() < 0.025 && p.roll_deg.abs() < 0.5,
+            "{p:?}"
+        );
+        assert_ne!(p, Pose::default());
     }
 
     #[test]

@@ -17,15 +17,30 @@ pub struct Preprocessor {
     /// where edge pixels are repeated) that looks like the reference camera's whole image.
     window: Option<Window>,
     padded: Vec<u8>,
+    /// A rolled window's view, upright, at the image's own resolution.
+    upright: Vec<u8>,
 }
 
-/// A region of an image in pixels, sub-pixel and unbounded: left, top, width, height.
+/// A region of an image in pixels, sub-pixel and unbounded: left, top, width, height, and a
+/// roll: its sides turned counter-clockwise (as seen) by `roll_deg` about its top-left corner,
+/// for a camera rolled about its axis.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Window {
     pub x: f64,
     pub y: f64,
     pub width: f64,
     pub height: f64,
+    #[serde(default)]
+    pub roll_deg: f64,
+}
+
+impl Window {
+    /// The image point at window coordinates (`u` along its top side, `v` down its left side),
+    /// in pixels of the image.
+    pub fn point(&self, u: f64, v: f64) -> (f64, f64) {
+        let (sin, cos) = self.roll_deg.to_radians().sin_cos();
+        (self.x + u * cos + v * sin, self.y - u * sin + v * cos)
+    }
 }
 
 impl Preprocessor {
@@ -35,6 +50,7 @@ impl Preprocessor {
             crop,
             window: None,
             padded: Vec::new(),
+            upright: Vec::new(),
         }
     }
 
@@ -78,7 +94,12 @@ impl Preprocessor {
             return Ok(());
         }
         let (mut data, mut sw, mut sh) = (&img.data[..], w, h);
-        if let Some(win) = self.window {
+        if let Some(win) = self.window.filter(|w| w.roll_deg != 0.0) {
+            // Turned upright by bilinear sampling at about one sample per image pixel, then
+            // area-resized like any frame.
+            let (uw, uh) = upright(&win, img, &mut self.upright)?;
+            (data, sw, sh) = (&self.upright[..], uw, uh);
+        } else if let Some(win) = self.window {
             // Pad by repeating edge pixels where the window reaches past the image.
             let margin = [
                 -win.x,
@@ -122,6 +143,71 @@ impl Preprocessor {
             .expect("pixel types match and sizes are non-zero");
         Ok(())
     }
+}
+
+/// Samples a rolled `win` of `img` upright into `out` (edge pixels repeated past the image);
+/// returns its size.
+fn upright(win: &Window, img: &RgbImage, out: &mut Vec<u8>) -> Result<(usize, usize), ImageError> {
+    let (w, h) = (img.width, img.height);
+    let corners = [
+        (0.0, 0.0),
+        (win.width, 0.0),
+        (0.0, win.height),
+        (win.width, win.height),
+    ];
+    let margin = corners
+        .iter()
+        .map(|&(u, v)| {
+            let (x, y) = win.point(u, v);
+            [-x, -y, x - w as f64, y - h as f64]
+                .into_iter()
+                .fold(0.0f64, f64::max)
+        })
+        .fold(0.0f64, f64::max)
+        .ceil() as usize;
+    if margin > w.max(h) || !(win.width >= 1.0 && win.height >= 1.0) {
+        return Err(ImageError::WindowOutside {
+            margin,
+            width: w,
+            height: h,
+        });
+    }
+    let (ow, oh) = (win.width.round() as usize, win.height.round() as usize);
+    let (su, sv) = (win.width / ow as f64, win.height / oh as f64);
+    let (sin, cos) = win.roll_deg.to_radians().sin_cos();
+    out.resize(ow * oh * 3, 0);
+    let at = |x: isize, y: isize| {
+        let (x, y) = (
+            x.clamp(0, w as isize - 1) as usize,
+            y.clamp(0, h as isize - 1) as usize,
+        );
+        &img.data[(y * w + x) * 3..][..3]
+    };
+    for j in 0..oh {
+        let v = (j as f64 + 0.5) * sv;
+        for i in 0..ow {
+            let u = (i as f64 + 0.5) * su;
+            // Pixel centres sit at +0.5: the sample's position among them.
+            let x = win.x + u * cos + v * sin - 0.5;
+            let y = win.y - u * sin + v * cos - 0.5;
+            let (x0, y0) = (x.floor(), y.floor());
+            let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
+            let (x0, y0) = (x0 as isize, y0 as isize);
+            let (a, b, c, d) = (
+                at(x0, y0),
+                at(x0 + 1, y0),
+                at(x0, y0 + 1),
+                at(x0 + 1, y0 + 1),
+            );
+            let px = &mut out[(j * ow + i) * 3..][..3];
+            for k in 0..3 {
+                let top = a[k] as f32 + (b[k] as f32 - a[k] as f32) * fx;
+                let bottom = c[k] as f32 + (d[k] as f32 - c[k] as f32) * fx;
+                px[k] = (top + (bottom - top) * fy).round() as u8;
+            }
+        }
+    }
+    Ok((ow, oh))
 }
 
 #[cfg(test)]
