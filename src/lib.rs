@@ -3,7 +3,8 @@
 //!
 //! Layers, lowest first; a module imports only from layers below it (`docs/ARCHITECTURE.md`,
 //! checked by `scripts/import_graph.py --check`):
-//! [`atomic_file`] < base ([`metrics`], [`progress`], [`plot`], [`model_io`], [`flag_values`]) <
+//! [`atomic_file`] < base ([`metrics`], [`progress`], [`plot`], [`model_io`], [`flag_values`],
+//! [`heap`]) <
 //! [`vision`] < [`sim`] < [`estimator`], [`filter`] < [`perception`] < [`control`] < [`eval`] <
 //! [`ros`] < [`cli`].
 
@@ -14,6 +15,7 @@ pub mod estimator;
 pub mod eval;
 pub mod filter;
 pub mod flag_values;
+pub mod heap;
 pub mod metrics;
 pub mod model_io;
 pub mod perception;

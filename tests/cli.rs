@@ -91,6 +91,40 @@ fn render_writes_a_png_of_the_asked_size() {
 }
 
 #[test]
+fn bench_train_step_writes_its_figures_as_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("step.json");
+    let out = cartpole(&[
+        "--log",
+        "warn",
+        "bench",
+        "train-step",
+        "--batch",
+        "4",
+        "--repeats",
+        "1",
+        "--no-blocks",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(v["batch"], 4);
+    assert_eq!(v["default_conv"], "Im2col");
+    assert!(v["windows_per_s"].as_f64().unwrap() > 0.0, "{v}");
+    // Both convolutions timed; the default one's rate is the headline.
+    let steps = v["steps"].as_array().unwrap();
+    assert_eq!(steps.len(), 2);
+    let im2col = steps.iter().find(|s| s["conv"] == "Im2col").unwrap();
+    assert_eq!(im2col["windows_per_s"], v["windows_per_s"]);
+}
+
+#[test]
 fn bad_arguments_fail_with_a_message_not_a_panic() {
     for args in [
         vec!["rollout", "--state", "1,2,3", "--actions", "0"],

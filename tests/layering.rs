@@ -9,7 +9,14 @@ use std::path::{Path, PathBuf};
 /// Layers, lowest first; a module may import only from layers before its own.
 const LAYERS: &[&[&str]] = &[
     &["atomic_file"],
-    &["metrics", "progress", "plot", "model_io", "flag_values"],
+    &[
+        "metrics",
+        "progress",
+        "plot",
+        "model_io",
+        "flag_values",
+        "heap",
+    ],
     &["vision"],
     &["sim"],
     &["estimator", "filter"],

@@ -28,6 +28,18 @@ pub struct BenchTrainArgs {
     /// Skip the per-block table.
     #[arg(long)]
     pub no_blocks: bool,
+    /// Also write the figures as JSON (`windows_per_s`: the default configuration's whole step).
+    #[arg(long, value_name = "FILE")]
+    pub json: Option<std::path::PathBuf>,
+}
+
+/// One convolution's figures in `--json`.
+#[derive(serde::Serialize)]
+struct StepFigures {
+    conv: ConvImpl,
+    step_ms: f64,
+    windows_per_s: f64,
+    forward_ms: f64,
 }
 
 /// A named block of work to time.
@@ -65,6 +77,7 @@ pub fn run(args: &BenchTrainArgs) -> Result<()> {
     );
     println!("{:<48} {:>10} {:>12}", "", "ms", "windows/s");
 
+    let mut figures = Vec::new();
     let convs = match args.conv {
         Some(c) => vec![c],
         None => vec![ConvImpl::Burn, ConvImpl::Im2col],
@@ -95,6 +108,23 @@ pub fn run(args: &BenchTrainArgs) -> Result<()> {
             fwd * 1e3,
             b as f64 / fwd
         );
+        figures.push(StepFigures {
+            conv,
+            step_ms: step * 1e3,
+            windows_per_s: b as f64 / step,
+            forward_ms: fwd * 1e3,
+        });
+    }
+    if let Some(path) = &args.json {
+        let default = figures.iter().find(|f| f.conv == ConvImpl::default());
+        let json = serde_json::json!({
+            "batch": b,
+            "threads": rayon::current_num_threads(),
+            "windows_per_s": default.map(|f| f.windows_per_s),
+            "default_conv": ConvImpl::default(),
+            "steps": figures,
+        });
+        crate::atomic_file::write(path, serde_json::to_string_pretty(&json)? + "\n")?;
     }
 
     if args.no_blocks {

@@ -141,6 +141,15 @@ pub fn expand_args(
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
+    if matches!(
+        cli.command,
+        Command::TrainEstimator(_)
+            | Command::TrainDqn(_)
+            | Command::Reproduce(_)
+            | Command::Bench(BenchCommand::TrainStep(_))
+    ) {
+        crate::heap::keep_freed_memory();
+    }
     match cli.command {
         Command::Rollout(a) => simulation::rollout(&a),
         Command::Render(a) => simulation::render(&a),
