@@ -158,3 +158,60 @@ fn both_convolutions_give_the_shipped_estimators_output() {
     assert!(scale > 0.01, "a non-trivial output");
     assert!(diff < 1e-5, "normalised outputs differ by {diff}");
 }
+
+/// Theta RMSE % (steps-weighted over both kinds of start) of `cartpole evaluate-estimator` with
+/// `model` through `camera` on a few held-out episodes.
+fn theta_rmse_through(model: &str, camera: &str) -> f64 {
+    let root = env!("CARGO_MANIFEST_DIR");
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("r.json");
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_cartpole"))
+        .args([
+            "--log",
+            "warn",
+            "evaluate-estimator",
+            "--episodes",
+            "6",
+            "--seed",
+            "1",
+        ])
+        .arg("--model")
+        .arg(format!("{root}/{model}"))
+        .arg("--camera")
+        .arg(format!("{root}/{camera}"))
+        .arg("--plots")
+        .arg(dir.path().join("plots"))
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let (mut sq, mut n) = (0.0, 0.0);
+    for part in r["random_action"].as_array().unwrap() {
+        let e = &part["estimator"];
+        let steps = e["steps"].as_f64().unwrap();
+        sq += e["rmse_pct"]["theta"].as_f64().unwrap().powi(2) * steps;
+        n += steps;
+    }
+    (sq / n).sqrt()
+}
+
+/// The any-camera estimator reads theta through a camera the default was never shown (a
+/// checker wall), where the default is about as good as guessing (docs/cameras.md).
+#[test]
+fn the_any_camera_estimator_sees_through_a_foreign_wall() {
+    let camera = "docs/cameras/textured_background.toml";
+    let default = theta_rmse_through("models/estimator", camera);
+    let any = theta_rmse_through("models/estimator_any_camera", camera);
+    eprintln!("theta RMSE % through {camera}: default {default:.2}, any-camera {any:.2}");
+    assert!(
+        any < 4.0 && any < default / 3.0,
+        "any-camera {any}, default {default}"
+    );
+}

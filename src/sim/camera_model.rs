@@ -315,8 +315,8 @@ fn gaussian_blur(rgb: &mut [u8], w: usize, h: usize, sigma: f64) {
 
 /// What a calibration leaves of a camera's pose: through its calibrated window a camera shows
 /// the track where the reference camera (our renderer) does, up to these errors (standard
-/// deviations). `cartpole calibrate` from 5-10 s of a moving cart: centre within ~0.3 px, scale
-/// within ~0.3 %, roll within ~0.1 deg (docs/cameras.md); the draws are a little wider.
+/// deviations). `cartpole calibrate` from 5-10 s of a moving cart measured centre within ~0.3
+/// px, scale within 0.7 % and roll within 0.02 deg (docs/cameras.md): draws of that order.
 pub const CALIBRATION_RESIDUAL: Pose = Pose {
     offset_x_px: 0.4,
     offset_y_px: 0.4,
@@ -326,7 +326,9 @@ pub const CALIBRATION_RESIDUAL: Pose = Pose {
 
 impl CameraModel {
     /// The camera as seen through its calibrated window: everything but the pose kept, the pose
-    /// replaced by a draw of what a calibration leaves ([`CALIBRATION_RESIDUAL`]).
+    /// replaced by a draw of what a calibration leaves ([`CALIBRATION_RESIDUAL`]). Rendered so
+    /// rather than cut from the posed image: at 64x64 the two differ by resampling, under 2/255
+    /// on average (`perception::calibration`'s tests).
     pub fn calibrated_view(&self, rng: &mut impl Rng) -> CameraModel {
         let r = CALIBRATION_RESIDUAL;
         let mut n =
