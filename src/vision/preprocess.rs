@@ -176,35 +176,40 @@ fn upright(win: &Window, img: &RgbImage, out: &mut Vec<u8>) -> Result<(usize, us
     let (su, sv) = (win.width / ow as f64, win.height / oh as f64);
     let (sin, cos) = win.roll_deg.to_radians().sin_cos();
     out.resize(ow * oh * 3, 0);
-    let at = |x: isize, y: isize| {
-        let (x, y) = (
-            x.clamp(0, w as isize - 1) as usize,
-            y.clamp(0, h as isize - 1) as usize,
-        );
-        &img.data[(y * w + x) * 3..][..3]
-    };
+    // One step along a row and down a column, in image pixels; positions are relative to pixel
+    // centres (at +0.5), so a sample's integer part is its top-left tap.
+    let (step_x, step_y) = ((su * cos) as f32, (-su * sin) as f32);
+    let (wi, hi) = (w as i32, h as i32);
+    let data = &img.data[..];
+    const OFFSET: f32 = 8192.0;
     for j in 0..oh {
         let v = (j as f64 + 0.5) * sv;
-        for i in 0..ow {
-            let u = (i as f64 + 0.5) * su;
-            // Pixel centres sit at +0.5: the sample's position among them.
-            let x = win.x + u * cos + v * sin - 0.5;
-            let y = win.y - u * sin + v * cos - 0.5;
-            let (x0, y0) = (x.floor(), y.floor());
-            let (fx, fy) = ((x - x0) as f32, (y - y0) as f32);
-            let (x0, y0) = (x0 as isize, y0 as isize);
-            let (a, b, c, d) = (
-                at(x0, y0),
-                at(x0 + 1, y0),
-                at(x0, y0 + 1),
-                at(x0 + 1, y0 + 1),
-            );
-            let px = &mut out[(j * ow + i) * 3..][..3];
+        let (x, y) = win.point(0.5 * su, v);
+        // Shifted positive, so truncation is the floor (no libm call per sample); the margin
+        // check above keeps every position above -OFFSET.
+        let (mut x, mut y) = ((x - 0.5) as f32 + OFFSET, (y - 0.5) as f32 + OFFSET);
+        let row = &mut out[j * ow * 3..(j + 1) * ow * 3];
+        for px in row.chunks_exact_mut(3) {
+            let (xt, yt) = (x as i32, y as i32);
+            // Weights in 1/256ths: the interpolation in integers.
+            let fx = ((x - xt as f32) * 256.0) as u32;
+            let fy = ((y - yt as f32) * 256.0) as u32;
+            let (x0, y0) = (xt - OFFSET as i32, yt - OFFSET as i32);
+            // The taps, edge pixels repeated outside the image (inside: the clamps change nothing).
+            let xa = x0.clamp(0, wi - 1) as usize;
+            let xb = (x0 + 1).clamp(0, wi - 1) as usize;
+            let ya = y0.clamp(0, hi - 1) as usize * w;
+            let yb = (y0 + 1).clamp(0, hi - 1) as usize * w;
+            let (a, b, c, d) = ((ya + xa) * 3, (ya + xb) * 3, (yb + xa) * 3, (yb + xb) * 3);
+            let (ta, tb) = (&data[a..a + 3], &data[b..b + 3]);
+            let (tc, td) = (&data[c..c + 3], &data[d..d + 3]);
             for k in 0..3 {
-                let top = a[k] as f32 + (b[k] as f32 - a[k] as f32) * fx;
-                let bottom = c[k] as f32 + (d[k] as f32 - c[k] as f32) * fx;
-                px[k] = (top + (bottom - top) * fy).round() as u8;
+                let top = ta[k] as u32 * (256 - fx) + tb[k] as u32 * fx;
+                let bottom = tc[k] as u32 * (256 - fx) + td[k] as u32 * fx;
+                px[k] = ((top * (256 - fy) + bottom * fy + (1 << 15)) >> 16) as u8;
             }
+            x += step_x;
+            y += step_y;
         }
     }
     Ok((ow, oh))
