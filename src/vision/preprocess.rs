@@ -176,8 +176,9 @@ fn upright(win: &Window, img: &RgbImage, out: &mut Vec<u8>) -> Result<(usize, us
     let (su, sv) = (win.width / ow as f64, win.height / oh as f64);
     let (sin, cos) = win.roll_deg.to_radians().sin_cos();
     out.resize(ow * oh * 3, 0);
-    // One step along a row and down a column, in image pixels; positions are relative to pixel
-    // centres (at +0.5), so a sample's integer part is its top-left tap.
+    // One sample's step along a row, in image pixels (each row starts at `Window::point`);
+    // positions are relative to pixel centres (at +0.5), so a sample's integer part is its
+    // top-left tap.
     let (step_x, step_y) = ((su * cos) as f32, (-su * sin) as f32);
     let (wi, hi) = (w as i32, h as i32);
     let data = &img.data[..];
