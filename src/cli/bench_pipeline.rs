@@ -1,7 +1,8 @@
 //! `cartpole bench pipeline`: the nodes as three processes over DDS, as users run them. Per image
 //! size, for `--seconds` at 30 Hz: image-to-action latency (p50, p99, max), frames lost, steps
 //! without a command, CPU % and RSS of each node (RSS after warm-up and at the end, for the
-//! soak); then lockstep steps/s of the in-process launcher. Run it where DDS may open sockets
+//! soak), and where a frame's time goes stage by stage (`bench_stages`); then lockstep steps/s
+//! of the in-process launcher. Run it where DDS may open sockets
 //! (on an isolated machine: `launch_scripts/netns-run cartpole bench pipeline`).
 
 use std::path::{Path, PathBuf};
@@ -10,6 +11,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use serde::Serialize;
+
+use super::bench_stages::{self, Breakdown};
+use crate::ros::qos::ReliabilityKind;
+use crate::ros::timeline::{self, wall_ns};
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct BenchPipelineArgs {
@@ -28,6 +33,10 @@ pub struct BenchPipelineArgs {
     /// Write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// How the estimator reads the images: reliable (what `cartpole launch` uses: a lost
+    /// fragment is repaired) or best effort (the estimator node's default, any camera driver).
+    #[arg(long, value_enum, default_value = "reliable")]
+    pub image_reliability: ReliabilityKind,
     /// Run every node with DDS Security (a new keystore; each node its own enclave), to
     /// measure what authentication, signing and encryption cost.
     #[arg(long)]
@@ -56,6 +65,8 @@ struct SizeResult {
     camera_sim: NodeUsage,
     estimator: NodeUsage,
     controller: NodeUsage,
+    /// Where a frame's time goes, from the nodes' timelines (after the warm-up).
+    stages: Breakdown,
 }
 
 #[derive(Debug, Serialize)]
@@ -183,15 +194,39 @@ fn run_size(
     let (ws, hs) = (w.to_string(), h.to_string());
     let total = args.seconds + args.warmup;
     let dur = total.to_string();
+    let reliability = match args.image_reliability {
+        ReliabilityKind::Reliable => "reliable",
+        ReliabilityKind::BestEffort => "best-effort",
+    };
+    let timeline = |node: &str| dir.join(format!("{node}.timeline"));
+    let (est_tl, ctl_tl, sim_tl) = (
+        timeline("estimator"),
+        timeline("controller"),
+        timeline("camera_sim"),
+    );
+    let path_arg = |p: &Path| {
+        p.to_str()
+            .map(str::to_owned)
+            .context("a non-UTF-8 temp dir")
+    };
+    let (est_tl_s, ctl_tl_s, sim_tl_s) =
+        (path_arg(&est_tl)?, path_arg(&ctl_tl)?, path_arg(&sim_tl)?);
     let mut est = Watched::spawn(
         bin,
-        &["node", "estimator", "--image-reliability", "reliable"],
+        &[
+            "node",
+            "estimator",
+            "--image-reliability",
+            reliability,
+            "--timeline",
+            &est_tl_s,
+        ],
         &dir.join("estimator.json"),
         keystore,
     )?;
     let mut ctl = Watched::spawn(
         bin,
-        &["node", "controller"],
+        &["node", "controller", "--timeline", &ctl_tl_s],
         &dir.join("controller.json"),
         keystore,
     )?;
@@ -206,11 +241,14 @@ fn run_size(
             &hs,
             "--duration",
             &dur,
+            "--timeline",
+            &sim_tl_s,
         ],
         &dir.join("camera_sim.json"),
         keystore,
     )?;
     let t0 = Instant::now();
+    let warm_from_ns = wall_ns() + (args.warmup * 1e9) as i64;
     let bar = indicatif::ProgressBar::new(total.ceil() as u64);
     bar.set_style(
         indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} s")
@@ -248,6 +286,11 @@ fn run_size(
     ctl.interrupt_and_wait()?;
     let s = read_json(&dir.join("camera_sim.json"))?;
     let e = read_json(&dir.join("estimator.json"))?;
+    let mut marks = Vec::new();
+    for t in [&sim_tl, &est_tl, &ctl_tl] {
+        marks.extend(timeline::read(t)?);
+    }
+    let stages = bench_stages::breakdown(&marks, warm_from_ns);
     let published = s["frames_published"].as_u64().unwrap_or(0);
     let received = e["frames_received"].as_u64().unwrap_or(0);
     Ok(SizeResult {
@@ -263,6 +306,7 @@ fn run_size(
         camera_sim: sim.usage,
         estimator: est.usage,
         controller: ctl.usage,
+        stages,
     })
 }
 
@@ -371,6 +415,10 @@ pub fn run(args: &BenchPipelineArgs) -> Result<()> {
             r.camera_sim.rss_end_mb,
         );
     }
+    for r in &sizes {
+        bench_stages::print(&r.size, &r.stages);
+    }
+    println!();
     for l in &lockstep {
         println!(
             "lockstep {:<9} {:>6} steps {:>8.0} steps/s (in-process launcher)",
@@ -382,6 +430,7 @@ pub fn run(args: &BenchPipelineArgs) -> Result<()> {
             "at_30_hz": sizes,
             "lockstep": lockstep,
             "seconds": args.seconds,
+            "image_reliability": args.image_reliability,
             "secure": args.secure,
         });
         crate::atomic_file::write(path, serde_json::to_string_pretty(&v)? + "\n")

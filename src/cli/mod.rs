@@ -5,6 +5,7 @@ pub mod bench_codec;
 pub mod bench_inference;
 pub mod bench_pipeline;
 pub mod bench_sim;
+mod bench_stages;
 pub mod bench_train;
 pub mod calibrate;
 pub mod collect;

@@ -137,6 +137,17 @@ pub struct Perception {
     filter_at: Option<StepKey>,
     counts: PerceptionCounts,
     refusals: Vec<Refusal>,
+    timing: StepTiming,
+}
+
+/// Time spent in the recurrent estimator and in the filter since the last `take_timing`: a
+/// node's per-stage breakdown (the CNN it times itself, around `encode`).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepTiming {
+    /// The GRU step and the FCNN head.
+    pub gru: std::time::Duration,
+    /// The EKF's predict and update.
+    pub filter: std::time::Duration,
 }
 
 impl Perception {
@@ -153,6 +164,7 @@ impl Perception {
             filter_at: None,
             counts: PerceptionCounts::default(),
             refusals: Vec::new(),
+            timing: StepTiming::default(),
         }
     }
 
@@ -185,6 +197,11 @@ impl Perception {
     }
 
     /// The refusals since the last call, oldest first (for the caller's logs).
+    /// The GRU and filter time spent since the last call.
+    pub fn take_timing(&mut self) -> StepTiming {
+        std::mem::take(&mut self.timing)
+    }
+
     pub fn take_refusals(&mut self) -> Vec<Refusal> {
         std::mem::take(&mut self.refusals)
     }
@@ -236,7 +253,9 @@ impl Perception {
         let mut due = None;
         if self.target() == EstimateTarget::Current {
             self.ring_follows(key);
+            let t = std::time::Instant::now();
             let learned = self.estimator.estimate_current(&features.0);
+            self.timing.gru += t.elapsed();
             due = self.settle(key, learned);
         }
         self.frame = Some((key, features));
@@ -287,7 +306,9 @@ impl Perception {
         let mut learned = None;
         if let Some((_, features)) = self.frame.take_if(|(k, _)| *k == key) {
             self.ring_follows(key);
+            let t = std::time::Instant::now();
             learned = self.estimator.push_encoded(features.0, action);
+            self.timing.gru += t.elapsed();
             self.ring_at = Some(key);
         }
         match self.target() {
@@ -370,12 +391,17 @@ impl Perception {
                 let continuous = self.filter_at == key.previous();
                 self.filter_at = Some(key);
                 match led_by {
-                    Some(a) if continuous => f.step(a, learned).map(|state| Estimate {
-                        key,
-                        state,
-                        learned,
-                        covariance: Some(f.covariance()),
-                    }),
+                    Some(a) if continuous => {
+                        let t = std::time::Instant::now();
+                        let stepped = f.step(a, learned).map(|state| Estimate {
+                            key,
+                            state,
+                            learned,
+                            covariance: Some(f.covariance()),
+                        });
+                        self.timing.filter += t.elapsed();
+                        stepped
+                    }
                     _ => {
                         // Nothing to predict with: start over from the next measurement.
                         f.reset();

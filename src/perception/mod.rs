@@ -10,7 +10,7 @@ pub mod load;
 
 pub use crate::estimator::dataset::WINDOW;
 pub use crate::estimator::model::EstimateTarget;
-pub use core::{Estimate, Features, Perception, PerceptionCounts, Refusal, StepKey};
+pub use core::{Estimate, Features, Perception, PerceptionCounts, Refusal, StepKey, StepTiming};
 pub use load::{filter_for, load, load_estimator, load_filter, shipped_agent_for};
 
 /// For the tests of this layer: two streams over the same random weights, one for the code under

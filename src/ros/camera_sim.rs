@@ -19,7 +19,7 @@ use tokio::sync::{oneshot, watch};
 
 use super::clock::{self, Clock, RosClock};
 use super::context::{
-    ImageTransport, RosNode, WRITER_LINGER, compressed_topic, topics, until_matched,
+    ImageTransport, RosNode, WRITER_LINGER, compressed_topic, release_paced, topics, until_matched,
 };
 use super::diagnostics::{self, DiagnosticArray, Health, RateWindow};
 use super::follow::{Departures, Follower};
@@ -30,6 +30,7 @@ use super::msgs::{
 use super::params::{self, ParameterServices, ParameterTable, Range};
 use super::qos;
 use super::stats::{Latencies, LatencySummary, Rejections};
+use super::timeline::{Timeline, TimelineArgs};
 use crate::sim::episode::{EpisodeRecord, WARMUP_STEPS, episode_seed, warmup_action};
 use crate::sim::{Action, CameraModel, CameraRanges, CartPoleEnv, Renderer};
 use crate::vision::{Codec, encode_compressed};
@@ -128,6 +129,9 @@ pub struct CameraSimConfig {
     #[command(flatten)]
     #[serde(flatten)]
     pub guard: WireGuard,
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub timeline: TimelineArgs,
 }
 
 /// Without `--episodes`, the report keeps the records of this many latest episodes (a node
@@ -161,6 +165,7 @@ impl Default for CameraSimConfig {
             applied_action_topic: topics::APPLIED_ACTION.into(),
             action_topic: topics::ACTION.into(),
             guard: WireGuard::default(),
+            timeline: TimelineArgs::default(),
         }
     }
 }
@@ -558,7 +563,7 @@ pub async fn run(
     let mut steps_missing = 0u64;
     let mut last_diag = Instant::now();
     let t0 = Instant::now();
-    let mut desk = CommandDesk::new(&cfg, &ros.departures());
+    let mut desk = CommandDesk::new(&cfg, &ros.departures())?;
     let mut ep = Episode::start(cfg.seed, 0);
     lens.start_episode(&mut renderer, ep.record.seed);
     let mut last_action = Action::PushLeft;
@@ -610,15 +615,18 @@ pub async fn run(
         }
         steps_played += 1;
         let stamp = clock.now();
+        desk.timeline.mark(stamp, "stamped");
         let state = ep.env.state();
         // Rendered straight into the message's buffer: no per-frame copy.
         let mut frame = vec![0u8; cfg.width * cfg.height * 3];
         renderer.render_into(&state, &mut frame);
         lens.develop(&mut frame, cfg.width, cfg.height);
+        desk.timeline.mark(stamp, "rendered");
         desk.sent(stamp);
         if let Err(e) = image_pub.publish(stamp, cfg.width, cfg.height, frame).await {
             tracing::warn!(node = "camera_sim", "image not sent: {e:#}");
         }
+        desk.timeline.mark(stamp, "image_published");
         if let Err(e) = info_pub
             .async_publish(camera_info(&renderer, &lens, stamp))
             .await
@@ -738,13 +746,16 @@ pub async fn run(
     }
     tokio::time::sleep(WRITER_LINGER).await;
     drop(commands);
-    drop(cmd_sub);
-    drop(image_pub);
-    drop(info_pub);
-    drop(true_pub);
-    drop(applied_pub);
-    drop(diag_pub);
-    drop(clock_pub);
+    release_paced(vec![
+        Box::new(cmd_sub),
+        Box::new(image_pub),
+        Box::new(info_pub),
+        Box::new(true_pub),
+        Box::new(applied_pub),
+        Box::new(diag_pub),
+        Box::new(clock_pub),
+    ])
+    .await;
     parameter_services.close().await;
     ros.close().await;
     let mut report = desk.report;
@@ -767,13 +778,14 @@ struct CommandDesk {
     latencies: Latencies,
     /// When recent frames went out, by stamp (for the image-to-action latency).
     sent: VecDeque<(Time, Instant)>,
+    timeline: Timeline,
 }
 
 impl CommandDesk {
     const SENT_KEPT: usize = 64;
 
-    fn new(cfg: &CameraSimConfig, departures: &Departures) -> Self {
-        Self {
+    fn new(cfg: &CameraSimConfig, departures: &Departures) -> Result<Self> {
+        Ok(Self {
             pending: PendingCommands::default(),
             follower: cfg.guard.follower(&cfg.action_topic, departures),
             guard: cfg.guard.clone(),
@@ -781,7 +793,8 @@ impl CommandDesk {
             rejections: Rejections::default(),
             latencies: Latencies::default(),
             sent: VecDeque::new(),
-        }
+            timeline: Timeline::open("camera_sim", &cfg.timeline, cfg.use_sim_time)?,
+        })
     }
 
     fn sent(&mut self, stamp: Time) {
@@ -826,6 +839,7 @@ impl CommandDesk {
             CommandFate::Booked => {
                 if let Some((_, at)) = self.sent.iter().find(|(t, _)| *t == cmd.header.stamp) {
                     self.latencies.add(at.elapsed());
+                    self.timeline.mark(cmd.header.stamp, "command_received");
                 }
             }
             CommandFate::Late => self.report.commands_late += 1,

@@ -3,7 +3,8 @@
 //! resolved and remapped as rcl does, and the node's spinner on the tokio runtime.
 
 use anyhow::{Result, anyhow, bail};
-use ros2_client::dds::rustdds::Topic;
+use ros2_client::dds::rustdds::policy::ResourceLimits;
+use ros2_client::dds::rustdds::{QosPolicies, QosPolicyBuilder, RTPSEntity, Topic, TopicKind};
 use ros2_client::{
     Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher,
     QosProfile, Subscription,
@@ -24,6 +25,22 @@ pub mod topics {
     pub const ESTIMATED_STATE: &str = "estimated_state";
     pub const ACTION: &str = "action";
     pub const TRUE_STATE: &str = "true_state";
+}
+
+/// How long `release_paced` waits after each endpoint it drops.
+const RELEASE_PAUSE: std::time::Duration = std::time::Duration::from_millis(10);
+
+/// Drops DDS endpoints (publishers, subscriptions, servers) one at a time, with a pause after
+/// each. RustDDS 0.15.1 hands every removal to the participant's event loop through a 4-slot
+/// channel with a 20 ms timeout and logs an ERROR ("Cannot remove Writer GUID ...
+/// TrySendError::Full") when it stays full; a node dropping its dozen endpoints at once while
+/// that loop is busy (a lockstep run's last 720 kB frames) overflowed it. Streams borrowing a
+/// subscription go first, by the caller.
+pub async fn release_paced(endpoints: Vec<Box<dyn Send + '_>>) {
+    for endpoint in endpoints {
+        drop(endpoint);
+        tokio::time::sleep(RELEASE_PAUSE).await;
+    }
 }
 
 /// The DDS domain: `ROS_DOMAIN_ID` if set (0..=232, as ROS 2 allows), else 0.
@@ -183,7 +200,15 @@ impl RosNode {
         });
         super::rosout::register(name, &identity, node.logging_handle());
         let enclave = keys.as_ref().map(|d| d.display().to_string());
-        tracing::info!(node = name, name = fqn, domain, ?enclave, "node up");
+        let participant = context.domain_participant().guid();
+        tracing::info!(
+            node = name,
+            name = fqn,
+            domain,
+            ?enclave,
+            ?participant,
+            "node up"
+        );
         Ok(Self {
             node,
             identity,
@@ -257,9 +282,55 @@ impl RosNode {
         qos: QosProfile,
     ) -> Result<Publisher<M>> {
         let t = self.topic(topic, type_name, &qos)?;
-        self.node
+        let p = self
+            .node
             .create_publisher(&t, Some(qos))
-            .map_err(|e| anyhow!("cannot publish {topic}: {e:?}"))
+            .map_err(|e| anyhow!("cannot publish {topic}: {e:?}"))?;
+        tracing::debug!(node = self.name, guid = ?p.guid(), "publishing {topic}");
+        Ok(p)
+    }
+
+    /// A subscription whose samples DDS caches at most `max_samples` of. RustDDS keeps up to
+    /// 64 samples per topic in a participant's cache unless the topic and every reader of it
+    /// set resource limits, which ros2-client's `QosProfile` cannot: 64 camera frames of 720 kB
+    /// are 46 MB. So the topic is made on the participant with the limit and the reader takes
+    /// the topic's QoS. For the one reader of a participant's large samples (the images).
+    pub fn subscription_capped<M: DeserializeOwned + 'static>(
+        &mut self,
+        topic: &str,
+        type_name: (&str, &str),
+        qos: QosProfile,
+        max_samples: i32,
+    ) -> Result<Subscription<M>> {
+        let resolved = self.resolve(topic)?;
+        let name = topic_name(&resolved)?;
+        let node_name = NodeName::new(&self.identity.namespace, &self.identity.name)
+            .map_err(|e| anyhow!("bad node name: {e:?}"))?;
+        let capped = QosPolicies::from(&qos).modify_by(
+            &QosPolicyBuilder::new()
+                .resource_limits(ResourceLimits {
+                    max_samples,
+                    max_instances: 1,
+                    max_samples_per_instance: max_samples,
+                })
+                .build(),
+        );
+        let t = self
+            .context
+            .domain_participant()
+            .create_topic(
+                name.to_dds_name("rt", &node_name, ""),
+                MessageTypeName::new(type_name.0, type_name.1).dds_msg_type(),
+                &capped,
+                TopicKind::NoKey,
+            )
+            .map_err(|e| anyhow!("cannot create topic {resolved}: {e:?}"))?;
+        let s = self
+            .node
+            .create_subscription(&t, None)
+            .map_err(|e| anyhow!("cannot subscribe {topic}: {e:?}"))?;
+        tracing::debug!(node = self.name, guid = ?s.guid(), max_samples, "subscribed to {topic}");
+        Ok(s)
     }
 
     pub fn subscription<M: DeserializeOwned + 'static>(
@@ -269,9 +340,12 @@ impl RosNode {
         qos: QosProfile,
     ) -> Result<Subscription<M>> {
         let t = self.topic(topic, type_name, &qos)?;
-        self.node
+        let s = self
+            .node
             .create_subscription(&t, Some(qos))
-            .map_err(|e| anyhow!("cannot subscribe {topic}: {e:?}"))
+            .map_err(|e| anyhow!("cannot subscribe {topic}: {e:?}"))?;
+        tracing::debug!(node = self.name, guid = ?s.guid(), "subscribed to {topic}");
+        Ok(s)
     }
 }
 

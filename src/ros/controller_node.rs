@@ -16,13 +16,14 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 
 use super::clock::RosClock;
-use super::context::{RosNode, topics, until_matched};
+use super::context::{RosNode, release_paced, topics, until_matched};
 use super::diagnostics::{self, DiagnosticArray, Health, InputRate, RateWindow};
 use super::guard::WireGuard;
 use super::msgs::{CartPoleAction, CartPoleState, Time, type_names};
 use super::params::{self, ParameterServices, ParameterTable, Range};
 use super::qos;
 use super::stats::Rejections;
+use super::timeline::{Timeline, TimelineArgs, wall_ns};
 use crate::control::policy::GreedyPolicy;
 use crate::model_io::resolve;
 
@@ -60,6 +61,9 @@ pub struct ControllerNodeConfig {
     #[command(flatten)]
     #[serde(flatten)]
     pub guard: WireGuard,
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub timeline: TimelineArgs,
 }
 
 fn default_envelope() -> [f64; 4] {
@@ -88,6 +92,7 @@ impl Default for ControllerNodeConfig {
             use_sim_time: false,
             input_rate: InputRate::default(),
             guard: WireGuard::default(),
+            timeline: TimelineArgs::default(),
         }
     }
 }
@@ -189,6 +194,7 @@ pub async fn run(
     let mut report = ControllerNodeReport::default();
     let mut rejections = Rejections::default();
     let mut last: Option<(u32, u64, Time)> = None;
+    let mut timeline = Timeline::open(NODE, &cfg.timeline, cfg.use_sim_time)?;
     tracing::info!(
         node = NODE,
         "commanding {} -> {}",
@@ -199,6 +205,7 @@ pub async fn run(
     loop {
         tokio::select! {
             Some(msg) = states.next() => {
+                let received_ns = wall_ns();
                 report.states_received += 1;
                 let (s, info) = match msg {
                     Ok(m) => m,
@@ -217,16 +224,20 @@ pub async fn run(
                     continue;
                 }
                 last = Some((s.episode, s.step, s.header.stamp));
+                let stamp = s.header.stamp;
+                timeline.mark_at(stamp, "received", received_ns);
                 let cmd = CartPoleAction {
                     header: s.header.clone(),
                     step: s.step,
                     episode: s.episode,
                     action: policy.act(&s.to_array()).index(),
                 };
+                timeline.mark(stamp, "dqn");
                 match action_pub.async_publish(cmd).await {
                     Ok(()) => {
                         report.actions_published += 1;
                         actions_out.add(std::time::Instant::now());
+                        timeline.mark(stamp, "command_published");
                     }
                     Err(e) => tracing::warn!(node = NODE, "command not sent: {e:?}"),
                 }
@@ -256,10 +267,13 @@ pub async fn run(
         }
     }
     drop(matched);
-    drop(diag_pub);
     drop(states);
-    drop(state_sub);
-    drop(action_pub);
+    release_paced(vec![
+        Box::new(diag_pub),
+        Box::new(state_sub),
+        Box::new(action_pub),
+    ])
+    .await;
     clock.close().await;
     parameter_services.close().await;
     ros.close().await;

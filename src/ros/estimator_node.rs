@@ -25,7 +25,9 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 
 use super::clock::RosClock;
-use super::context::{ImageTransport, RosNode, compressed_topic, topics, until_matched};
+use super::context::{
+    ImageTransport, RosNode, compressed_topic, release_paced, topics, until_matched,
+};
 use super::diagnostics::{self, DiagnosticArray, Health, InputRate, RateWindow};
 use super::estimate_stream::{Due, EstimateStream};
 use super::guard::{FUTURE_STAMP, WireGuard};
@@ -37,11 +39,11 @@ use super::params::{self, ParameterServices, ParameterTable, Range};
 use super::qos::{self, ReliabilityKind};
 use super::ros_args::ParamValue;
 use super::stats::{Latencies, LatencySummary, Rejections};
+use super::timeline::{Timeline, TimelineArgs, wall_ns};
 use crate::filter::FilterKind;
 use crate::perception::{Perception, PerceptionCounts};
 use crate::vision::{
-    Crop, FRAME_BYTES, ImageError, MAX_SIDE, Preprocessor, compressed_dimensions, decode,
-    decode_compressed,
+    Crop, FRAME_BYTES, ImageError, MAX_SIDE, Preprocessor, compressed_dimensions, decode_compressed,
 };
 
 #[derive(clap::Args, Debug, Clone, Serialize, Deserialize)]
@@ -100,6 +102,9 @@ pub struct EstimatorNodeConfig {
     #[command(flatten)]
     #[serde(flatten)]
     pub guard: WireGuard,
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub timeline: TimelineArgs,
 }
 
 const DEFAULT_MAX_PIXELS: u64 = 4096 * 4096;
@@ -127,6 +132,7 @@ impl Default for EstimatorNodeConfig {
             use_sim_time: false,
             input_rate: InputRate::default(),
             guard: WireGuard::default(),
+            timeline: TimelineArgs::default(),
         }
     }
 }
@@ -196,15 +202,21 @@ pub async fn run(
     let image_qos = qos::image_subscription(cfg.image_reliability);
     let (raw_sub, compressed_sub) = match cfg.image_transport {
         ImageTransport::Raw => (
-            Some(ros.subscription::<Image>(&cfg.image_topic, type_names::IMAGE, image_qos)?),
+            Some(ros.subscription_capped::<Image>(
+                &cfg.image_topic,
+                type_names::IMAGE,
+                image_qos,
+                qos::IMAGE_CACHE_SAMPLES,
+            )?),
             None,
         ),
         ImageTransport::Compressed => (
             None,
-            Some(ros.subscription::<CompressedImage>(
+            Some(ros.subscription_capped::<CompressedImage>(
                 &compressed_topic(&cfg.image_topic),
                 type_names::COMPRESSED_IMAGE,
                 image_qos,
+                qos::IMAGE_CACHE_SAMPLES,
             )?),
         ),
     };
@@ -267,6 +279,7 @@ pub async fn run(
         latencies: Latencies::default(),
         window_latencies: Latencies::default(),
         estimates_out: RateWindow::default(),
+        timeline: Timeline::open(NODE, &cfg.timeline, cfg.use_sim_time)?,
     };
     let image_publishers = || {
         raw_sub
@@ -294,6 +307,7 @@ pub async fn run(
         tokio::select! {
             Some(msg) = images.next() => {
                 let received = Instant::now();
+                let received_ns = wall_ns();
                 publisher.report.frames_received += 1;
                 let (img, info) = match msg {
                     Ok(m) => m,
@@ -318,6 +332,7 @@ pub async fn run(
                 if publisher.stream.refuse_stale_frame(stamp) {
                     continue;
                 }
+                publisher.timeline.mark_at(stamp, "received", received_ns);
                 if let Err(e) = img.check_size(cfg.max_image_pixels) {
                     publisher.rejections.reject(NODE, e.reason(), &e);
                     continue;
@@ -325,9 +340,14 @@ pub async fn run(
                 // Decoding and the CNN are milliseconds of CPU: off the reactor, so the other
                 // tasks on this runtime (the DDS spinner, other nodes of a launch) keep running.
                 let encoded = tokio::task::block_in_place(|| {
-                    img.to_rgb()
+                    img.into_rgb()
                         .and_then(|rgb| pre.to_frame64_into(&rgb, &mut frame))
-                        .map(|()| publisher.stream.perception.encode(&frame))
+                        .map(|()| {
+                            publisher.timeline.mark(stamp, "decoded");
+                            let features = publisher.stream.perception.encode(&frame);
+                            publisher.timeline.mark(stamp, "cnn");
+                            features
+                        })
                 });
                 match encoded {
                     Ok(features) => {
@@ -406,11 +426,14 @@ pub async fn run(
     drop(matched);
     drop(images);
     drop(actions);
-    drop(raw_sub);
-    drop(compressed_sub);
-    drop(action_sub);
-    drop(state_pub);
-    drop(diag_pub);
+    release_paced(vec![
+        Box::new(raw_sub),
+        Box::new(compressed_sub),
+        Box::new(action_sub),
+        Box::new(state_pub),
+        Box::new(diag_pub),
+    ])
+    .await;
     clock.close().await;
     parameter_services.close().await;
     ros.close().await;
@@ -456,9 +479,9 @@ impl Incoming {
         Ok(())
     }
 
-    fn to_rgb(&self) -> Result<crate::vision::RgbImage, ImageError> {
+    fn into_rgb(self) -> Result<crate::vision::RgbImage, ImageError> {
         match self {
-            Incoming::Raw(img) => decode(&img.view()),
+            Incoming::Raw(img) => img.into_rgb(),
             Incoming::Compressed(c) => decode_compressed(&c.format, &c.data),
         }
     }
@@ -474,6 +497,7 @@ struct EstimatePublisher<'a> {
     /// This diagnostics period's latencies and estimates.
     window_latencies: Latencies,
     estimates_out: RateWindow,
+    timeline: Timeline,
 }
 
 impl EstimatePublisher<'_> {
@@ -482,6 +506,13 @@ impl EstimatePublisher<'_> {
     async fn publish(&mut self, due: Vec<Due>, received: Instant) {
         for refusal in self.stream.perception.take_refusals() {
             self.rejections.reject(NODE, refusal.reason(), &refusal);
+        }
+        // The GRU and the filter ran just now, in that order, for what is due.
+        let (now, timing) = (wall_ns(), self.stream.perception.take_timing());
+        for d in &due {
+            let gru_end = now - timing.filter.as_nanos() as i64;
+            self.timeline.mark_at(d.stamp, "gru", gru_end);
+            self.timeline.mark_at(d.stamp, "ekf", now);
         }
         for Due { estimate: e, stamp } in due {
             let mut msg =
@@ -494,6 +525,7 @@ impl EstimatePublisher<'_> {
                 Ok(()) => {
                     self.report.states_published += 1;
                     self.estimates_out.add(Instant::now());
+                    self.timeline.mark(stamp, "state_published");
                 }
                 Err(e) => tracing::warn!(node = NODE, "estimate not sent: {e:?}"),
             }

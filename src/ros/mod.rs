@@ -32,4 +32,5 @@ pub mod rosout;
 pub mod security;
 pub mod stats;
 pub mod tap;
+pub mod timeline;
 pub mod types;

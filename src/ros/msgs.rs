@@ -80,6 +80,20 @@ pub struct Image {
 
 impl Image {
     /// The view the decoder takes.
+    /// The frame as RGB8, taking the payload (no copy when it already is tight RGB8).
+    pub fn into_rgb(self) -> Result<crate::vision::RgbImage, crate::vision::ImageError> {
+        let Image {
+            width,
+            height,
+            encoding,
+            is_bigendian,
+            step,
+            data,
+            ..
+        } = self;
+        crate::vision::decode_owned(width, height, &encoding, is_bigendian != 0, step, data)
+    }
+
     pub fn view(&self) -> crate::vision::ImageView<'_> {
         crate::vision::ImageView {
             width: self.width,

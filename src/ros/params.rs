@@ -18,7 +18,7 @@ use ros2_client::{Name, ServiceMapping, ServiceTypeName};
 use serde::Serialize;
 use tokio::sync::mpsc;
 
-use super::context::RosNode;
+use super::context::{RosNode, release_paced};
 use super::qos;
 use super::ros_args::ParamValue;
 
@@ -359,6 +359,7 @@ fn event(
 /// The parameter services of one node, answering until dropped.
 pub struct ParameterServices {
     task: tokio::task::JoinHandle<()>,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
 }
 
 impl Drop for ParameterServices {
@@ -372,7 +373,9 @@ impl ParameterServices {
     /// every publisher and subscription (endpoints dropped after their participant make
     /// RustDDS log "Cannot remove Writer/Reader GUID" errors).
     pub async fn close(mut self) {
-        self.task.abort();
+        if let Some(stop) = self.stop.take() {
+            let _ = stop.send(());
+        }
         let _ = (&mut self.task).await;
     }
 }
@@ -424,6 +427,7 @@ impl ParameterServices {
             qos::parameter_events(),
         )?;
         let (tx, rx) = mpsc::channel(16);
+        let (stop, mut stopped) = tokio::sync::oneshot::channel::<()>();
         let task = tokio::spawn(async move {
             let declared: Vec<raw::Parameter> = table
                 .names()
@@ -469,10 +473,27 @@ impl ParameterServices {
                         announce(&fqn, &log_as, result.unwrap_or_default(), &tx, &events).await;
                         let _ = set_atomic.async_send_response(id, rcl::SetParametersAtomicallyResponse { result: reply }).await;
                     }
+                    _ = &mut stopped => break,
                 }
             }
+            release_paced(vec![
+                Box::new(get),
+                Box::new(types),
+                Box::new(set),
+                Box::new(set_atomic),
+                Box::new(list),
+                Box::new(describe),
+                Box::new(events),
+            ])
+            .await;
         });
-        Ok((Self { task }, rx))
+        Ok((
+            Self {
+                task,
+                stop: Some(stop),
+            },
+            rx,
+        ))
     }
 }
 

@@ -39,6 +39,11 @@ pub fn image_publisher() -> QosProfile {
         .history(History::KeepLast { depth: 2 })
 }
 
+/// How many images the estimator's participant caches (RustDDS's default is 64: 46 MB of
+/// 600x400 frames). The reader keeps the newest 4 it has not taken; a few more cover a frame
+/// still being handed over while new ones arrive.
+pub const IMAGE_CACHE_SAMPLES: i32 = 8;
+
 pub fn image_subscription(kind: ReliabilityKind) -> QosProfile {
     let q = QosProfile::subscription_default().history(History::KeepLast { depth: 4 });
     match kind {

@@ -153,6 +153,66 @@ impl std::str::FromStr for Crop {
 /// Checks the header against the payload, then converts to RGB8 (dropping alpha, taking the
 /// high byte of 16-bit channels).
 pub fn decode(img: &ImageView<'_>) -> Result<RgbImage, ImageError> {
+    let (enc, row_bytes) = check(img)?;
+    let (w, h) = (img.width, img.height);
+    let mut out = Vec::with_capacity(w as usize * h as usize * 3);
+    // The high byte of a 16-bit sample: byte 0 when big-endian, byte 1 when little-endian.
+    let hi = usize::from(!img.is_bigendian);
+    for row in img.data.chunks_exact(img.step as usize) {
+        let row = &row[..row_bytes];
+        match enc {
+            Encoding::Rgb8 => out.extend_from_slice(row),
+            Encoding::Bgr8 => row
+                .chunks_exact(3)
+                .for_each(|p| out.extend([p[2], p[1], p[0]])),
+            Encoding::Rgba8 => row
+                .chunks_exact(4)
+                .for_each(|p| out.extend([p[0], p[1], p[2]])),
+            Encoding::Bgra8 => row
+                .chunks_exact(4)
+                .for_each(|p| out.extend([p[2], p[1], p[0]])),
+            Encoding::Mono8 => row.iter().for_each(|&v| out.extend([v, v, v])),
+            Encoding::Mono16 => row.chunks_exact(2).for_each(|p| out.extend([p[hi]; 3])),
+            Encoding::Rgb16 => row
+                .chunks_exact(6)
+                .for_each(|p| out.extend([p[hi], p[2 + hi], p[4 + hi]])),
+            Encoding::Bgr16 => row
+                .chunks_exact(6)
+                .for_each(|p| out.extend([p[4 + hi], p[2 + hi], p[hi]])),
+        }
+    }
+    Ok(RgbImage::new(w as usize, h as usize, out))
+}
+
+/// `decode` for an image whose payload the caller owns: tight RGB8 rows (what our sim and most
+/// drivers send) become the RGB image as they are, without a copy of the frame (720 kB at
+/// 600x400, and a fresh buffer to fault in); anything else is converted as `decode` does.
+/// The header is `ImageView`'s, without the data it would borrow.
+pub fn decode_owned(
+    width: u32,
+    height: u32,
+    encoding: &str,
+    is_bigendian: bool,
+    step: u32,
+    data: Vec<u8>,
+) -> Result<RgbImage, ImageError> {
+    let view = ImageView {
+        width,
+        height,
+        encoding,
+        is_bigendian,
+        step,
+        data: &data,
+    };
+    let (enc, row_bytes) = check(&view)?;
+    if enc == Encoding::Rgb8 && step as usize == row_bytes {
+        return Ok(RgbImage::new(width as usize, height as usize, data));
+    }
+    decode(&view)
+}
+
+/// The encoding and row length of a header that agrees with its payload.
+fn check(img: &ImageView<'_>) -> Result<(Encoding, usize), ImageError> {
     let enc = Encoding::parse(img.encoding)?;
     let (w, h) = (img.width, img.height);
     if w == 0 || h == 0 {
@@ -185,33 +245,7 @@ pub fn decode(img: &ImageView<'_>) -> Result<RgbImage, ImageError> {
             height: h,
         });
     }
-    let mut out = Vec::with_capacity(w as usize * h as usize * 3);
-    // The high byte of a 16-bit sample: byte 0 when big-endian, byte 1 when little-endian.
-    let hi = usize::from(!img.is_bigendian);
-    for row in img.data.chunks_exact(img.step as usize) {
-        let row = &row[..row_bytes];
-        match enc {
-            Encoding::Rgb8 => out.extend_from_slice(row),
-            Encoding::Bgr8 => row
-                .chunks_exact(3)
-                .for_each(|p| out.extend([p[2], p[1], p[0]])),
-            Encoding::Rgba8 => row
-                .chunks_exact(4)
-                .for_each(|p| out.extend([p[0], p[1], p[2]])),
-            Encoding::Bgra8 => row
-                .chunks_exact(4)
-                .for_each(|p| out.extend([p[2], p[1], p[0]])),
-            Encoding::Mono8 => row.iter().for_each(|&v| out.extend([v, v, v])),
-            Encoding::Mono16 => row.chunks_exact(2).for_each(|p| out.extend([p[hi]; 3])),
-            Encoding::Rgb16 => row
-                .chunks_exact(6)
-                .for_each(|p| out.extend([p[hi], p[2 + hi], p[4 + hi]])),
-            Encoding::Bgr16 => row
-                .chunks_exact(6)
-                .for_each(|p| out.extend([p[4 + hi], p[2 + hi], p[hi]])),
-        }
-    }
-    Ok(RgbImage::new(w as usize, h as usize, out))
+    Ok((enc, row_bytes))
 }
 
 #[cfg(test)]
@@ -227,6 +261,23 @@ mod tests {
             step,
             data,
         }
+    }
+
+    #[test]
+    fn owned_tight_rgb8_is_taken_as_it_is_and_everything_else_converted() {
+        let data = vec![255, 0, 0, 10, 10, 10];
+        let ptr = data.as_ptr();
+        let rgb = decode_owned(2, 1, "rgb8", false, 6, data).unwrap();
+        assert_eq!(rgb.data, [255, 0, 0, 10, 10, 10]);
+        assert_eq!(rgb.data.as_ptr(), ptr, "no copy");
+        let padded = decode_owned(2, 1, "rgb8", false, 7, vec![255, 0, 0, 10, 10, 10, 99]);
+        assert_eq!(padded.unwrap().data, [255, 0, 0, 10, 10, 10]);
+        let bgr = decode_owned(2, 1, "bgr8", false, 6, vec![0, 0, 255, 10, 10, 10]);
+        assert_eq!(bgr.unwrap().data, [255, 0, 0, 10, 10, 10]);
+        assert!(matches!(
+            decode_owned(2, 1, "rgb8", false, 6, vec![0; 5]),
+            Err(ImageError::DataLength { .. })
+        ));
     }
 
     /// One 2x1 image (red, then a grey of 10) written in each encoding, with one padding byte
