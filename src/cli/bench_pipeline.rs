@@ -380,7 +380,7 @@ pub fn run(args: &BenchPipelineArgs) -> Result<()> {
     }
     let _ = std::fs::remove_dir_all(&dir);
     println!(
-        "{:<9} {:>6} {:>9} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>14} {:>14}",
+        "{:<9} {:>6} {:>9} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>14} {:>14} {:>14}",
         "size",
         "s",
         "frames",
@@ -393,11 +393,12 @@ pub fn run(args: &BenchPipelineArgs) -> Result<()> {
         "est CPU",
         "ctl CPU",
         "est RSS MB",
-        "sim RSS MB"
+        "sim RSS MB",
+        "ctl RSS MB"
     );
     for r in &sizes {
         println!(
-            "{:<9} {:>6.0} {:>9} {:>6} {:>8} {:>8.2} {:>8.2} {:>8.2} {:>7.1}% {:>7.1}% {:>7.1}% {:>6.1} -> {:>5.1} {:>6.1} -> {:>5.1}",
+            "{:<9} {:>6.0} {:>9} {:>6} {:>8} {:>8.2} {:>8.2} {:>8.2} {:>7.1}% {:>7.1}% {:>7.1}% {:>6.1} -> {:>5.1} {:>6.1} -> {:>5.1} {:>6.1} -> {:>5.1}",
             r.size,
             r.seconds,
             r.frames_published,
@@ -413,6 +414,8 @@ pub fn run(args: &BenchPipelineArgs) -> Result<()> {
             r.estimator.rss_end_mb,
             r.camera_sim.rss_after_warmup_mb,
             r.camera_sim.rss_end_mb,
+            r.controller.rss_after_warmup_mb,
+            r.controller.rss_end_mb,
         );
     }
     for r in &sizes {
