@@ -103,7 +103,7 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
     let t = cal.track;
     println!(
         "{} frames ({} without a measured state within {} ms, {} without a visible cart) of {w}x{h} from {}:\n\
-         track centre at column {:.2}, {:.2} px per metre, cart row {:.2}, roll {:.2} deg; residual {:.2} px\n\
+         track centre at column {:.2}, {:.2} px per metre, cart row {:.2}, roll {:.2} deg{}; residual {:.2} px\n\
          window {:.1},{:.1} {:.1}x{:.1} rolled {:.2} deg written to {}",
         t.frames,
         unmatched,
@@ -114,6 +114,15 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         t.px_per_m,
         t.cart_row_px,
         t.roll_deg,
+        if t.roll_measured {
+            String::new()
+        } else {
+            format!(
+                " (not measured: the cart moved over {:.0} px of the image, a roll needs {:.0}; taken as level)",
+                t.span_px,
+                calibration::MIN_ROLL_SPAN * w as f64
+            )
+        },
         t.residual_px,
         cal.window.x,
         cal.window.y,

@@ -13,6 +13,13 @@ use crate::vision::{RgbImage, Window};
 /// Pixels count as the (black) cart when no channel exceeds this.
 const DARK: u8 = 50;
 
+/// The share of the image width the cart's centre must span for the fit to measure a roll.
+/// The detected centre's row wobbles by ~0.05 px from frame to frame with the pixels JPEG and
+/// the wall leave at the cart's edges, and a 0.1° roll rises 0.1 px over 57 px: over a shorter
+/// span the wobble is the slope. A balancing loop's 10 s kept the cart within 7 px (a checker
+/// wall, JPEG 90: a 0.43° roll out of a level camera, which turned the window and cost theta).
+pub const MIN_ROLL_SPAN: f64 = 0.1;
+
 /// Centre of the cart in the image, `(column, row)` in pixel-centre coordinates: the mean of
 /// the dark pixels whose neighbours a few rows above and below are dark too (the cart is a
 /// solid block; the track line is a pixel or two thick, at any roll). None without a cart.
@@ -45,9 +52,16 @@ pub struct TrackFit {
     pub centre_px: f64,
     pub px_per_m: f64,
     pub cart_row_px: f64,
-    /// Counter-clockwise (as seen) tilt of the track; 0 in files written before it was fitted.
+    /// Counter-clockwise (as seen) tilt of the track; 0 where it was not measured.
     #[serde(default)]
     pub roll_deg: f64,
+    /// Whether the cart moved far enough along the image to measure the roll (else level is
+    /// assumed: `MIN_ROLL_SPAN`); false in files written before the roll was fitted.
+    #[serde(default)]
+    pub roll_measured: bool,
+    /// How far the cart's centre moved along the image, pixels (0 in older files).
+    #[serde(default)]
+    pub span_px: f64,
     /// Frames the fit used.
     pub frames: usize,
     /// RMS distance of the cart's centre from the fitted track, pixels.
@@ -56,8 +70,9 @@ pub struct TrackFit {
 
 /// Least squares of the cart's centre on its position x: column and row each a line in x,
 /// (u, v) = (u0, v0) + x px_per_m (cos roll, -sin roll). Needs at least 2 frames spread along
-/// the track.
-pub fn fit(samples: &[(f64, (f64, f64))]) -> Option<TrackFit> {
+/// the track. Where the centres span less than `MIN_ROLL_SPAN` of `width`, the track is taken
+/// as level (the row is their mean) and `roll_measured` says so.
+pub fn fit(samples: &[(f64, (f64, f64))], width: usize) -> Option<TrackFit> {
     let n = samples.len() as f64;
     if samples.len() < 2 {
         return None;
@@ -79,6 +94,10 @@ pub fn fit(samples: &[(f64, (f64, f64))]) -> Option<TrackFit> {
         .map(|s| (s.0 - mx) * (s.1.1 - mv))
         .sum::<f64>()
         / sxx;
+    let columns = samples.iter().map(|s| s.1.0);
+    let span_px = columns.clone().fold(f64::MIN, f64::max) - columns.fold(f64::MAX, f64::min);
+    let roll_measured = span_px >= MIN_ROLL_SPAN * width as f64;
+    let av = if roll_measured { av } else { 0.0 };
     let (bu, bv) = (mu - au * mx, mv - av * mx);
     let residual = (samples
         .iter()
@@ -91,6 +110,8 @@ pub fn fit(samples: &[(f64, (f64, f64))]) -> Option<TrackFit> {
         px_per_m: au.hypot(av),
         cart_row_px: bv,
         roll_deg: (-av).atan2(au).to_degrees(),
+        roll_measured,
+        span_px,
         frames: samples.len(),
         residual_px: residual,
     })
@@ -106,7 +127,7 @@ pub fn reference(width: usize, height: usize) -> TrackFit {
             cart_centre(&r.render(&State::new(x, 0.0, 0.0, 0.0))).map(|c| (x, c))
         })
         .collect();
-    fit(&samples).expect("our renderer shows the cart")
+    fit(&samples, width).expect("our renderer shows the cart")
 }
 
 /// The region of a `width` x `height` camera image that shows what the reference camera's whole
@@ -114,7 +135,12 @@ pub fn reference(width: usize, height: usize) -> TrackFit {
 pub fn window(camera: &TrackFit, width: usize, height: usize) -> Window {
     let r = reference(width, height);
     let k = camera.px_per_m / r.px_per_m;
-    let roll_deg = camera.roll_deg - r.roll_deg;
+    // An unmeasured roll means level, as level as the reference.
+    let roll_deg = if camera.roll_measured {
+        camera.roll_deg - r.roll_deg
+    } else {
+        0.0
+    };
     // The window's corner lies from x = 0's point as the reference image's corner does from
     // its own, scaled and turned with the track.
     let (sin, cos) = roll_deg.to_radians().sin_cos();
@@ -144,7 +170,7 @@ impl Calibration {
         width: usize,
         height: usize,
     ) -> Option<Self> {
-        let track = fit(samples)?;
+        let track = fit(samples, width)?;
         Some(Self {
             image_width: width,
             image_height: height,
@@ -314,6 +340,38 @@ mod tests {
     #[test]
     fn no_cart_no_centre_and_one_position_no_fit() {
         assert!(cart_centre(&RgbImage::new(60, 40, vec![255; 60 * 40 * 3])).is_none());
-        assert!(fit(&[(0.0, (1.0, 1.0)), (0.0, (1.0, 1.0))]).is_none());
+        assert!(fit(&[(0.0, (1.0, 1.0)), (0.0, (1.0, 1.0))], 600).is_none());
+    }
+
+    #[test]
+    fn a_cart_that_barely_moves_leaves_the_track_level() {
+        // 7 px of travel (a balancing loop's 10 s) with a 0.05 px row wobble that happens to
+        // follow x: a 0.4° "roll" if fitted.
+        let wobbly: Vec<(f64, (f64, f64))> = (0..50)
+            .map(|i| {
+                let x = -0.03 + 0.07 * i as f64 / 49.0;
+                (x, (340.0 + 100.0 * x, 290.0 - 0.75 * x))
+            })
+            .collect();
+        let t = fit(&wobbly, 600).unwrap();
+        assert!(!t.roll_measured);
+        assert_eq!(t.roll_deg, 0.0);
+        assert!((t.span_px - 7.0).abs() < 1e-9);
+        assert!((t.px_per_m - 100.0).abs() < 1e-9);
+        let cal = Calibration::from_samples(&wobbly, 600, 400).unwrap();
+        assert_eq!(
+            cal.window.roll_deg, 0.0,
+            "a level window: no upright resampling"
+        );
+        // The same roll over 120 px of travel is measured.
+        let wide: Vec<(f64, (f64, f64))> = (0..50)
+            .map(|i| {
+                let x = -0.6 + 1.2 * i as f64 / 49.0;
+                (x, (340.0 + 100.0 * x, 290.0 - 1.5 * x))
+            })
+            .collect();
+        let t = fit(&wide, 600).unwrap();
+        assert!(t.roll_measured);
+        assert!((t.roll_deg - 1.5f64.atan2(100.0).to_degrees()).abs() < 1e-9);
     }
 }
