@@ -104,6 +104,8 @@ fn bench_train_step_writes_its_figures_as_json() {
         "--repeats",
         "1",
         "--no-blocks",
+        "--shards",
+        "2",
         "--json",
         json.to_str().unwrap(),
     ]);
@@ -115,6 +117,8 @@ fn bench_train_step_writes_its_figures_as_json() {
     let v: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(v["batch"], 4);
+    assert_eq!(v["sharded"]["shards"], 2);
+    assert!(v["sharded"]["windows_per_s"].as_f64().unwrap() > 0.0, "{v}");
     assert_eq!(v["default_conv"], "Im2col");
     assert!(v["windows_per_s"].as_f64().unwrap() > 0.0, "{v}");
     // Both convolutions timed; the default one's rate is the headline.
