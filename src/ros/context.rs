@@ -33,9 +33,9 @@ const RELEASE_PAUSE: std::time::Duration = std::time::Duration::from_millis(10);
 /// Drops DDS endpoints (publishers, subscriptions, servers) one at a time, with a pause after
 /// each. RustDDS 0.15.1 hands every removal to the participant's event loop through a 4-slot
 /// channel with a 20 ms timeout and logs an ERROR ("Cannot remove Writer GUID ...
-/// TrySendError::Full") when it stays full; a node dropping its dozen endpoints at once while
-/// that loop is busy (a lockstep run's last 720 kB frames) overflowed it. Streams borrowing a
-/// subscription go first, by the caller.
+/// TrySendError::Full") when it stays full; a node dropping its dozen endpoints at once (its
+/// parameter services' seven, then its publishers) overflowed it at the end of lockstep runs,
+/// while that loop was busy. Streams borrowing a subscription go first, by the caller.
 pub async fn release_paced(endpoints: Vec<Box<dyn Send + '_>>) {
     for endpoint in endpoints {
         drop(endpoint);
