@@ -121,11 +121,13 @@ fn bench_train_step_writes_its_figures_as_json() {
     assert!(v["sharded"]["windows_per_s"].as_f64().unwrap() > 0.0, "{v}");
     assert_eq!(v["default_conv"], "Im2col");
     assert!(v["windows_per_s"].as_f64().unwrap() > 0.0, "{v}");
-    // Both convolutions timed; the default one's rate is the headline.
+    // Both convolutions timed, unsharded.
     let steps = v["steps"].as_array().unwrap();
     assert_eq!(steps.len(), 2);
     let im2col = steps.iter().find(|s| s["conv"] == "Im2col").unwrap();
-    assert_eq!(im2col["windows_per_s"], v["windows_per_s"]);
+    // The headline is the step as train-estimator runs it by default: im2col, in 2 shards.
+    assert!(im2col["windows_per_s"].as_f64().unwrap() > 0.0, "{v}");
+    assert_eq!(v["sharded"]["windows_per_s"], v["windows_per_s"]);
 }
 
 #[test]

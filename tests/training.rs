@@ -44,6 +44,7 @@ fn train_config(dataset: &Path, run: &Path, max_windows: usize) -> TrainConfig {
         resume: false,
         init_from: None,
         target: None,
+        shards: 1,
         quiet: true,
     }
 }
@@ -163,4 +164,36 @@ fn broken_model_files_are_reported_not_panicked_on() {
     std::fs::write(&weights, &bytes).unwrap();
     let err = format!("{:#}", load_estimator(&model_dir, &device).unwrap_err());
     assert!(err.contains("model_config.json"), "{err}");
+}
+
+#[test]
+fn two_shards_train_as_one_batch_does() {
+    let dir = tempfile::tempdir().unwrap();
+    let ds = dir.path().join("ds");
+    tiny_dataset(&ds);
+    let device = Device::flex();
+    let run = |name: &str, shards: usize| {
+        let mut cfg = train_config(&ds, &dir.path().join(name), 128);
+        cfg.shards = shards;
+        train(&cfg, &device, &mut |_| Ok(())).unwrap().history
+    };
+    let (one, two) = (run("one", 1), run("two", 2));
+    assert_eq!(one.len(), two.len());
+    // The same batches in the same order and the same gradients up to float rounding
+    // (`estimator::shards`' unit test checks them to 1e-4). Not the same weights after a step:
+    // Adam's first updates are lr x the sign of each gradient element, rounding flips the sign
+    // of elements near zero, and burn's own threads already round differently from run to run
+    // (two runs with one shard: 0.0453 and 0.0429 after 64 windows here). So: the same windows,
+    // and losses within that spread.
+    for (a, b) in one.iter().zip(&two) {
+        assert_eq!(a.windows, b.windows);
+        let rel = (a.val_loss - b.val_loss).abs() / a.val_loss;
+        assert!(
+            rel < 0.15,
+            "at {} windows: {} vs {}",
+            a.windows,
+            a.val_loss,
+            b.val_loss
+        );
+    }
 }

@@ -11,8 +11,10 @@ use burn::prelude::*;
 use burn::tensor::Distribution;
 use burn::tensor::activation::relu;
 
+use crate::estimator::batch::Batch;
 use crate::estimator::conv::conv3x3_s2_nhwc;
-use crate::estimator::model::{ConvImpl, Estimator, EstimatorConfig};
+use crate::estimator::model::{ConvImpl, EstimatorConfig};
+use crate::estimator::shards::{self, ShardPools};
 
 #[derive(clap::Args, Debug)]
 pub struct BenchTrainArgs {
@@ -26,14 +28,15 @@ pub struct BenchTrainArgs {
     #[arg(long, value_enum)]
     pub conv: Option<ConvImpl>,
     /// Also time the whole step (im2col) split into this many shards, each on its own thread
-    /// with a one-thread pool and its own copy of the parameters, the gradients averaged
-    /// (data parallelism; 0: skip).
-    #[arg(long, default_value_t = 0)]
+    /// with a one-thread pool and its own copy of the parameters, the gradients summed: what
+    /// `train-estimator --shards` does, 2 by default (1: skip).
+    #[arg(long, default_value_t = 2)]
     pub shards: usize,
     /// Skip the per-block table.
     #[arg(long)]
     pub no_blocks: bool,
-    /// Also write the figures as JSON (`windows_per_s`: the default configuration's whole step).
+    /// Also write the figures as JSON (`windows_per_s`: the whole step as `train-estimator`
+    /// runs it by default: im2col, in `--shards` shards).
     #[arg(long, value_name = "FILE")]
     pub json: Option<std::path::PathBuf>,
 }
@@ -122,24 +125,22 @@ pub fn run(args: &BenchTrainArgs) -> Result<()> {
     }
     let sharded = if args.shards > 1 {
         let k = args.shards;
-        anyhow::ensure!(b % k == 0, "--batch must divide into --shards");
-        let pools = (0..k)
-            .map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build())
-            .collect::<Result<Vec<_>, _>>()?;
-        let shards: Vec<_> = (0..k)
-            .map(|i| {
-                let (at, len) = (i * (b / k), b / k);
-                (
-                    frames.clone().narrow(0, at, len),
-                    actions.clone().narrow(0, at, len),
-                    targets.clone().narrow(0, at, len),
-                )
-            })
-            .collect();
+        anyhow::ensure!(b.is_multiple_of(k), "--batch must divide into --shards");
+        let pools = ShardPools::new(k)?;
+        let whole = Batch {
+            frames: frames.clone(),
+            actions: actions.clone(),
+            targets: targets.clone(),
+            weights: None,
+        };
+        let (parts, count) = (shards::split(&whole, k), shards::batch_count(&whole));
         let mut m = model.clone();
         let mut optim = AdamConfig::new().init();
         let step = median_s(r, || {
-            let grads = sharded_grads(&m, &shards, &pools, &dev);
+            let (grads, _) = shards::sharded_grads(&m, &parts, &pools, &dev, |m, s| {
+                let pred = m.forward_with(s.frames.clone(), s.actions.clone(), ConvImpl::Im2col);
+                shards::shard_loss(pred, s, count)
+            });
             m = optim.step(1e-4, m.clone(), grads);
         });
         println!(
@@ -161,7 +162,10 @@ pub fn run(args: &BenchTrainArgs) -> Result<()> {
         let json = serde_json::json!({
             "batch": b,
             "threads": rayon::current_num_threads(),
-            "windows_per_s": default.map(|f| f.windows_per_s),
+            "windows_per_s": sharded
+                .as_ref()
+                .map(|v| v["windows_per_s"].clone())
+                .or(default.map(|f| f.windows_per_s.into())),
             "default_conv": ConvImpl::default(),
             "steps": figures,
             "sharded": sharded,
@@ -219,138 +223,4 @@ pub fn run(args: &BenchTrainArgs) -> Result<()> {
         println!("{:<48} {:>10.1}", format!("  {name}"), t * 1e3);
     }
     Ok(())
-}
-
-/// One step's gradients of the mean squared error, the batch split into shards: each shard
-/// on its own thread with its own one-thread pool and its own copy of the parameters (burn's
-/// autodiff puts every tensor descending from the same leaves into one graph behind one lock,
-/// so shards sharing the model would take turns), then the shards' gradients averaged (equal
-/// shards: the full batch's gradient). An experiment of issue 27 (docs/benchmarks.md).
-fn sharded_grads(
-    model: &Estimator,
-    shards: &[(Tensor<5>, Tensor<2>, Tensor<2>)],
-    pools: &[rayon::ThreadPool],
-    dev: &Device,
-) -> GradientsParams {
-    let parts: Vec<GradientsParams> = std::thread::scope(|s| {
-        let handles: Vec<_> = shards
-            .iter()
-            .zip(pools)
-            .map(|((f, a, t), pool)| {
-                let m = model.clone().fork(dev);
-                s.spawn(move || {
-                    pool.install(|| {
-                        let pred = m.forward_with(f.clone(), a.clone(), ConvImpl::Im2col);
-                        let loss = (pred - t.clone()).powi_scalar(2).mean();
-                        GradientsParams::from_grads(loss.backward(), &m)
-                    })
-                })
-            })
-            .collect();
-        handles
-            .into_iter()
-            .map(|h| h.join().expect("a shard panicked"))
-            .collect()
-    });
-    mean_grads(model, parts)
-}
-
-/// The mean of the shards' gradients, parameter by parameter.
-fn mean_grads<M: Module>(model: &M, mut parts: Vec<GradientsParams>) -> GradientsParams {
-    struct Mean<'a> {
-        parts: &'a mut [GradientsParams],
-        out: GradientsParams,
-    }
-    impl burn::module::ModuleVisitor for Mean<'_> {
-        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
-            let n = self.parts.len() as f64;
-            let sum = self
-                .parts
-                .iter_mut()
-                .filter_map(|g| g.remove::<D>(param.id))
-                .reduce(|a, b| a + b);
-            if let Some(sum) = sum {
-                self.out.register(param.id, sum.div_scalar(n));
-            }
-        }
-    }
-    let mut v = Mean {
-        parts: &mut parts,
-        out: GradientsParams::new(),
-    };
-    model.visit(&mut v);
-    v.out
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// Every parameter's gradient from two shards equals the full batch's (the same training
-    /// per window, up to float rounding).
-    #[test]
-    fn the_shards_mean_gradient_is_the_full_batchs() {
-        let dev = Device::flex().autodiff();
-        dev.seed(3);
-        let model = EstimatorConfig::new().init(&dev);
-        let frames: Tensor<5> = Tensor::random([4, 4, 3, 64, 64], Distribution::Default, &dev);
-        let actions: Tensor<2> = Tensor::random([4, 4], Distribution::Default, &dev);
-        let targets: Tensor<2> = Tensor::random([4, 4], Distribution::Default, &dev);
-        let pred = model.forward_with(frames.clone(), actions.clone(), ConvImpl::Im2col);
-        let full = GradientsParams::from_grads(
-            (pred - targets.clone()).powi_scalar(2).mean().backward(),
-            &model,
-        );
-        let shards: Vec<_> = (0..2)
-            .map(|i| {
-                (
-                    frames.clone().narrow(0, 2 * i, 2),
-                    actions.clone().narrow(0, 2 * i, 2),
-                    targets.clone().narrow(0, 2 * i, 2),
-                )
-            })
-            .collect();
-        let pools: Vec<_> = (0..2)
-            .map(|_| {
-                rayon::ThreadPoolBuilder::new()
-                    .num_threads(1)
-                    .build()
-                    .unwrap()
-            })
-            .collect();
-        let sharded = sharded_grads(&model, &shards, &pools, &dev);
-        struct Compare<'a>(&'a GradientsParams, &'a GradientsParams, usize);
-        impl burn::module::ModuleVisitor for Compare<'_> {
-            fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
-                let a: Vec<f32> = self
-                    .0
-                    .get::<D>(p.id)
-                    .unwrap()
-                    .into_data()
-                    .try_to_vec::<f32>()
-                    .unwrap();
-                let b: Vec<f32> = self
-                    .1
-                    .get::<D>(p.id)
-                    .unwrap()
-                    .into_data()
-                    .try_to_vec::<f32>()
-                    .unwrap();
-                let scale = a.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
-                let worst = a
-                    .iter()
-                    .zip(&b)
-                    .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
-                assert!(
-                    worst <= 1e-4 * scale,
-                    "parameter {:?}: {worst} of {scale}",
-                    p.id
-                );
-                self.2 += 1;
-            }
-        }
-        let mut c = Compare(&full, &sharded, 0);
-        model.visit(&mut c);
-        assert!(c.2 >= 10, "only {} parameters compared", c.2);
-    }
 }

@@ -13,5 +13,6 @@ pub use collect::{CollectConfig, collect};
 pub use dataset::{Dataset, WINDOW};
 pub mod batch;
 pub mod model_dir;
+pub mod shards;
 pub mod stream;
 pub mod train;
