@@ -2,8 +2,8 @@
 //! with a one-thread rayon pool and its own copy of the parameters, the shards' gradients
 //! summed. The copy matters: burn's autodiff puts every tensor that descends from the same
 //! leaves into one graph behind one lock (burn-autodiff `runtime/graph.rs`), so shards sharing
-//! the model's parameters take turns (a step of 83.5 ms took 69.5 in two such shards, and 54.5
-//! with a copy each: docs/benchmarks.md).
+//! the model's parameters take turns (`bench train-step`, separate runs: 83.5 -> 69.5 ms in two
+//! shards sharing the model, 67.0 -> 54.5 ms with a copy each; docs/benchmarks.md).
 
 use anyhow::Result;
 use burn::module::{Module, ModuleVisitor, Param};

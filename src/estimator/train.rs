@@ -269,8 +269,6 @@ pub fn evaluate(
     )
 }
 
-/// Trains per `cfg`, resuming from the run directory's checkpoint when asked. `on_evaluation`
-/// sees the history after each evaluation (the CLI redraws the loss plot with it).
 fn ensure_finite(loss: f32, windows: usize) -> Result<()> {
     anyhow::ensure!(
         loss.is_finite(),
@@ -279,6 +277,8 @@ fn ensure_finite(loss: f32, windows: usize) -> Result<()> {
     Ok(())
 }
 
+/// Trains per `cfg`, resuming from the run directory's checkpoint when asked. `on_evaluation`
+/// sees the history after each evaluation (the CLI redraws the loss plot with it).
 pub fn train(
     cfg: &TrainConfig,
     device: &Device,

@@ -30,7 +30,7 @@ use super::msgs::{
 use super::params::{self, ParameterServices, ParameterTable, Range};
 use super::qos;
 use super::stats::{Latencies, LatencySummary, Rejections};
-use super::timeline::{Timeline, TimelineArgs};
+use super::timeline::{Timeline, TimelineArgs, stamp_ns};
 use crate::sim::episode::{EpisodeRecord, WARMUP_STEPS, episode_seed, warmup_action};
 use crate::sim::{Action, CameraModel, CameraRanges, CartPoleEnv, Renderer};
 use crate::vision::{Codec, encode_compressed};
@@ -615,7 +615,8 @@ pub async fn run(
         }
         steps_played += 1;
         let stamp = clock.now();
-        desk.timeline.mark(stamp, "stamped");
+        // The stamp is the wall clock here (the timeline writes nothing under sim time).
+        desk.timeline.mark_at(stamp, "stamped", stamp_ns(stamp));
         let state = ep.env.state();
         // Rendered straight into the message's buffer: no per-frame copy.
         let mut frame = vec![0u8; cfg.width * cfg.height * 3];

@@ -261,18 +261,50 @@ impl RosNode {
         self.identity.resolve(topic)
     }
 
-    fn topic(&self, topic: &str, type_name: (&str, &str), qos: &QosProfile) -> Result<Topic> {
+    /// The DDS topic for `topic` as this node names it. With `max_samples`, the topic is made on
+    /// the participant with that resource limit (`subscription_capped`).
+    fn topic(
+        &self,
+        topic: &str,
+        type_name: (&str, &str),
+        qos: &QosProfile,
+        max_samples: Option<i32>,
+    ) -> Result<Topic> {
         let resolved = self.resolve(topic)?;
         if resolved != topic {
             tracing::debug!(node = self.name, "{topic} resolves to {resolved}");
         }
-        self.node
-            .create_topic(
-                &topic_name(&resolved)?,
-                MessageTypeName::new(type_name.0, type_name.1),
-                qos,
-            )
-            .map_err(|e| anyhow!("cannot create topic {resolved}: {e:?}"))
+        let name = topic_name(&resolved)?;
+        let type_name = MessageTypeName::new(type_name.0, type_name.1);
+        let made = match max_samples {
+            None => self
+                .node
+                .create_topic(&name, type_name, qos)
+                .map_err(|e| format!("{e:?}")),
+            Some(max_samples) => {
+                let node_name = NodeName::new(&self.identity.namespace, &self.identity.name)
+                    .map_err(|e| anyhow!("bad node name: {e:?}"))?;
+                let capped = QosPolicies::from(qos).modify_by(
+                    &QosPolicyBuilder::new()
+                        .resource_limits(ResourceLimits {
+                            max_samples,
+                            max_instances: 1,
+                            max_samples_per_instance: max_samples,
+                        })
+                        .build(),
+                );
+                self.context
+                    .domain_participant()
+                    .create_topic(
+                        name.to_dds_name("rt", &node_name, ""),
+                        type_name.dds_msg_type(),
+                        &capped,
+                        TopicKind::NoKey,
+                    )
+                    .map_err(|e| format!("{e:?}"))
+            }
+        };
+        made.map_err(|e| anyhow!("cannot create topic {resolved}: {e}"))
     }
 
     pub fn publisher<M: Serialize>(
@@ -281,7 +313,7 @@ impl RosNode {
         type_name: (&str, &str),
         qos: QosProfile,
     ) -> Result<Publisher<M>> {
-        let t = self.topic(topic, type_name, &qos)?;
+        let t = self.topic(topic, type_name, &qos, None)?;
         let p = self
             .node
             .create_publisher(&t, Some(qos))
@@ -302,29 +334,8 @@ impl RosNode {
         qos: QosProfile,
         max_samples: i32,
     ) -> Result<Subscription<M>> {
-        let resolved = self.resolve(topic)?;
-        let name = topic_name(&resolved)?;
-        let node_name = NodeName::new(&self.identity.namespace, &self.identity.name)
-            .map_err(|e| anyhow!("bad node name: {e:?}"))?;
-        let capped = QosPolicies::from(&qos).modify_by(
-            &QosPolicyBuilder::new()
-                .resource_limits(ResourceLimits {
-                    max_samples,
-                    max_instances: 1,
-                    max_samples_per_instance: max_samples,
-                })
-                .build(),
-        );
-        let t = self
-            .context
-            .domain_participant()
-            .create_topic(
-                name.to_dds_name("rt", &node_name, ""),
-                MessageTypeName::new(type_name.0, type_name.1).dds_msg_type(),
-                &capped,
-                TopicKind::NoKey,
-            )
-            .map_err(|e| anyhow!("cannot create topic {resolved}: {e:?}"))?;
+        // The reader takes the topic's QoS, limit included (ros2-client's would drop it).
+        let t = self.topic(topic, type_name, &qos, Some(max_samples))?;
         let s = self
             .node
             .create_subscription(&t, None)
@@ -339,7 +350,7 @@ impl RosNode {
         type_name: (&str, &str),
         qos: QosProfile,
     ) -> Result<Subscription<M>> {
-        let t = self.topic(topic, type_name, &qos)?;
+        let t = self.topic(topic, type_name, &qos, None)?;
         let s = self
             .node
             .create_subscription(&t, Some(qos))

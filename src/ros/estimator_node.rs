@@ -508,11 +508,14 @@ impl EstimatePublisher<'_> {
             self.rejections.reject(NODE, refusal.reason(), &refusal);
         }
         // The GRU and the filter ran just now, in that order, for what is due.
-        let (now, timing) = (wall_ns(), self.stream.perception.take_timing());
-        for d in &due {
-            let gru_end = now - timing.filter.as_nanos() as i64;
-            self.timeline.mark_at(d.stamp, "gru", gru_end);
-            self.timeline.mark_at(d.stamp, "ekf", now);
+        let timing = self.stream.perception.take_timing();
+        if self.timeline.is_on() {
+            let now = wall_ns();
+            for d in &due {
+                let gru_end = now - timing.filter.as_nanos() as i64;
+                self.timeline.mark_at(d.stamp, "gru", gru_end);
+                self.timeline.mark_at(d.stamp, "ekf", now);
+            }
         }
         for Due { estimate: e, stamp } in due {
             let mut msg =

@@ -63,9 +63,16 @@ impl Timeline {
         Ok(Self { node, out })
     }
 
-    /// Frame `stamp` just finished `stage`.
+    /// Whether lines are written (`--timeline` given, wall-clock stamps).
+    pub fn is_on(&self) -> bool {
+        self.out.is_some()
+    }
+
+    /// Frame `stamp` just finished `stage` (the clock is read only when lines are written).
     pub fn mark(&mut self, stamp: Time, stage: &'static str) {
-        self.mark_at(stamp, stage, wall_ns());
+        if self.is_on() {
+            self.mark_at(stamp, stage, wall_ns());
+        }
     }
 
     /// Frame `stamp` finished `stage` at `at_ns` (wall clock).

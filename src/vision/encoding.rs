@@ -154,6 +154,11 @@ impl std::str::FromStr for Crop {
 /// high byte of 16-bit channels).
 pub fn decode(img: &ImageView<'_>) -> Result<RgbImage, ImageError> {
     let (enc, row_bytes) = check(img)?;
+    Ok(convert(img, enc, row_bytes))
+}
+
+/// The conversion of a checked image.
+fn convert(img: &ImageView<'_>, enc: Encoding, row_bytes: usize) -> RgbImage {
     let (w, h) = (img.width, img.height);
     let mut out = Vec::with_capacity(w as usize * h as usize * 3);
     // The high byte of a 16-bit sample: byte 0 when big-endian, byte 1 when little-endian.
@@ -181,7 +186,7 @@ pub fn decode(img: &ImageView<'_>) -> Result<RgbImage, ImageError> {
                 .for_each(|p| out.extend([p[4 + hi], p[2 + hi], p[hi]])),
         }
     }
-    Ok(RgbImage::new(w as usize, h as usize, out))
+    RgbImage::new(w as usize, h as usize, out)
 }
 
 /// `decode` for an image whose payload the caller owns: tight RGB8 rows (what our sim and most
@@ -208,7 +213,7 @@ pub fn decode_owned(
     if enc == Encoding::Rgb8 && step as usize == row_bytes {
         return Ok(RgbImage::new(width as usize, height as usize, data));
     }
-    decode(&view)
+    Ok(convert(&view, enc, row_bytes))
 }
 
 /// The encoding and row length of a header that agrees with its payload.
