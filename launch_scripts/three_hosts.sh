@@ -9,9 +9,15 @@
 # Usage: launch_scripts/three_hosts.sh CARTPOLE_BIN OUT_DIR SECONDS [camera-sim flags...]
 # EST_FLAGS adds estimator flags (e.g. EST_FLAGS="--image-transport compressed" with the sim's
 # `--image-transport compressed`).
+# MIDDLEWARE=zenoh runs the loop over Zenoh instead, on a LAN without multicast: a Zenoh router
+# on host 1 (10.77.0.1:7447; ZENOH_PYTHON is a Python with eclipse-zenoh, running
+# tests/interop/zenoh_peer.py), the nodes its clients (RMW_IMPLEMENTATION=rmw_zenoh_cpp), and,
+# on host 3, a foreign subscriber decoding the estimated state (OUT_DIR/listener.json).
 # Writes OUT_DIR/{sim,estimator,controller}.json (each node's report) and .log files, and
 # OUT_DIR/hosts.txt (each host's addresses). Needs root in the namespace (netns-run gives it).
 set -euo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+middleware="${MIDDLEWARE:-dds}"
 bin="$1"
 out="$2"
 seconds="$3"
@@ -45,18 +51,41 @@ for i in 1 2 3; do
   done
   ip link add "lan$i" type veth peer name eth0 netns "$pid"
   ip link set "lan$i" master br-lan up
-  nsenter -t "$pid" -n sh -c "
-    ip link set lo up
-    ip addr add 10.77.0.$i/24 dev eth0
-    ip link set eth0 multicast on up
-    ip route add 224.0.0.0/4 dev eth0"
+  if [ "$middleware" = zenoh ]; then
+    # No multicast anywhere on this LAN: only the router's address reaches the others.
+    nsenter -t "$pid" -n sh -c "
+      ip link set lo up
+      ip addr add 10.77.0.$i/24 dev eth0
+      ip link set eth0 multicast off up"
+  else
+    nsenter -t "$pid" -n sh -c "
+      ip link set lo up
+      ip addr add 10.77.0.$i/24 dev eth0
+      ip link set eth0 multicast on up
+      ip route add 224.0.0.0/4 dev eth0"
+  fi
   echo "host $i: $(nsenter -t "$pid" -n ip -brief addr show eth0)" >>"$out/hosts.txt"
 done
+
+mw_env=()
+if [ "$middleware" = zenoh ]; then
+  router=tcp/10.77.0.1:7447
+  peer="$here/../tests/interop/zenoh_peer.py"
+  nsenter -t "${holders[0]}" -n "${ZENOH_PYTHON:-python3}" "$peer" router "$router" \
+    >"$out/router.log" 2>&1 &
+  nodes+=($!)
+  for _ in $(seq 100); do grep -q "^router" "$out/router.log" && break; sleep 0.1; done
+  grep -q "^router" "$out/router.log" || { cat "$out/router.log" >&2; exit 1; }
+  mw_env=(RMW_IMPLEMENTATION=rmw_zenoh_cpp "ZENOH_CONFIG_OVERRIDE=mode=\"client\";connect/endpoints=[\"$router\"]")
+  nsenter -t "${holders[2]}" -n "${ZENOH_PYTHON:-python3}" "$peer" listen "$router" \
+    "$(( seconds / 2 ))" "$out/listener.json" >"$out/listener.log" 2>&1 &
+  nodes+=($!)
+fi
 
 on_host() {
   local host="$1" name="$2"
   shift 2
-  nsenter -t "${holders[$((host - 1))]}" -n env CARTPOLE_IN_NETNS=1 \
+  nsenter -t "${holders[$((host - 1))]}" -n env CARTPOLE_IN_NETNS=1 "${mw_env[@]}" \
     "$bin" --log info "$@" >"$out/$name.json" 2>"$out/$name.log" &
   nodes+=($!)
 }
@@ -64,5 +93,5 @@ on_host 2 estimator node estimator --image-reliability reliable ${EST_FLAGS:-}
 on_host 3 controller node controller
 on_host 1 sim node camera-sim --duration "$seconds" "$@"
 # The sim ends by itself after SECONDS; then the others are stopped (Ctrl-C) by cleanup.
-wait "${nodes[2]}"
+wait "${nodes[-1]}"
 sleep 1

@@ -28,6 +28,8 @@ py="$venv/bin/python"
   numpy colcon-core colcon-cmake colcon-ros colcon-library-path empy lark catkin-pkg
 # The foreign readers of the bag and Foxglove tests.
 "$py" -m pip install --quiet mcap==1.6.0 mcap-ros2-support==0.6.0 rosbags==0.11.9 websockets==17.4 pyyaml
+# The Zenoh router and foreign Zenoh subscriber of the across-hosts test (zenoh 1.10, as linked).
+"$py" -m pip install --quiet eclipse-zenoh==1.10.2
 
 site="$("$py" -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')"
 prefix="$("$py" -c 'import sys; print(sys.prefix)')"

@@ -16,6 +16,12 @@ fn main() -> std::process::ExitCode {
         eprintln!("error: {e:#}");
         return std::process::ExitCode::from(2);
     }
+    if let Some(m) = cli.middleware
+        && let Err(e) = cartpole::ros::middleware::install(m)
+    {
+        eprintln!("error: {e:#}");
+        return std::process::ExitCode::from(2);
+    }
     match cartpole::cli::run(cli) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {

@@ -8,11 +8,11 @@ mod common;
 use std::time::{Duration, Instant};
 
 use cartpole::ros::context::RosNode;
+use cartpole::ros::middleware::Subscription;
 use cartpole::ros::msgs::{CartPoleAction, CartPoleState, type_names};
 use cartpole::ros::qos;
 use common::{NodeProcess, rerun_in_netns, threads_and_rss};
 use futures::StreamExt;
-use ros2_client::Subscription;
 
 /// Messages of each kind seen by the observer in a time window.
 #[derive(Debug, Default)]

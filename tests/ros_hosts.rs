@@ -16,11 +16,18 @@ use common::{cartpole_bin, in_netns, repo, rerun_in_netns, run_ok};
 
 const SECONDS: f64 = 20.0;
 
-#[test]
-fn the_loop_closes_across_three_hosts_on_a_bridge() {
-    if rerun_in_netns("the_loop_closes_across_three_hosts_on_a_bridge") {
-        return;
-    }
+/// What `three_hosts.sh` left: each node's report, the hosts' addresses, the output folder.
+struct Run {
+    sim: serde_json::Value,
+    est: serde_json::Value,
+    ctl: serde_json::Value,
+    hosts: String,
+    out: std::path::PathBuf,
+    _dir: tempfile::TempDir,
+}
+
+/// Runs the loop on three hosts for `SECONDS` at 600x400 (`env`: the script's settings).
+fn three_hosts(env: &[(&str, &str)]) -> Run {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("hosts");
     let script = repo().join("launch_scripts/three_hosts.sh");
@@ -39,7 +46,7 @@ fn the_loop_closes_across_three_hosts_on_a_bridge() {
             "30",
         ],
     );
-    c.env("CARTPOLE_IN_NETNS", "1");
+    c.env("CARTPOLE_IN_NETNS", "1").envs(env.iter().copied());
     run_ok(c);
     let read = |name: &str| -> serde_json::Value {
         let text = std::fs::read_to_string(out.join(format!("{name}.json"))).unwrap();
@@ -51,8 +58,20 @@ fn the_loop_closes_across_three_hosts_on_a_bridge() {
             )
         })
     };
-    let (sim, est, ctl) = (read("sim"), read("estimator"), read("controller"));
-    let hosts = std::fs::read_to_string(out.join("hosts.txt")).unwrap();
+    Run {
+        sim: read("sim"),
+        est: read("estimator"),
+        ctl: read("controller"),
+        hosts: std::fs::read_to_string(out.join("hosts.txt")).unwrap(),
+        out,
+        _dir: dir,
+    }
+}
+
+/// The closed loop ran across the hosts: 30 Hz, every frame received, nearly every step
+/// commanded in time.
+fn assert_loop_closed(run: &Run) {
+    let (sim, est, ctl, hosts) = (&run.sim, &run.est, &run.ctl, &run.hosts);
     let published = sim["frames_published"].as_u64().unwrap();
     let applied = sim["commands_applied"].as_u64().unwrap();
     let latency = &sim["image_to_action"];
@@ -89,4 +108,65 @@ fn the_loop_closes_across_three_hosts_on_a_bridge() {
         "{missing} of {published} steps without a command in time: {sim}"
     );
     assert!(ctl["actions_published"].as_u64().unwrap() >= applied);
+}
+
+#[test]
+fn the_loop_closes_across_three_hosts_on_a_bridge() {
+    if rerun_in_netns("the_loop_closes_across_three_hosts_on_a_bridge") {
+        return;
+    }
+    assert_loop_closed(&three_hosts(&[]));
+}
+
+/// The same loop over Zenoh, on a LAN that carries no multicast: a Zenoh router on host 1
+/// (PyPI's eclipse-zenoh), the nodes its clients, and a subscriber we did not write (Python
+/// eclipse-zenoh) on host 3 decoding the estimated state's CDR with rosbags.
+#[cfg(feature = "zenoh")]
+#[test]
+fn the_loop_closes_through_a_zenoh_router_without_multicast() {
+    if rerun_in_netns("the_loop_closes_through_a_zenoh_router_without_multicast") {
+        return;
+    }
+    let python = common::venv_python();
+    let run = three_hosts(&[
+        ("MIDDLEWARE", "zenoh"),
+        ("ZENOH_PYTHON", python.to_str().unwrap()),
+    ]);
+    assert_loop_closed(&run);
+    for (name, report) in [("sim", &run.sim), ("estimator", &run.est)] {
+        let log = std::fs::read_to_string(run.out.join(format!("{name}.log"))).unwrap();
+        assert!(
+            log.contains("node up (Zenoh)"),
+            "{name}: {}\n{report}",
+            common::tail(&log, 20)
+        );
+    }
+    let text = std::fs::read_to_string(run.out.join("listener.json")).unwrap_or_else(|e| {
+        let log = std::fs::read_to_string(run.out.join("listener.log")).unwrap_or_default();
+        panic!("the Python subscriber wrote no report ({e}): {log}")
+    });
+    let heard: serde_json::Value = serde_json::from_str(&text).unwrap();
+    eprintln!(
+        "Python eclipse-zenoh subscriber: {} samples, {} decoded, keys {}, last {}",
+        heard["samples"], heard["decoded"], heard["keys"], heard["last"]
+    );
+    let decoded = heard["decoded"].as_u64().unwrap();
+    // Half the run at 30 Hz, every sample a CartPoleState rosbags decodes.
+    assert!(decoded as f64 >= 0.9 * 30.0 * SECONDS / 2.0, "{heard}");
+    assert_eq!(heard["undecodable"], 0, "{heard}");
+    assert_eq!(heard["finite"], true, "{heard}");
+    assert_eq!(heard["last"]["frame_id"], "cartpole", "{heard}");
+    // The camera's frames are standard CDR too: sensor_msgs/Image as rosbags reads it.
+    let images = &heard["images"];
+    assert!(images["decoded"].as_u64().unwrap() > 0, "{images}");
+    assert_eq!(images["undecodable"], 0, "{images}");
+    assert_eq!(images["last"]["data_len"], 600 * 400 * 3, "{images}");
+    // rmw_zenoh's key: <domain>/<topic>/<DDS type name>/<type hash>.
+    let key = heard["keys"][0].as_str().unwrap();
+    assert!(
+        key.starts_with(
+            "0/cartpole/estimated_state/cartpole_msgs::msg::dds_::CartPoleState_/RIHS01_"
+        ),
+        "{key}"
+    );
 }

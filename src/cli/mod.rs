@@ -39,6 +39,11 @@ pub struct Cli {
     /// Log filter (tracing's env-filter syntax), e.g. "info" or "cartpole=debug".
     #[arg(long, global = true, default_value = "info")]
     pub log: String,
+    /// ROS 2 middleware of the nodes: dds, or zenoh (through a Zenoh router, configured as
+    /// rmw_zenoh is: ZENOH_CONFIG_OVERRIDE, ZENOH_SESSION_CONFIG_URI). Default:
+    /// RMW_IMPLEMENTATION's (rmw_zenoh_cpp is zenoh), else dds.
+    #[arg(long, global = true, value_name = "MIDDLEWARE")]
+    pub middleware: Option<crate::ros::middleware::Middleware>,
     #[command(subcommand)]
     pub command: Command,
 }

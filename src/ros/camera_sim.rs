@@ -24,6 +24,7 @@ use super::context::{
 use super::diagnostics::{self, DiagnosticArray, Health, RateWindow};
 use super::follow::{Departures, Follower};
 use super::guard::{FUTURE_STAMP, WireGuard};
+use super::middleware::{AnyNode, Publisher};
 use super::msgs::{
     CameraInfo, CartPoleAction, CartPoleState, CompressedImage, Header, Image, Time, type_names,
 };
@@ -266,12 +267,12 @@ impl Lens {
 
 /// The image publisher of the chosen transport.
 enum ImagePublisher {
-    Raw(ros2_client::Publisher<Image>),
-    Compressed(ros2_client::Publisher<CompressedImage>, Codec, u8),
+    Raw(Publisher<Image>),
+    Compressed(Publisher<CompressedImage>, Codec, u8),
 }
 
 impl ImagePublisher {
-    fn subscription_count(&self, node: &ros2_client::Node) -> usize {
+    fn subscription_count(&self, node: &AnyNode) -> usize {
         match self {
             ImagePublisher::Raw(p) => p.get_subscription_count(node),
             ImagePublisher::Compressed(p, ..) => p.get_subscription_count(node),
@@ -807,7 +808,7 @@ impl CommandDesk {
 
     fn receive(
         &mut self,
-        msg: ros2_client::ReadResult<(CartPoleAction, ros2_client::MessageInfo)>,
+        msg: super::middleware::Received<CartPoleAction>,
         ep: &Episode,
         now: Time,
     ) {

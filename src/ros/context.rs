@@ -5,13 +5,12 @@
 use anyhow::{Result, anyhow, bail};
 use ros2_client::dds::rustdds::policy::ResourceLimits;
 use ros2_client::dds::rustdds::{QosPolicies, QosPolicyBuilder, RTPSEntity, Topic, TopicKind};
-use ros2_client::{
-    Context, ContextOptions, MessageTypeName, Name, Node, NodeName, NodeOptions, Publisher,
-    QosProfile, Subscription,
-};
+use ros2_client::dds::{Context, ContextOptions};
+use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions, QosProfile};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
+use super::middleware::{AnyNode, Middleware, Publisher, Server, Subscription};
 use super::names::NodeIdentity;
 
 /// Default topic names: relative, so they resolve under the node's namespace (`/cartpole`
@@ -139,22 +138,43 @@ pub async fn stop_requested() -> &'static str {
 /// a loaded machine lost a recording's last applied action about one run in five.
 pub const WRITER_LINGER: std::time::Duration = std::time::Duration::from_millis(500);
 
-/// One node with its own DDS participant, spinning on the current tokio runtime.
+/// One node with its own DDS participant spinning on the current tokio runtime, or its own
+/// Zenoh session (`super::middleware`).
 pub struct RosNode {
-    pub node: Node,
+    /// What publishers and subscriptions count their matches against.
+    pub node: AnyNode,
     /// Name, namespace and remaps from `--ros-args`.
     pub identity: NodeIdentity,
-    spinner: tokio::task::JoinHandle<()>,
-    // Kept so the participant outlives the node and its spinner.
-    context: Context,
+    // Kept so the participant or session outlives the node.
+    backend: Backend,
     name: String,
     /// The participant runs DDS Security (with an enclave's keys).
     secured: bool,
 }
 
+enum Backend {
+    Dds {
+        spinner: tokio::task::JoinHandle<()>,
+        context: Context,
+    },
+    #[cfg(feature = "zenoh")]
+    Zenoh(ros2_client::zenoh::Context),
+}
+
 impl RosNode {
-    /// Opens the node our code calls `name`; `--ros-args` may rename it and move it.
+    /// Opens the node our code calls `name` on the process's middleware; `--ros-args` may
+    /// rename it and move it.
     pub fn open(name: &str) -> Result<Self> {
+        match super::middleware::installed()? {
+            Middleware::Dds => Self::open_dds(name),
+            #[cfg(feature = "zenoh")]
+            Middleware::Zenoh => Self::open_zenoh(name),
+            #[cfg(not(feature = "zenoh"))]
+            Middleware::Zenoh => unreachable!("installed() checks the build"),
+        }
+    }
+
+    fn open_dds(name: &str) -> Result<Self> {
         let ros_args = super::ros_args::installed();
         let identity = ros_args.identity(name)?;
         let domain = domain_id_from_env()?;
@@ -185,7 +205,7 @@ impl RosNode {
                 // Our own parameter services (`super::params`) describe each parameter;
                 // ros2-client's would answer on the same names.
                 NodeOptions::new()
-                    .enable_rosout(super::ros_args::installed().rosout_logs)
+                    .enable_rosout(ros_args.rosout_logs)
                     .start_parameter_services(false),
             )
             .map_err(|e| anyhow!("cannot create node {fqn}: {e:?}"))?;
@@ -210,30 +230,85 @@ impl RosNode {
             "node up"
         );
         Ok(Self {
-            node,
+            node: AnyNode::Dds(node),
             identity,
-            spinner,
-            context,
+            backend: Backend::Dds { spinner, context },
             name: name.to_string(),
             secured: keys.is_some(),
         })
     }
 
+    /// A node on its own Zenoh session (rmw_zenoh's configuration: `super::middleware`). DDS
+    /// Security's keys do not apply to Zenoh: a keystore is refused rather than ignored.
+    #[cfg(feature = "zenoh")]
+    fn open_zenoh(name: &str) -> Result<Self> {
+        let ros_args = super::ros_args::installed();
+        let identity = ros_args.identity(name)?;
+        let domain = domain_id_from_env()?;
+        let fqn = identity.fully_qualified_name();
+        if super::security::installed()?.enabled {
+            bail!(
+                "{fqn}: ROS_SECURITY_ENABLE=true (DDS Security) needs the DDS middleware; \
+                 Zenoh secures its links with TLS in its own configuration"
+            );
+        }
+        let config = super::middleware::zenoh_config()?;
+        let context = ros2_client::zenoh::Context::with_options(
+            ros2_client::zenoh::ContextOptions::new()
+                .domain_id(domain)
+                .zenoh_config(config),
+        )
+        .map_err(|e| anyhow!("cannot open a Zenoh session for {fqn}: {e:?}"))?;
+        let node = context
+            .new_node(
+                NodeName::new(&identity.namespace, &identity.name)
+                    .map_err(|e| anyhow!("bad node name {fqn:?}: {e:?}"))?,
+                // Our parameter services, as on DDS; rosout goes through tracing only.
+                NodeOptions::new()
+                    .enable_rosout(false)
+                    .start_parameter_services(false),
+            )
+            .map_err(|e| anyhow!("cannot create node {fqn}: {e:?}"))?;
+        let session = context.session().zid();
+        tracing::info!(node = name, name = fqn, domain, %session, "node up (Zenoh)");
+        Ok(Self {
+            node: AnyNode::Zenoh(node),
+            identity,
+            backend: Backend::Zenoh(context),
+            name: name.to_string(),
+            secured: false,
+        })
+    }
+
     /// Shuts down in order: the node (which stops its spinner), the spinner's readers, then the
-    /// participant. Drop this node's publishers and subscriptions first.
+    /// participant or session. Drop this node's publishers and subscriptions first.
     pub async fn close(self) {
         let RosNode {
             node,
             identity: _,
-            spinner,
-            context,
+            backend,
             name,
             secured: _,
         } = self;
         super::rosout::unregister(&name);
         drop(node);
-        let _ = tokio::time::timeout(std::time::Duration::from_secs(2), spinner).await;
-        drop(context);
+        match backend {
+            Backend::Dds { spinner, context } => {
+                let _ = tokio::time::timeout(std::time::Duration::from_secs(2), spinner).await;
+                drop(context);
+            }
+            #[cfg(feature = "zenoh")]
+            Backend::Zenoh(context) => drop(context),
+        }
+    }
+
+    /// The middleware this node speaks.
+    pub fn middleware(&self) -> Middleware {
+        match self.backend {
+            Backend::Dds { .. } => Middleware::Dds,
+            #[cfg(feature = "zenoh")]
+            Backend::Zenoh(_) => Middleware::Zenoh,
+        }
     }
 
     /// Whether the node's participant runs DDS Security.
@@ -241,9 +316,16 @@ impl RosNode {
         self.secured
     }
 
-    /// What this node's participant knows of publishers that left the graph.
+    /// What this node's participant knows of publishers that left the graph (on Zenoh, none
+    /// is known to leave: a follower keeps the publisher it took).
     pub fn departures(&self) -> super::follow::Departures {
-        super::follow::Departures::of(&self.context.domain_participant())
+        match &self.backend {
+            Backend::Dds { context, .. } => {
+                super::follow::Departures::of(&context.domain_participant())
+            }
+            #[cfg(feature = "zenoh")]
+            Backend::Zenoh(_) => super::follow::Departures::default(),
+        }
     }
 
     /// The name our code opened the node under (the `node` field of its log events).
@@ -261,24 +343,31 @@ impl RosNode {
         self.identity.resolve(topic)
     }
 
-    /// The DDS topic for `topic` as this node names it. With `max_samples`, the topic is made on
-    /// the participant with that resource limit (`subscription_capped`).
-    fn topic(
-        &self,
-        topic: &str,
-        type_name: (&str, &str),
-        qos: &QosProfile,
-        max_samples: Option<i32>,
-    ) -> Result<Topic> {
+    /// `topic` resolved for this node, as ros2-client's `Name`.
+    fn topic_name(&self, topic: &str) -> Result<(String, Name)> {
         let resolved = self.resolve(topic)?;
         if resolved != topic {
             tracing::debug!(node = self.name, "{topic} resolves to {resolved}");
         }
         let name = topic_name(&resolved)?;
+        Ok((resolved, name))
+    }
+
+    /// The DDS topic for `topic` as this node names it. With `max_samples`, the topic is made on
+    /// the participant with that resource limit (`subscription_capped`).
+    fn dds_topic(
+        &self,
+        node: &ros2_client::dds::Node,
+        context: &Context,
+        topic: &str,
+        type_name: (&str, &str),
+        qos: &QosProfile,
+        max_samples: Option<i32>,
+    ) -> Result<Topic> {
+        let (resolved, name) = self.topic_name(topic)?;
         let type_name = MessageTypeName::new(type_name.0, type_name.1);
         let made = match max_samples {
-            None => self
-                .node
+            None => node
                 .create_topic(&name, type_name, qos)
                 .map_err(|e| format!("{e:?}")),
             Some(max_samples) => {
@@ -293,7 +382,7 @@ impl RosNode {
                         })
                         .build(),
                 );
-                self.context
+                context
                     .domain_participant()
                     .create_topic(
                         name.to_dds_name("rt", &node_name, ""),
@@ -307,18 +396,51 @@ impl RosNode {
         made.map_err(|e| anyhow!("cannot create topic {resolved}: {e}"))
     }
 
+    #[cfg(feature = "zenoh")]
+    fn zenoh_topic(
+        &self,
+        node: &ros2_client::zenoh::Node,
+        topic: &str,
+        type_name: (&str, &str),
+        qos: &QosProfile,
+    ) -> Result<ros2_client::zenoh::Topic> {
+        let (_, name) = self.topic_name(topic)?;
+        let type_name = MessageTypeName::new(type_name.0, type_name.1);
+        Ok(node.create_topic(&name, type_name, qos))
+    }
+
     pub fn publisher<M: Serialize>(
         &mut self,
         topic: &str,
         type_name: (&str, &str),
         qos: QosProfile,
     ) -> Result<Publisher<M>> {
-        let t = self.topic(topic, type_name, &qos, None)?;
-        let p = self
-            .node
-            .create_publisher(&t, Some(qos))
-            .map_err(|e| anyhow!("cannot publish {topic}: {e:?}"))?;
-        tracing::debug!(node = self.name, guid = ?p.guid(), "publishing {topic}");
+        let p = match (&self.node, &self.backend) {
+            (AnyNode::Dds(node), Backend::Dds { context, .. }) => {
+                let t = self.dds_topic(node, context, topic, type_name, &qos, None)?;
+                // Refutable with the `zenoh` feature.
+                #[allow(irrefutable_let_patterns)]
+                let AnyNode::Dds(node) = &mut self.node else {
+                    unreachable!("matched above")
+                };
+                Publisher::Dds(
+                    node.create_publisher(&t, Some(qos))
+                        .map_err(|e| anyhow!("cannot publish {topic}: {e:?}"))?,
+                )
+            }
+            #[cfg(feature = "zenoh")]
+            (AnyNode::Zenoh(node), _) => {
+                let t = self.zenoh_topic(node, topic, type_name, &qos)?;
+                Publisher::Zenoh(
+                    node.create_publisher(&t, Some(qos))
+                        .map_err(|e| anyhow!("cannot publish {topic}: {e:?}"))?,
+                    std::marker::PhantomData,
+                )
+            }
+            #[cfg(feature = "zenoh")]
+            _ => unreachable!("a node and its backend are of one middleware"),
+        };
+        tracing::debug!(node = self.name, gid = ?p.gid(), "publishing {topic}");
         Ok(p)
     }
 
@@ -327,21 +449,15 @@ impl RosNode {
     /// set resource limits, which ros2-client's `QosProfile` cannot: 64 camera frames of 720 kB
     /// are 46 MB. So the topic is made on the participant with the limit and the reader takes
     /// the topic's QoS. For the one reader of a participant's large samples (the images).
-    pub fn subscription_capped<M: DeserializeOwned + 'static>(
+    /// Zenoh keeps no such cache: there it is an ordinary subscription.
+    pub fn subscription_capped<M: DeserializeOwned + Send + Sync + 'static>(
         &mut self,
         topic: &str,
         type_name: (&str, &str),
         qos: QosProfile,
         max_samples: i32,
     ) -> Result<Subscription<M>> {
-        // The reader takes the topic's QoS, limit included (ros2-client's would drop it).
-        let t = self.topic(topic, type_name, &qos, Some(max_samples))?;
-        let s = self
-            .node
-            .create_subscription(&t, None)
-            .map_err(|e| anyhow!("cannot subscribe {topic}: {e:?}"))?;
-        tracing::debug!(node = self.name, guid = ?s.guid(), max_samples, "subscribed to {topic}");
-        Ok(s)
+        self.subscribe(topic, type_name, qos, Some(max_samples))
     }
 
     pub fn subscription<M: DeserializeOwned + 'static>(
@@ -350,13 +466,78 @@ impl RosNode {
         type_name: (&str, &str),
         qos: QosProfile,
     ) -> Result<Subscription<M>> {
-        let t = self.topic(topic, type_name, &qos, None)?;
-        let s = self
-            .node
-            .create_subscription(&t, Some(qos))
-            .map_err(|e| anyhow!("cannot subscribe {topic}: {e:?}"))?;
-        tracing::debug!(node = self.name, guid = ?s.guid(), "subscribed to {topic}");
+        self.subscribe(topic, type_name, qos, None)
+    }
+
+    fn subscribe<M: DeserializeOwned + 'static>(
+        &mut self,
+        topic: &str,
+        type_name: (&str, &str),
+        qos: QosProfile,
+        max_samples: Option<i32>,
+    ) -> Result<Subscription<M>> {
+        let s = match (&self.node, &self.backend) {
+            (AnyNode::Dds(node), Backend::Dds { context, .. }) => {
+                let t = self.dds_topic(node, context, topic, type_name, &qos, max_samples)?;
+                // Refutable with the `zenoh` feature.
+                #[allow(irrefutable_let_patterns)]
+                let AnyNode::Dds(node) = &mut self.node else {
+                    unreachable!("matched above")
+                };
+                // A capped reader takes the topic's QoS, limit included (ros2-client's would
+                // drop it).
+                let qos = max_samples.is_none().then_some(qos);
+                Subscription::Dds(
+                    node.create_subscription(&t, qos)
+                        .map_err(|e| anyhow!("cannot subscribe {topic}: {e:?}"))?,
+                )
+            }
+            #[cfg(feature = "zenoh")]
+            (AnyNode::Zenoh(node), _) => {
+                let t = self.zenoh_topic(node, topic, type_name, &qos)?;
+                Subscription::Zenoh(
+                    node.create_subscription(&t, Some(qos))
+                        .map_err(|e| anyhow!("cannot subscribe {topic}: {e:?}"))?,
+                )
+            }
+            #[cfg(feature = "zenoh")]
+            _ => unreachable!("a node and its backend are of one middleware"),
+        };
+        tracing::debug!(node = self.name, ?max_samples, "subscribed to {topic}");
         Ok(s)
+    }
+
+    /// A service server at `service` (absolute) of type `pkg/srv/Type`.
+    pub fn server<Req, Resp>(
+        &mut self,
+        service: &str,
+        type_name: (&str, &str),
+        qos: QosProfile,
+    ) -> Result<Server<Req, Resp>>
+    where
+        Req: ros2_client::Message + Clone + 'static,
+        Resp: ros2_client::Message + 'static,
+    {
+        let name = topic_name(service)?;
+        let type_name = ros2_client::ServiceTypeName::new(type_name.0, type_name.1);
+        let cannot = |e| anyhow!("cannot serve {service}: {e}");
+        Ok(match &mut self.node {
+            AnyNode::Dds(node) => Server::Dds(
+                node.create_server(
+                    ros2_client::dds::ServiceMapping::Enhanced,
+                    &name,
+                    &type_name,
+                    qos.clone(),
+                    qos,
+                )
+                .map_err(|e| cannot(format!("{e:?}")))?,
+            ),
+            #[cfg(feature = "zenoh")]
+            AnyNode::Zenoh(node) => Server::Zenoh(
+                node.create_server(&name, &type_name)
+                    .map_err(|e| cannot(format!("{e:?}")))?,
+            ),
+        })
     }
 }
 

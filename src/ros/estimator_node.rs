@@ -18,9 +18,9 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use super::middleware::Publisher;
 use anyhow::Result;
 use futures::StreamExt;
-use ros2_client::Publisher;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 

@@ -19,6 +19,7 @@ pub mod foxglove_bridge;
 pub mod guard;
 pub mod keystore;
 pub mod launch;
+pub mod middleware;
 pub mod monitor;
 pub mod msgs;
 pub mod names;

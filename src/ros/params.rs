@@ -10,15 +10,15 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::{Result, anyhow};
+use anyhow::Result;
 use ros2_client::builtin_interfaces::Time;
 use ros2_client::parameters::raw;
 use ros2_client::rcl_interfaces as rcl;
-use ros2_client::{Name, ServiceMapping, ServiceTypeName};
 use serde::Serialize;
 use tokio::sync::mpsc;
 
 use super::context::{RosNode, release_paced};
+use super::middleware::{Publisher, Server};
 use super::qos;
 use super::ros_args::ParamValue;
 
@@ -392,35 +392,25 @@ impl ParameterServices {
         let q = qos::services();
         macro_rules! server {
             ($name:literal, $ty:literal) => {
-                ros.node
-                    .create_server(
-                        ServiceMapping::Enhanced,
-                        &Name::new(&fqn, $name).map_err(|e| anyhow!("{fqn}/{}: {e:?}", $name))?,
-                        &ServiceTypeName::new("rcl_interfaces", $ty),
-                        q.clone(),
-                        q.clone(),
-                    )
-                    .map_err(|e| anyhow!("cannot serve {fqn}/{}: {e:?}", $name))?
+                ros.server(
+                    &format!("{fqn}/{}", $name),
+                    ("rcl_interfaces", $ty),
+                    q.clone(),
+                )?
             };
         }
-        let get: ros2_client::Server<rcl::GetParametersRequest, rcl::GetParametersResponse> =
+        let get: Server<rcl::GetParametersRequest, rcl::GetParametersResponse> =
             server!("get_parameters", "GetParameters");
-        let types: ros2_client::Server<
-            rcl::GetParameterTypesRequest,
-            rcl::GetParameterTypesResponse,
-        > = server!("get_parameter_types", "GetParameterTypes");
-        let set: ros2_client::Server<rcl::SetParametersRequest, rcl::SetParametersResponse> =
+        let types: Server<rcl::GetParameterTypesRequest, rcl::GetParameterTypesResponse> =
+            server!("get_parameter_types", "GetParameterTypes");
+        let set: Server<rcl::SetParametersRequest, rcl::SetParametersResponse> =
             server!("set_parameters", "SetParameters");
-        let set_atomic: ros2_client::Server<
-            rcl::SetParametersRequest,
-            rcl::SetParametersAtomicallyResponse,
-        > = server!("set_parameters_atomically", "SetParametersAtomically");
-        let list: ros2_client::Server<rcl::ListParametersRequest, rcl::ListParametersResponse> =
+        let set_atomic: Server<rcl::SetParametersRequest, rcl::SetParametersAtomicallyResponse> =
+            server!("set_parameters_atomically", "SetParametersAtomically");
+        let list: Server<rcl::ListParametersRequest, rcl::ListParametersResponse> =
             server!("list_parameters", "ListParameters");
-        let describe: ros2_client::Server<
-            rcl::DescribeParametersRequest,
-            rcl::DescribeParametersResponse,
-        > = server!("describe_parameters", "DescribeParameters");
+        let describe: Server<rcl::DescribeParametersRequest, rcl::DescribeParametersResponse> =
+            server!("describe_parameters", "DescribeParameters");
         let events = ros.publisher::<raw::ParameterEvent>(
             "/parameter_events",
             ("rcl_interfaces", "ParameterEvent"),
@@ -518,7 +508,7 @@ async fn announce(
     log_as: &str,
     changes: Vec<Change>,
     tx: &mpsc::Sender<Change>,
-    events: &ros2_client::Publisher<raw::ParameterEvent>,
+    events: &Publisher<raw::ParameterEvent>,
 ) {
     if changes.is_empty() {
         return;

@@ -12,9 +12,9 @@ use std::collections::{BTreeMap, HashMap};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use super::middleware::{AnyNode, Publisher};
 use anyhow::{Result, anyhow, bail};
 use futures::StreamExt;
-use ros2_client::Publisher;
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
@@ -180,7 +180,7 @@ impl AnyPublisher {
         sent.map_err(|e| anyhow!("cannot publish on {}: {e}", m.topic))
     }
 
-    fn subscription_count(&self, node: &ros2_client::Node) -> usize {
+    fn subscription_count(&self, node: &AnyNode) -> usize {
         match self {
             Self::Image(p) => p.get_subscription_count(node),
             Self::CompressedImage(p) => p.get_subscription_count(node),

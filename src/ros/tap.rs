@@ -4,13 +4,14 @@
 
 use std::time::Duration;
 
+use super::middleware::Subscription;
 use futures::StreamExt;
-use ros2_client::Subscription;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 use tokio::sync::{mpsc, watch};
 
 use super::context::RosNode;
+use super::middleware::AnyNode;
 use super::msgs::{CameraInfo, CartPoleAction, CartPoleState, CompressedImage, Image};
 use super::qos;
 use super::types::{RosType, TopicSpec};
@@ -68,7 +69,7 @@ pub fn resolved(
 }
 
 /// How many publishers one tapped topic has matched.
-type PublisherCount = Box<dyn Fn(&ros2_client::Node) -> usize + Send + Sync>;
+type PublisherCount = Box<dyn Fn(&AnyNode) -> usize + Send + Sync>;
 
 /// A subscription per topic, each a task that forwards what arrives until told to stop (and
 /// ends with the number of messages it could not decode).
@@ -174,7 +175,7 @@ impl Taps {
     }
 
     /// How many topics have at least one matched publisher now.
-    pub fn topics_with_publishers(&self, node: &ros2_client::Node) -> usize {
+    pub fn topics_with_publishers(&self, node: &AnyNode) -> usize {
         self.publisher_counts.iter().filter(|c| c(node) > 0).count()
     }
 
