@@ -8,7 +8,8 @@
 //! At MTU 1500 RustDDS sends a 720 kB frame as ~500 datagrams (on loopback, ~12): image to
 //! action took p50 14.4 / p99 26-29 ms here (3.4 / 12.8 ms with the links' MTU at 65000), so
 //! the default command wait of half a period (16.7 ms) missed most commands. The sim waits
-//! 30 ms here, as one would on a LAN (docs/ros.md, "Across hosts").
+//! 30 ms here, as one would on a LAN (docs/ros.md, "Across hosts"). The same loop runs over
+//! Zenoh through a router, with multicast off on every host (docs/ros.md, "Over Zenoh").
 
 mod common;
 
@@ -24,6 +25,14 @@ struct Run {
     hosts: String,
     out: std::path::PathBuf,
     _dir: tempfile::TempDir,
+}
+
+/// One loop of three hosts at a time (each test reruns itself in a sandbox, held meanwhile):
+/// two at once would share the 2 cores CI has.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn my_turn() -> std::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner())
 }
 
 /// Runs the loop on three hosts for `SECONDS` at 600x400 (`env`: the script's settings).
@@ -112,6 +121,7 @@ fn assert_loop_closed(run: &Run) {
 
 #[test]
 fn the_loop_closes_across_three_hosts_on_a_bridge() {
+    let _turn = my_turn();
     if rerun_in_netns("the_loop_closes_across_three_hosts_on_a_bridge") {
         return;
     }
@@ -119,11 +129,13 @@ fn the_loop_closes_across_three_hosts_on_a_bridge() {
 }
 
 /// The same loop over Zenoh, on a LAN that carries no multicast: a Zenoh router on host 1
-/// (PyPI's eclipse-zenoh), the nodes its clients, and a subscriber we did not write (Python
-/// eclipse-zenoh) on host 3 decoding the estimated state's CDR with rosbags.
+/// (PyPI's eclipse-zenoh), the nodes its clients, and a peer we did not write (Python
+/// eclipse-zenoh) on host 3 decoding the estimated state's and the images' CDR with rosbags and
+/// calling the sim's get_parameters service.
 #[cfg(feature = "zenoh")]
 #[test]
 fn the_loop_closes_through_a_zenoh_router_without_multicast() {
+    let _turn = my_turn();
     if rerun_in_netns("the_loop_closes_through_a_zenoh_router_without_multicast") {
         return;
     }
@@ -161,6 +173,10 @@ fn the_loop_closes_through_a_zenoh_router_without_multicast() {
     assert!(images["decoded"].as_u64().unwrap() > 0, "{images}");
     assert_eq!(images["undecodable"], 0, "{images}");
     assert_eq!(images["last"]["data_len"], 600 * 400 * 3, "{images}");
+    // The sim's parameter service answers a Zenoh query made as rmw_zenoh makes one.
+    let rate = &heard["parameters"]["values"][0];
+    assert_eq!(rate["type"], 3, "a double: {}", heard["parameters"]);
+    assert_eq!(rate["double"], 30.0, "{}", heard["parameters"]);
     // rmw_zenoh's key: <domain>/<topic>/<DDS type name>/<type hash>.
     let key = heard["keys"][0].as_str().unwrap();
     assert!(

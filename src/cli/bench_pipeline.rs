@@ -2,7 +2,8 @@
 //! size, for `--seconds` at 30 Hz: image-to-action latency (p50, p99, max), frames lost, steps
 //! without a command, CPU % and RSS of each node (RSS after warm-up and at the end, for the
 //! soak), and where a frame's time goes stage by stage (`bench_stages`); then lockstep steps/s
-//! of the in-process launcher. Run it where DDS may open sockets
+//! of the in-process launcher. With `--middleware zenoh` the nodes run over Zenoh, through a
+//! router the bench starts (`node zenoh-router`). Run it where DDS may open sockets
 //! (on an isolated machine: `launch_scripts/netns-run cartpole bench pipeline`).
 
 use std::path::{Path, PathBuf};
@@ -103,9 +104,9 @@ struct Watched {
 }
 
 impl Watched {
-    /// Starts `bin args`; with a keystore, secured.
-    fn spawn(bin: &Path, args: &[&str], out: &Path, keystore: Option<&Path>) -> Result<Self> {
-        let child = command(bin, keystore)
+    /// Starts `bin args` in `env`.
+    fn spawn(bin: &Path, args: &[&str], out: &Path, env: &NodeEnv) -> Result<Self> {
+        let child = command(bin, env)
             .args(["--log", "warn"])
             .args(args)
             .stdout(std::fs::File::create(out)?)
@@ -159,17 +160,32 @@ impl Watched {
     }
 }
 
-/// `bin`, secured as rcl's environment says when there is a keystore: each node takes its own
-/// enclave in it.
-fn command(bin: &Path, keystore: Option<&Path>) -> Command {
+/// How the nodes run: secured with a keystore (each node its own enclave in it), and over
+/// which middleware (on Zenoh, the bench's own router's endpoint).
+struct NodeEnv<'a> {
+    keystore: Option<&'a Path>,
+    zenoh_router: Option<&'a str>,
+}
+
+/// `bin` in `env`, as rcl's and rmw_zenoh's environment variables say.
+fn command(bin: &Path, env: &NodeEnv) -> Command {
     let mut c = Command::new(bin);
-    if let Some(ks) = keystore {
+    if let Some(ks) = env.keystore {
         c.env("ROS_SECURITY_ENABLE", "true")
             .env("ROS_SECURITY_STRATEGY", "Enforce")
             .env("ROS_SECURITY_KEYSTORE", ks);
     }
+    if let Some(router) = env.zenoh_router {
+        c.env("RMW_IMPLEMENTATION", "rmw_zenoh_cpp").env(
+            "ZENOH_CONFIG_OVERRIDE",
+            format!(r#"connect/endpoints=["{router}"]"#),
+        );
+    }
     c
 }
+
+/// Where the bench's Zenoh router listens: not rmw_zenoh's 7447, which a user's router may hold.
+const BENCH_ZENOH_ROUTER: &str = "tcp/127.0.0.1:17447";
 
 fn read_json(path: &Path) -> Result<serde_json::Value> {
     let text = std::fs::read_to_string(path)?;
@@ -188,7 +204,7 @@ fn run_size(
     size: &str,
     args: &BenchPipelineArgs,
     dir: &Path,
-    keystore: Option<&Path>,
+    env: &NodeEnv,
 ) -> Result<SizeResult> {
     let (w, h) = parse_size(size)?;
     let (ws, hs) = (w.to_string(), h.to_string());
@@ -222,13 +238,13 @@ fn run_size(
             &est_tl_s,
         ],
         &dir.join("estimator.json"),
-        keystore,
+        env,
     )?;
     let mut ctl = Watched::spawn(
         bin,
         &["node", "controller", "--timeline", &ctl_tl_s],
         &dir.join("controller.json"),
-        keystore,
+        env,
     )?;
     let mut sim = Watched::spawn(
         bin,
@@ -245,7 +261,7 @@ fn run_size(
             &sim_tl_s,
         ],
         &dir.join("camera_sim.json"),
-        keystore,
+        env,
     )?;
     let t0 = Instant::now();
     let warm_from_ns = wall_ns() + (args.warmup * 1e9) as i64;
@@ -315,11 +331,11 @@ fn run_lockstep(
     size: &str,
     episodes: usize,
     dir: &Path,
-    keystore: Option<&Path>,
+    env: &NodeEnv,
 ) -> Result<LockstepResult> {
     let (w, h) = parse_size(size)?;
     let json = dir.join("lockstep.json");
-    let status = command(bin, keystore)
+    let status = command(bin, env)
         .args([
             "--log",
             "warn",
@@ -363,10 +379,29 @@ pub fn run(args: &BenchPipelineArgs) -> Result<()> {
             &crate::ros::keystore::pipeline_policies(namespace)?,
         )?;
     }
-    let keystore = args.secure.then_some(keystore.as_path());
+    let zenoh = crate::ros::middleware::installed()? == crate::ros::middleware::Middleware::Zenoh;
+    let env = NodeEnv {
+        keystore: args.secure.then_some(keystore.as_path()),
+        zenoh_router: zenoh.then_some(BENCH_ZENOH_ROUTER),
+    };
+    // On Zenoh the nodes find each other through a router of our own (`node zenoh-router`).
+    let no_env = NodeEnv {
+        keystore: None,
+        zenoh_router: None,
+    };
+    let mut router = zenoh
+        .then(|| {
+            Watched::spawn(
+                &bin,
+                &["node", "zenoh-router", "--listen", BENCH_ZENOH_ROUTER],
+                &dir.join("router.json"),
+                &no_env,
+            )
+        })
+        .transpose()?;
     let mut sizes = Vec::new();
     for size in &args.sizes {
-        sizes.push(run_size(&bin, size, args, &dir, keystore)?);
+        sizes.push(run_size(&bin, size, args, &dir, &env)?);
     }
     let mut lockstep = Vec::new();
     for size in &args.sizes {
@@ -375,8 +410,11 @@ pub fn run(args: &BenchPipelineArgs) -> Result<()> {
             size,
             args.lockstep_episodes,
             &dir,
-            keystore,
+            &env,
         )?);
+    }
+    if let Some(router) = &mut router {
+        router.interrupt_and_wait()?;
     }
     let _ = std::fs::remove_dir_all(&dir);
     println!(

@@ -29,6 +29,9 @@ pub enum NodeCommand {
     Replay(ReplayConfig),
     /// Foxglove WebSocket live view of the pipeline's topics.
     FoxgloveBridge(FoxgloveBridgeConfig),
+    /// A Zenoh router (what zenohd is) for nodes on `--middleware zenoh`.
+    #[cfg(feature = "zenoh")]
+    ZenohRouter(crate::ros::zenoh_router::ZenohRouterConfig),
 }
 
 /// Runs `work` on a fresh runtime, then gives its tasks at most `SHUTDOWN_GRACE` to end.
@@ -139,6 +142,10 @@ pub fn run_node(cmd: &NodeCommand) -> Result<()> {
             }
             NodeCommand::FoxgloveBridge(cfg) => serde_json::to_string_pretty(
                 &foxglove_bridge::run(cfg.clone(), stop_rx, None).await?,
+            )?,
+            #[cfg(feature = "zenoh")]
+            NodeCommand::ZenohRouter(cfg) => serde_json::to_string_pretty(
+                &crate::ros::zenoh_router::run(cfg.clone(), stop_rx).await?,
             )?,
         };
         println!("{json}");

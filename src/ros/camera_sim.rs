@@ -272,6 +272,13 @@ enum ImagePublisher {
 }
 
 impl ImagePublisher {
+    fn gid(&self) -> ros2_client::Gid {
+        match self {
+            ImagePublisher::Raw(p) => p.gid(),
+            ImagePublisher::Compressed(p, ..) => p.gid(),
+        }
+    }
+
     fn subscription_count(&self, node: &AnyNode) -> usize {
         match self {
             ImagePublisher::Raw(p) => p.get_subscription_count(node),
@@ -509,7 +516,14 @@ pub async fn run(
         qos::small_input(),
     )?;
     if let Some(rig) = &cfg.guard.rig {
-        rig.join(applied_pub.gid());
+        for gid in [
+            image_pub.gid(),
+            info_pub.gid(),
+            true_pub.gid(),
+            applied_pub.gid(),
+        ] {
+            rig.join(gid);
+        }
     }
     let mut commands = Box::pin(cmd_sub.async_stream());
 

@@ -239,7 +239,7 @@ impl RosNode {
     }
 
     /// A node on its own Zenoh session (rmw_zenoh's configuration: `super::middleware`). DDS
-    /// Security's keys do not apply to Zenoh: a keystore is refused rather than ignored.
+    /// Security does not apply to Zenoh: security switched on is refused rather than ignored.
     #[cfg(feature = "zenoh")]
     fn open_zenoh(name: &str) -> Result<Self> {
         let ros_args = super::ros_args::installed();

@@ -43,27 +43,39 @@ impl fmt::Debug for Participant {
 
 /// The participants of one launch's nodes, filled in as each node comes up.
 #[derive(Debug, Clone, Default)]
-pub struct Rig(Arc<RwLock<Vec<Participant>>>);
+pub struct Rig(Arc<RwLock<Members>>);
+
+#[derive(Debug, Default)]
+struct Members {
+    participants: Vec<Participant>,
+    /// Each publisher a node joined with. On DDS its participant covers all its entities; on
+    /// Zenoh a GID is a hash of the entity's liveliness key, sharing no prefix with its node's
+    /// others, so a node joins with every publisher the others read.
+    publishers: Vec<Gid>,
+}
 
 impl Rig {
-    /// A node of this launch says who it is (by any of its entities' GIDs).
+    /// A node of this launch says who it is: by its publishers' GIDs (on DDS any one will do).
     pub fn join(&self, gid: Gid) {
         let p = Participant::of(gid);
         let mut members = self.0.write().unwrap_or_else(|e| e.into_inner());
-        if !members.contains(&p) {
-            members.push(p);
+        if !members.participants.contains(&p) {
+            members.participants.push(p);
+        }
+        if !members.publishers.contains(&gid) {
+            members.publishers.push(gid);
         }
     }
 
-    pub fn contains(&self, p: Participant) -> bool {
-        self.0
-            .read()
-            .unwrap_or_else(|e| e.into_inner())
-            .contains(&p)
+    /// Whether `gid` is a publisher of this launch.
+    pub fn admits(&self, gid: Gid) -> bool {
+        let members = self.0.read().unwrap_or_else(|e| e.into_inner());
+        members.publishers.contains(&gid) || members.participants.contains(&Participant::of(gid))
     }
 
     fn members(&self) -> Vec<Participant> {
-        self.0.read().unwrap_or_else(|e| e.into_inner()).clone()
+        let members = self.0.read().unwrap_or_else(|e| e.into_inner());
+        members.participants.clone()
     }
 }
 
@@ -201,7 +213,7 @@ impl Follower {
 
     fn choose(&mut self, gid: Gid, now: Instant) -> Result<(), &'static str> {
         if let Some(rig) = &self.pinned {
-            if rig.contains(Participant::of(gid)) {
+            if rig.admits(gid) {
                 self.followed = Some((gid, now));
                 return Ok(());
             }

@@ -131,6 +131,8 @@ pub fn zenoh_config() -> Result<::zenoh::Config> {
 }
 
 /// A node of either middleware, to count matches against.
+// Made once per node or endpoint and never moved on a message's path: the size gap costs nothing.
+#[allow(clippy::large_enum_variant)]
 pub enum AnyNode {
     Dds(dds::Node),
     #[cfg(feature = "zenoh")]
@@ -217,6 +219,7 @@ impl<M: Serialize> Publisher<M> {
 }
 
 /// Either middleware's subscription.
+#[allow(clippy::large_enum_variant)] // as `AnyNode`
 pub enum Subscription<M> {
     Dds(dds::Subscription<M>),
     #[cfg(feature = "zenoh")]
@@ -265,6 +268,7 @@ impl<M: DeserializeOwned + Send + Sync + 'static> Subscription<M> {
 }
 
 /// Either middleware's service server.
+#[allow(clippy::large_enum_variant)] // as `AnyNode`
 pub enum Server<Req, Resp>
 where
     Req: ros2_client::Message + 'static,

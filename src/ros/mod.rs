@@ -35,3 +35,5 @@ pub mod stats;
 pub mod tap;
 pub mod timeline;
 pub mod types;
+#[cfg(feature = "zenoh")]
+pub mod zenoh_router;

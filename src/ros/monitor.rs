@@ -11,7 +11,7 @@ use futures::StreamExt;
 use tokio::sync::{oneshot, watch};
 
 use super::context::{RosNode, topics, until_matched};
-use super::follow::{Participant, Rig};
+use super::follow::Rig;
 use super::msgs::{CartPoleAction, CartPoleState, type_names};
 use super::qos;
 use crate::metrics::RmseAccumulator;
@@ -39,8 +39,7 @@ pub async fn run(
     ready: Option<oneshot::Sender<()>>,
 ) -> Result<MonitorReport> {
     let ours = |info: &ros2_client::MessageInfo| {
-        rig.as_ref()
-            .is_none_or(|r| r.contains(Participant::of(info.publisher_gid())))
+        rig.as_ref().is_none_or(|r| r.admits(info.publisher_gid()))
     };
     let mut ros = RosNode::open("monitor")?;
     let q = qos::state_and_action();

@@ -6,14 +6,18 @@
       A client of that router subscribing to the estimator's /cartpole/estimated_state as
       rmw_zenoh keys it (<domain>/<topic>/<type>/<type hash>), decoding each sample's CDR with
       rosbags against msgs/msg/CartPoleState.msg, and to the camera's /cartpole/image_raw
-      (sensor_msgs/Image), for SECONDS after the first state (or until SIGINT/SIGTERM);
-      writes what it read to OUT_JSON.
+      (sensor_msgs/Image), for SECONDS after the first state (or until SIGINT/SIGTERM); then
+      calls the camera sim's get_parameters service (rcl_interfaces/srv/GetParameters, as
+      rmw_zenoh queries a service: CDR request, attachment of sequence number, time, GID) for
+      `rate`; writes what it read to OUT_JSON.
 """
 
 import json
 import math
+import os
 import pathlib
 import signal
+import struct
 import sys
 import threading
 import time
@@ -49,9 +53,33 @@ def router(listen):
             pass
 
 
+GET_REQ = "rcl_interfaces/srv/msg/GetParameters_Request"  # rosbags files a .srv half under msg/
+GET_RESP = "rcl_interfaces/srv/msg/GetParameters_Response"
+
+
+def get_parameters(session, store, domain, node, names):
+    """One rcl_interfaces/srv/GetParameters call over Zenoh, as rmw_zenoh makes it."""
+    request = store.types[GET_REQ](names=names)
+    payload = bytes(store.serialize_cdr(request, GET_REQ))
+    # rmw_zenoh's attachment: sequence number, source time (i64 LE each), then the 16-byte GID
+    # with its length as a varint.
+    attachment = struct.pack("<qq", 1, time.time_ns()) + bytes([16]) + os.urandom(16)
+    key = f"{domain}/cartpole/{node}/get_parameters/**"
+    for reply in session.get(key, payload=payload, attachment=attachment, timeout=5.0):
+        if reply.ok is None:
+            return {"error": str(reply.err.payload.to_bytes())}
+        m = store.deserialize_cdr(reply.ok.payload.to_bytes(), GET_RESP)
+        return {"key": str(reply.ok.key_expr),
+                "values": [{"type": v.type, "double": v.double_value, "string": v.string_value}
+                           for v in m.values]}
+    return {"error": "no reply"}
+
+
 def listen(router_endpoint, seconds, out, domain):
     store = get_typestore(Stores.ROS2_JAZZY)
     store.register(get_types_from_msg((MSG_DIR / "CartPoleState.msg").read_text(), STATE_TYPE))
+    store.register(get_types_from_msg("string[] names", GET_REQ))
+    store.register(get_types_from_msg("rcl_interfaces/msg/ParameterValue[] values", GET_RESP))
     stop = stop_event()
     lock = threading.Lock()
     got = {"samples": 0, "decoded": 0, "undecodable": 0, "keys": [], "first": None, "last": None,
@@ -108,6 +136,10 @@ def listen(router_endpoint, seconds, out, domain):
                 break
         sub.undeclare()
         images.undeclare()
+        try:
+            got["parameters"] = get_parameters(session, store, domain, "camera_sim", ["rate"])
+        except Exception as e:
+            got["parameters"] = {"error": repr(e)}
     with lock:
         got["episodes"] = sorted(got["episodes"])
         pathlib.Path(out).write_text(json.dumps(got, indent=1))
