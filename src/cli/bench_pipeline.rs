@@ -176,9 +176,11 @@ fn command(bin: &Path, env: &NodeEnv) -> Command {
             .env("ROS_SECURITY_KEYSTORE", ks);
     }
     if let Some(router) = env.zenoh_router {
+        // The user's own overrides stay (tuning to measure), the router's endpoint after them.
+        let user = std::env::var("ZENOH_CONFIG_OVERRIDE").unwrap_or_default();
         c.env("RMW_IMPLEMENTATION", "rmw_zenoh_cpp").env(
             "ZENOH_CONFIG_OVERRIDE",
-            format!(r#"connect/endpoints=["{router}"]"#),
+            format!(r#"{user};connect/endpoints=["{router}"]"#),
         );
     }
     c
