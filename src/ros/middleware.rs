@@ -21,18 +21,7 @@ use ros2_client::dds;
 use ros2_client::zenoh;
 
 /// The ROS 2 middleware of this process.
-#[derive(
-    Debug,
-    Clone,
-    Copy,
-    Default,
-    PartialEq,
-    Eq,
-    clap::ValueEnum,
-    serde::Serialize,
-    serde::Deserialize,
-)]
-#[serde(rename_all = "kebab-case")]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, clap::ValueEnum)]
 pub enum Middleware {
     /// DDS-RTPS (RustDDS): discovery by multicast, what rmw_fastrtps and rmw_cyclonedds speak.
     #[default]
@@ -244,15 +233,6 @@ impl<M: DeserializeOwned + Send + Sync + 'static> Subscription<M> {
                 .boxed(),
         };
         stream.fuse()
-    }
-
-    /// The next message if one is waiting.
-    pub fn take(&self) -> std::result::Result<Option<(M, MessageInfo)>, String> {
-        match self {
-            Self::Dds(s) => s.take().map_err(|e| format!("{e:?}")),
-            #[cfg(feature = "zenoh")]
-            Self::Zenoh(s) => s.try_take().map_err(|e| format!("{e:?}")),
-        }
     }
 
     /// How many publishers this subscription has matched.
