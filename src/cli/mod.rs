@@ -156,6 +156,12 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
     ) {
         crate::heap::keep_freed_memory();
     }
+    if matches!(
+        cli.command,
+        Command::Launch(_) | Command::Record(_) | Command::Node(_)
+    ) {
+        crate::heap::keep_frame_buffers();
+    }
     match cli.command {
         Command::Rollout(a) => simulation::rollout(&a),
         Command::Render(a) => simulation::render(&a),
