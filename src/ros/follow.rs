@@ -340,6 +340,18 @@ mod tests {
     }
 
     #[test]
+    fn a_rig_admits_the_very_publishers_its_nodes_joined_with() {
+        // Zenoh GIDs are hashes: two publishers of one node share no prefix.
+        let hashed = |seed: u8| Gid::from([seed.wrapping_mul(37); 16]);
+        let rig = Rig::default();
+        let (image, applied) = (hashed(1), hashed(2));
+        rig.join(image);
+        rig.join(applied);
+        assert!(rig.admits(image) && rig.admits(applied));
+        assert!(!rig.admits(hashed(3)), "a publisher no node joined with");
+    }
+
+    #[test]
     fn a_flood_from_the_followed_publisher_is_cut_to_the_rate_limit() {
         let t0 = Instant::now();
         let mut f = Follower::new("/t", Duration::from_secs(1), None, Departures::default())
