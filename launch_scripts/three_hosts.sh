@@ -51,19 +51,14 @@ for i in 1 2 3; do
   done
   ip link add "lan$i" type veth peer name eth0 netns "$pid"
   ip link set "lan$i" master br-lan up
-  if [ "$middleware" = zenoh ]; then
-    # No multicast anywhere on this LAN: only the router's address reaches the others.
-    nsenter -t "$pid" -n sh -c "
-      ip link set lo up
-      ip addr add 10.77.0.$i/24 dev eth0
-      ip link set eth0 multicast off up"
-  else
-    nsenter -t "$pid" -n sh -c "
-      ip link set lo up
-      ip addr add 10.77.0.$i/24 dev eth0
-      ip link set eth0 multicast on up
-      ip route add 224.0.0.0/4 dev eth0"
-  fi
+  # Over Zenoh no multicast anywhere on this LAN: only the router's address reaches the others.
+  multicast=on
+  [ "$middleware" = zenoh ] && multicast=off
+  nsenter -t "$pid" -n sh -c "
+    ip link set lo up
+    ip addr add 10.77.0.$i/24 dev eth0
+    ip link set eth0 multicast $multicast up"
+  [ "$multicast" = on ] && nsenter -t "$pid" -n ip route add 224.0.0.0/4 dev eth0
   echo "host $i: $(nsenter -t "$pid" -n ip -brief addr show eth0)" >>"$out/hosts.txt"
 done
 

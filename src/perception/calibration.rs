@@ -347,12 +347,16 @@ mod tests {
     fn a_cart_that_barely_moves_leaves_the_track_level() {
         // 7 px of travel (a balancing loop's 10 s) with a 0.05 px row wobble that happens to
         // follow x: a 0.4° "roll" if fitted.
-        let wobbly: Vec<(f64, (f64, f64))> = (0..50)
-            .map(|i| {
-                let x = -0.03 + 0.07 * i as f64 / 49.0;
-                (x, (340.0 + 100.0 * x, 290.0 - 0.75 * x))
-            })
-            .collect();
+        // 50 cart positions from `x0` over `span` m, 100 px/m, the row drifting `slope` px/m.
+        let track = |x0: f64, span: f64, slope: f64| -> Vec<(f64, (f64, f64))> {
+            (0..50)
+                .map(|i| {
+                    let x = x0 + span * i as f64 / 49.0;
+                    (x, (340.0 + 100.0 * x, 290.0 - slope * x))
+                })
+                .collect()
+        };
+        let wobbly = track(-0.03, 0.07, 0.75);
         let t = fit(&wobbly, 600).unwrap();
         assert!(!t.roll_measured);
         assert_eq!(t.roll_deg, 0.0);
@@ -364,12 +368,7 @@ mod tests {
             "a level window: no upright resampling"
         );
         // The same roll over 120 px of travel is measured.
-        let wide: Vec<(f64, (f64, f64))> = (0..50)
-            .map(|i| {
-                let x = -0.6 + 1.2 * i as f64 / 49.0;
-                (x, (340.0 + 100.0 * x, 290.0 - 1.5 * x))
-            })
-            .collect();
+        let wide = track(-0.6, 1.2, 1.5);
         let t = fit(&wide, 600).unwrap();
         assert!(t.roll_measured);
         assert!((t.roll_deg - 1.5f64.atan2(100.0).to_degrees()).abs() < 1e-9);

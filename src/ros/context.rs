@@ -152,6 +152,13 @@ pub struct RosNode {
     secured: bool,
 }
 
+/// A topic of the node's middleware.
+enum AnyTopic {
+    Dds(Topic),
+    #[cfg(feature = "zenoh")]
+    Zenoh(ros2_client::zenoh::Topic),
+}
+
 enum Backend {
     Dds {
         spinner: tokio::task::JoinHandle<()>,
@@ -343,34 +350,27 @@ impl RosNode {
         self.identity.resolve(topic)
     }
 
-    /// `topic` resolved for this node, as ros2-client's `Name`.
-    fn topic_name(&self, topic: &str) -> Result<(String, Name)> {
+    /// The topic `topic` as this node names it, on its middleware. With `max_samples`, the DDS
+    /// topic is made on the participant with that resource limit (`subscription_capped`).
+    fn topic(
+        &self,
+        topic: &str,
+        type_name: (&str, &str),
+        qos: &QosProfile,
+        max_samples: Option<i32>,
+    ) -> Result<AnyTopic> {
         let resolved = self.resolve(topic)?;
         if resolved != topic {
             tracing::debug!(node = self.name, "{topic} resolves to {resolved}");
         }
         let name = topic_name(&resolved)?;
-        Ok((resolved, name))
-    }
-
-    /// The DDS topic for `topic` as this node names it. With `max_samples`, the topic is made on
-    /// the participant with that resource limit (`subscription_capped`).
-    fn dds_topic(
-        &self,
-        node: &ros2_client::dds::Node,
-        context: &Context,
-        topic: &str,
-        type_name: (&str, &str),
-        qos: &QosProfile,
-        max_samples: Option<i32>,
-    ) -> Result<Topic> {
-        let (resolved, name) = self.topic_name(topic)?;
         let type_name = MessageTypeName::new(type_name.0, type_name.1);
-        let made = match max_samples {
-            None => node
+        let made = match (&self.node, &self.backend, max_samples) {
+            (AnyNode::Dds(node), _, None) => node
                 .create_topic(&name, type_name, qos)
+                .map(AnyTopic::Dds)
                 .map_err(|e| format!("{e:?}")),
-            Some(max_samples) => {
+            (AnyNode::Dds(_), Backend::Dds { context, .. }, Some(max_samples)) => {
                 let node_name = NodeName::new(&self.identity.namespace, &self.identity.name)
                     .map_err(|e| anyhow!("bad node name: {e:?}"))?;
                 let capped = QosPolicies::from(qos).modify_by(
@@ -390,23 +390,18 @@ impl RosNode {
                         &capped,
                         TopicKind::NoKey,
                     )
+                    .map(AnyTopic::Dds)
                     .map_err(|e| format!("{e:?}"))
             }
+            // Zenoh keeps no per-topic sample cache: nothing to cap.
+            #[cfg(feature = "zenoh")]
+            (AnyNode::Zenoh(node), ..) => {
+                Ok(AnyTopic::Zenoh(node.create_topic(&name, type_name, qos)))
+            }
+            #[cfg(feature = "zenoh")]
+            _ => unreachable!("a node and its backend are of one middleware"),
         };
         made.map_err(|e| anyhow!("cannot create topic {resolved}: {e}"))
-    }
-
-    #[cfg(feature = "zenoh")]
-    fn zenoh_topic(
-        &self,
-        node: &ros2_client::zenoh::Node,
-        topic: &str,
-        type_name: (&str, &str),
-        qos: &QosProfile,
-    ) -> Result<ros2_client::zenoh::Topic> {
-        let (_, name) = self.topic_name(topic)?;
-        let type_name = MessageTypeName::new(type_name.0, type_name.1);
-        Ok(node.create_topic(&name, type_name, qos))
     }
 
     pub fn publisher<M: Serialize>(
@@ -415,30 +410,21 @@ impl RosNode {
         type_name: (&str, &str),
         qos: QosProfile,
     ) -> Result<Publisher<M>> {
-        let p = match (&self.node, &self.backend) {
-            (AnyNode::Dds(node), Backend::Dds { context, .. }) => {
-                let t = self.dds_topic(node, context, topic, type_name, &qos, None)?;
-                // Refutable with the `zenoh` feature.
-                #[allow(irrefutable_let_patterns)]
-                let AnyNode::Dds(node) = &mut self.node else {
-                    unreachable!("matched above")
-                };
-                Publisher::Dds(
-                    node.create_publisher(&t, Some(qos))
-                        .map_err(|e| anyhow!("cannot publish {topic}: {e:?}"))?,
-                )
-            }
+        let cannot = |e| anyhow!("cannot publish {topic}: {e}");
+        let t = self.topic(topic, type_name, &qos, None)?;
+        let p = match (&mut self.node, t) {
+            (AnyNode::Dds(node), AnyTopic::Dds(t)) => Publisher::Dds(
+                node.create_publisher(&t, Some(qos))
+                    .map_err(|e| cannot(format!("{e:?}")))?,
+            ),
             #[cfg(feature = "zenoh")]
-            (AnyNode::Zenoh(node), _) => {
-                let t = self.zenoh_topic(node, topic, type_name, &qos)?;
-                Publisher::Zenoh(
-                    node.create_publisher(&t, Some(qos))
-                        .map_err(|e| anyhow!("cannot publish {topic}: {e:?}"))?,
-                    std::marker::PhantomData,
-                )
-            }
+            (AnyNode::Zenoh(node), AnyTopic::Zenoh(t)) => Publisher::Zenoh(
+                node.create_publisher(&t, Some(qos))
+                    .map_err(|e| cannot(format!("{e:?}")))?,
+                std::marker::PhantomData,
+            ),
             #[cfg(feature = "zenoh")]
-            _ => unreachable!("a node and its backend are of one middleware"),
+            _ => unreachable!("a node's topics are of its middleware"),
         };
         tracing::debug!(node = self.name, gid = ?p.gid(), "publishing {topic}");
         Ok(p)
@@ -476,32 +462,22 @@ impl RosNode {
         qos: QosProfile,
         max_samples: Option<i32>,
     ) -> Result<Subscription<M>> {
-        let s = match (&self.node, &self.backend) {
-            (AnyNode::Dds(node), Backend::Dds { context, .. }) => {
-                let t = self.dds_topic(node, context, topic, type_name, &qos, max_samples)?;
-                // Refutable with the `zenoh` feature.
-                #[allow(irrefutable_let_patterns)]
-                let AnyNode::Dds(node) = &mut self.node else {
-                    unreachable!("matched above")
-                };
-                // A capped reader takes the topic's QoS, limit included (ros2-client's would
-                // drop it).
-                let qos = max_samples.is_none().then_some(qos);
-                Subscription::Dds(
-                    node.create_subscription(&t, qos)
-                        .map_err(|e| anyhow!("cannot subscribe {topic}: {e:?}"))?,
-                )
-            }
+        let cannot = |e| anyhow!("cannot subscribe {topic}: {e}");
+        let t = self.topic(topic, type_name, &qos, max_samples)?;
+        let s = match (&mut self.node, t) {
+            // A capped reader takes the topic's QoS, limit included (ros2-client's would drop
+            // it).
+            (AnyNode::Dds(node), AnyTopic::Dds(t)) => Subscription::Dds(
+                node.create_subscription(&t, max_samples.is_none().then_some(qos))
+                    .map_err(|e| cannot(format!("{e:?}")))?,
+            ),
             #[cfg(feature = "zenoh")]
-            (AnyNode::Zenoh(node), _) => {
-                let t = self.zenoh_topic(node, topic, type_name, &qos)?;
-                Subscription::Zenoh(
-                    node.create_subscription(&t, Some(qos))
-                        .map_err(|e| anyhow!("cannot subscribe {topic}: {e:?}"))?,
-                )
-            }
+            (AnyNode::Zenoh(node), AnyTopic::Zenoh(t)) => Subscription::Zenoh(
+                node.create_subscription(&t, Some(qos))
+                    .map_err(|e| cannot(format!("{e:?}")))?,
+            ),
             #[cfg(feature = "zenoh")]
-            _ => unreachable!("a node and its backend are of one middleware"),
+            _ => unreachable!("a node's topics are of its middleware"),
         };
         tracing::debug!(node = self.name, ?max_samples, "subscribed to {topic}");
         Ok(s)

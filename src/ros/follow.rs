@@ -41,41 +41,33 @@ impl fmt::Debug for Participant {
     }
 }
 
-/// The participants of one launch's nodes, filled in as each node comes up.
+/// The participants of one launch's nodes, filled in as each node comes up. On DDS a
+/// publisher's participant covers all its node's entities. On Zenoh a GID is a hash of the
+/// entity's liveliness key, so its "participant" prefix is its own: there a node joins with
+/// every publisher the others read.
 #[derive(Debug, Clone, Default)]
-pub struct Rig(Arc<RwLock<Members>>);
-
-#[derive(Debug, Default)]
-struct Members {
-    participants: Vec<Participant>,
-    /// Each publisher a node joined with. On DDS its participant covers all its entities; on
-    /// Zenoh a GID is a hash of the entity's liveliness key, sharing no prefix with its node's
-    /// others, so a node joins with every publisher the others read.
-    publishers: Vec<Gid>,
-}
+pub struct Rig(Arc<RwLock<Vec<Participant>>>);
 
 impl Rig {
-    /// A node of this launch says who it is: by its publishers' GIDs (on DDS any one will do).
+    /// A node of this launch says who it is, by its publishers' GIDs (on DDS any one will do).
     pub fn join(&self, gid: Gid) {
         let p = Participant::of(gid);
         let mut members = self.0.write().unwrap_or_else(|e| e.into_inner());
-        if !members.participants.contains(&p) {
-            members.participants.push(p);
-        }
-        if !members.publishers.contains(&gid) {
-            members.publishers.push(gid);
+        if !members.contains(&p) {
+            members.push(p);
         }
     }
 
-    /// Whether `gid` is a publisher of this launch.
+    /// Whether the publisher `gid` is of this launch.
     pub fn admits(&self, gid: Gid) -> bool {
-        let members = self.0.read().unwrap_or_else(|e| e.into_inner());
-        members.publishers.contains(&gid) || members.participants.contains(&Participant::of(gid))
+        self.0
+            .read()
+            .unwrap_or_else(|e| e.into_inner())
+            .contains(&Participant::of(gid))
     }
 
     fn members(&self) -> Vec<Participant> {
-        let members = self.0.read().unwrap_or_else(|e| e.into_inner());
-        members.participants.clone()
+        self.0.read().unwrap_or_else(|e| e.into_inner()).clone()
     }
 }
 

@@ -6,7 +6,7 @@
       A client of that router subscribing to the estimator's /cartpole/estimated_state as
       rmw_zenoh keys it (<domain>/<topic>/<type>/<type hash>), decoding each sample's CDR with
       rosbags against msgs/msg/CartPoleState.msg, and to the camera's /cartpole/image_raw
-      (sensor_msgs/Image), for SECONDS after the first state (or until SIGINT/SIGTERM); then
+      (sensor_msgs/Image, its first 10 frames), for SECONDS after the first state (or until SIGINT/SIGTERM); then
       calls the camera sim's get_parameters service (rcl_interfaces/srv/GetParameters, as
       rmw_zenoh queries a service: CDR request, attachment of sequence number, time, GID) for
       `rate`; writes what it read to OUT_JSON.
@@ -53,6 +53,7 @@ def router(listen):
             pass
 
 
+IMAGES_WANTED = 10
 GET_REQ = "rcl_interfaces/srv/msg/GetParameters_Request"  # rosbags files a .srv half under msg/
 GET_RESP = "rcl_interfaces/srv/msg/GetParameters_Response"
 
@@ -132,10 +133,16 @@ def listen(router_endpoint, seconds, out, domain):
         images = session.declare_subscriber(f"{domain}/cartpole/image_raw/**", on_image)
         print(f"listening on {key} via {router_endpoint}", flush=True)
         while not stop.wait(0.1):
+            # A few frames prove the format; every frame would double the router's load (and
+            # this peer's) on the machine under test.
+            if images is not None and got["images"]["samples"] >= IMAGES_WANTED:
+                images.undeclare()
+                images = None
             if first_at and time.monotonic() - first_at[0] >= seconds:
                 break
         sub.undeclare()
-        images.undeclare()
+        if images is not None:
+            images.undeclare()
         try:
             got["parameters"] = get_parameters(session, store, domain, "camera_sim", ["rate"])
         except Exception as e:
