@@ -77,9 +77,9 @@ fn three_hosts(env: &[(&str, &str)]) -> Run {
     }
 }
 
-/// The closed loop ran across the hosts: 30 Hz, every frame received, nearly every step
-/// commanded in time.
-fn assert_loop_closed(run: &Run) {
+/// The closed loop ran across the hosts: 30 Hz, all but `frames_may_drop` of the frames received
+/// (a fraction), nearly every step commanded in time (all but `steps_may_miss`).
+fn assert_loop_closed(run: &Run, frames_may_drop: f64, steps_may_miss: f64) {
     let (sim, est, ctl, hosts) = (&run.sim, &run.est, &run.ctl, &run.hosts);
     let published = sim["frames_published"].as_u64().unwrap();
     let applied = sim["commands_applied"].as_u64().unwrap();
@@ -99,8 +99,16 @@ fn assert_loop_closed(run: &Run) {
         published as f64 >= 0.95 * 30.0 * SECONDS,
         "{published} frames in {SECONDS} s"
     );
-    // Every frame crossed the bridge to the estimator's host...
-    assert_eq!(est["frames_received"], sim["frames_published"], "{est}");
+    // The frames crossed the bridge to the estimator's host...
+    let received = est["frames_received"].as_u64().unwrap();
+    if frames_may_drop == 0.0 {
+        assert_eq!(received, published, "{est}");
+    } else {
+        assert!(
+            received as f64 >= (1.0 - frames_may_drop) * published as f64,
+            "{received} of {published} frames received: {est}"
+        );
+    }
     // Nothing refused but, at worst, a ring restart where a step went uncommanded.
     let refused: Vec<&String> = est["rejected"]
         .as_object()
@@ -113,7 +121,7 @@ fn assert_loop_closed(run: &Run) {
     // 12 of 600 late; with the default wait, 182 of 290).
     let missing = sim["commands_missing"].as_u64().unwrap();
     assert!(
-        missing as f64 <= 0.1 * published as f64,
+        missing as f64 <= steps_may_miss * published as f64,
         "{missing} of {published} steps without a command in time: {sim}"
     );
     assert!(ctl["actions_published"].as_u64().unwrap() >= applied);
@@ -125,7 +133,7 @@ fn the_loop_closes_across_three_hosts_on_a_bridge() {
     if rerun_in_netns("the_loop_closes_across_three_hosts_on_a_bridge") {
         return;
     }
-    assert_loop_closed(&three_hosts(&[]));
+    assert_loop_closed(&three_hosts(&[]), 0.0, 0.1);
 }
 
 /// The same loop over Zenoh, on a LAN that carries no multicast: a Zenoh router on host 1
@@ -144,7 +152,11 @@ fn the_loop_closes_through_a_zenoh_router_without_multicast() {
         ("MIDDLEWARE", "zenoh"),
         ("ZENOH_PYTHON", python.to_str().unwrap()),
     ]);
-    assert_loop_closed(&run);
+    // Zenoh's publishers drop a sample when their queue stays full (rmw_zenoh's congestion
+    // control for KEEP_LAST; TCP itself loses nothing): inside the full suite on 2 cores, two
+    // runs lost 12 of 594 and 18 of 591 frames, with 61 steps late in each (p99 34-35 ms), where
+    // runs on their own lost none. DDS's reliable writer repairs instead (the test above).
+    assert_loop_closed(&run, 0.05, 0.15);
     for (name, report) in [("sim", &run.sim), ("estimator", &run.est)] {
         let log = std::fs::read_to_string(run.out.join(format!("{name}.log"))).unwrap();
         assert!(
