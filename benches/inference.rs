@@ -1,5 +1,5 @@
 //! Streaming estimator latency per frame (CNN on the newest frame + 4 GRU steps + head) and the
-//! greedy policy's cost, one frame at a time (rayon may use every core for one frame).
+//! greedy policy's cost, one frame at a time on the calling thread.
 
 use burn::prelude::Device;
 use cartpole::control::qnet::QNetConfig;
@@ -19,7 +19,7 @@ fn streaming(c: &mut Criterion) {
         Ok(m) => m,
         Err(_) => EstimatorConfig::new().init(&device),
     };
-    let mut est = StreamingEstimator::new(model, device);
+    let mut est = StreamingEstimator::new(&model);
     let mut maker = FrameMaker::new(RenderPath::Direct64);
     let mut frame = [0u8; FRAME_BYTES];
     maker.make_into(&State::new(0.1, 0.0, 0.02, 0.0), &mut frame);

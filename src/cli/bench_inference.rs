@@ -1,5 +1,5 @@
 //! `cartpole bench estimator`: per-frame latency of the streaming estimator (median, p99) and of
-//! the greedy policy, one frame at a time as the node runs them.
+//! the greedy policy, one frame at a time as the node runs them (on the calling thread).
 
 use std::path::Path;
 use std::time::Instant;
@@ -68,10 +68,7 @@ pub fn run(model: &Path, frames: usize) -> Result<()> {
     );
     println!(
         "{:<44} {:>7.3} ms {:>7.3} ms {:>7.3} ms",
-        format!(
-            "estimator push ({} threads available)",
-            rayon::current_num_threads()
-        ),
+        "estimator push (host path, calling thread)",
         percentile(&times, 0.5),
         percentile(&times, 0.99),
         times[times.len() - 1]

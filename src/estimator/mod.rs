@@ -5,6 +5,7 @@ pub mod binning;
 pub mod collect;
 pub mod conv;
 pub mod dataset;
+pub mod host;
 pub mod model;
 pub mod npy_header;
 

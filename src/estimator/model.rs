@@ -177,6 +177,11 @@ impl Estimator {
         (&self.conv1, &self.conv2, &self.fc)
     }
 
+    /// The GRU and the FCNN head, for the host inference path ([`super::host`]).
+    pub fn recurrent_layers(&self) -> (&Gru, &Linear, &Linear) {
+        (&self.gru, &self.head1, &self.head2)
+    }
+
     /// The normalised state from per-step features and actions: [B, T, F] and [B, T] -> [B, 4].
     pub fn from_features(&self, features: Tensor<3>, actions: Tensor<2>) -> Tensor<2> {
         let input = Tensor::cat(vec![features, actions.unsqueeze_dim(2)], 2);

@@ -26,7 +26,7 @@ pub fn load_estimator_and_config(
 /// The estimator ready to stream, fed the way its trained target needs.
 pub fn load_streaming(path: &Path, device: &Device) -> Result<StreamingEstimator> {
     let (config, model) = load_estimator_and_config(path, device)?;
-    Ok(StreamingEstimator::new(model, device.clone()).with_target(config.target()))
+    Ok(StreamingEstimator::new(&model).with_target(config.target()))
 }
 
 pub fn save_estimator(model: &Estimator, config: &EstimatorConfig, dir: &Path) -> Result<()> {

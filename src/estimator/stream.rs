@@ -1,5 +1,6 @@
-//! Streaming inference: a ring of the last (CNN features, applied action) pairs. Each new frame
-//! goes through the CNN once; its features are reused by the next three windows.
+//! Streaming inference: a ring of the last (encoded frame, applied action) pairs. Each new frame
+//! goes through the CNN once; its encoding is reused by the next three windows. The network runs
+//! on the host path ([`super::host`]), one frame at a time on the calling thread.
 //!
 //! How the ring is fed depends on what the network estimates ([`EstimateTarget`]):
 //! - `next` (the paper's): frame k and the action applied after it complete a window, which
@@ -12,34 +13,30 @@
 
 use std::collections::VecDeque;
 
-use burn::prelude::*;
-
 use super::dataset::WINDOW;
+use super::host::{EncodedFrame, HostEstimator};
 use super::model::{EstimateTarget, Estimator, UNKNOWN_ACTION, denormalise};
 use crate::sim::Action;
-use crate::vision::{FRAME_BYTES, FRAME_SIDE, Frame64, to_chw_f32};
+use crate::vision::Frame64;
 
+#[derive(Clone)]
 pub struct StreamingEstimator {
-    model: Estimator,
-    device: Device,
+    model: HostEstimator,
     target: EstimateTarget,
-    ring: VecDeque<(Tensor<2>, f32)>,
-    /// Current target: the features of the frame `observe` took, until `apply` pairs them.
-    awaiting_action: Option<Tensor<2>>,
-    scratch: Vec<f32>,
+    ring: VecDeque<(EncodedFrame, f32)>,
+    /// Current target: the encoding of the frame `observe` took, until `apply` pairs it.
+    awaiting_action: Option<EncodedFrame>,
 }
 
 impl StreamingEstimator {
-    /// `model` must live on `device` (an inference device, without autodiff). It estimates the
-    /// paper's target unless [`Self::with_target`] says otherwise.
-    pub fn new(model: Estimator, device: Device) -> Self {
+    /// Streams `model`'s function (its weights are copied into the host path's layout). It
+    /// estimates the paper's target unless [`Self::with_target`] says otherwise.
+    pub fn new(model: &Estimator) -> Self {
         Self {
-            model,
-            device,
+            model: HostEstimator::new(model),
             target: EstimateTarget::Next,
             ring: VecDeque::with_capacity(WINDOW + 1),
             awaiting_action: None,
-            scratch: Vec::with_capacity(FRAME_BYTES),
         }
     }
 
@@ -80,55 +77,49 @@ impl StreamingEstimator {
     /// holds 4 pairs, returns the estimate of the state that action leads to, s_{k+1}, in SI
     /// units (the current target returns None: see [`Self::estimate_current`]).
     pub fn push(&mut self, frame: &Frame64, action: Action) -> Option<[f64; 4]> {
-        let features = self.encode(frame);
-        self.push_encoded(features, action)
+        let encoded = self.encode(frame);
+        self.push_encoded(encoded, action)
     }
 
-    /// The CNN features of one frame. Split from `push_encoded` so a node can run the CNN as soon
-    /// as a frame arrives, before the action applied after it is known.
-    pub fn encode(&mut self, frame: &Frame64) -> Tensor<2> {
-        self.scratch.clear();
-        to_chw_f32(frame, &mut self.scratch);
-        let input = Tensor::<4>::from_data(
-            TensorData::new(self.scratch.clone(), [1, 3, FRAME_SIDE, FRAME_SIDE]),
-            &self.device,
-        );
-        self.model.encode(input)
+    /// The CNN's encoding of one frame. Split from `push_encoded` so a node can run the CNN as
+    /// soon as a frame arrives, before the action applied after it is known.
+    pub fn encode(&mut self, frame: &Frame64) -> EncodedFrame {
+        self.model.encode(frame)
     }
 
-    /// `push` with the frame's features from `encode`.
-    pub fn push_encoded(&mut self, features: Tensor<2>, action: Action) -> Option<[f64; 4]> {
+    /// `push` with the frame's encoding from `encode`.
+    pub fn push_encoded(&mut self, encoded: EncodedFrame, action: Action) -> Option<[f64; 4]> {
         if self.ring.len() == self.pairs_needed() {
             self.ring.pop_front();
         }
-        self.ring.push_back((features, action.index() as f32));
+        self.ring.push_back((encoded, action.index() as f32));
         match self.target {
             EstimateTarget::Next if self.ring.len() == WINDOW => Some(self.run(None)),
             _ => None,
         }
     }
 
-    /// For the current target: the estimate of the state frame k shows, from its features and
+    /// For the current target: the estimate of the state frame k shows, from its encoding and
     /// the 3 pairs before it (None until the ring holds them, and always for the next target).
-    pub fn estimate_current(&mut self, features: &Tensor<2>) -> Option<[f64; 4]> {
+    pub fn estimate_current(&mut self, encoded: &EncodedFrame) -> Option<[f64; 4]> {
         (self.target == EstimateTarget::Current && self.ring.len() == WINDOW - 1)
-            .then(|| self.run(Some(features)))
+            .then(|| self.run(Some(encoded)))
     }
 
     /// For the current target: frame k's estimate of its own state (None until the ring holds
     /// the 3 pairs before it); the frame is held until [`Self::apply`] pairs it.
     pub fn observe(&mut self, frame: &Frame64) -> Option<[f64; 4]> {
-        let features = self.encode(frame);
-        let estimate = self.estimate_current(&features);
-        self.awaiting_action = Some(features);
+        let encoded = self.encode(frame);
+        let estimate = self.estimate_current(&encoded);
+        self.awaiting_action = Some(encoded);
         estimate
     }
 
     /// Pairs the frame [`Self::observe`] holds with the action applied after it (nothing
     /// happens if none is held).
     pub fn apply(&mut self, action: Action) {
-        if let Some(features) = self.awaiting_action.take() {
-            self.push_encoded(features, action);
+        if let Some(encoded) = self.awaiting_action.take() {
+            self.push_encoded(encoded, action);
         }
     }
 
@@ -138,19 +129,13 @@ impl StreamingEstimator {
     }
 
     /// The network over the ring, and `newest` with its action unknown if given.
-    fn run(&self, newest: Option<&Tensor<2>>) -> [f64; 4] {
-        let mut feats: Vec<Tensor<2>> = self.ring.iter().map(|(f, _)| f.clone()).collect();
-        let mut actions: Vec<f32> = self.ring.iter().map(|(_, a)| *a).collect();
-        if let Some(f) = newest {
-            feats.push(f.clone());
-            actions.push(UNKNOWN_ACTION);
-        }
-        let steps = actions.len();
-        let feats = Tensor::stack::<3>(feats, 1);
-        let actions = Tensor::<2>::from_data(TensorData::new(actions, [1, steps]), &self.device);
-        let out = self.model.from_features(feats, actions).into_data();
-        let v = out.as_slice::<f32>().expect("f32 output");
-        denormalise([v[0], v[1], v[2], v[3]])
+    fn run(&self, newest: Option<&EncodedFrame>) -> [f64; 4] {
+        let steps = self
+            .ring
+            .iter()
+            .map(|(f, a)| (f, *a))
+            .chain(newest.map(|f| (f, UNKNOWN_ACTION)));
+        denormalise(self.model.estimate(steps))
     }
 }
 
@@ -160,6 +145,8 @@ mod tests {
     use crate::estimator::model::{EstimateTarget, EstimatorConfig};
     use crate::sim::camera::{FrameMaker, RenderPath};
     use crate::sim::{State, dynamics};
+    use crate::vision::{FRAME_BYTES, FRAME_SIDE, to_chw_f32};
+    use burn::prelude::*;
 
     /// Frames of the states `actions` lead through from `start` (frame k before action k).
     fn episode_frames(start: State, actions: &[u8]) -> Vec<Frame64> {
@@ -212,7 +199,7 @@ mod tests {
         let model = EstimatorConfig::new().init(&device);
         let actions = [1u8, 0, 0, 1, 1, 0, 1];
         let frames = episode_frames(State::new(0.3, -0.4, 0.05, 0.2), &actions);
-        let mut stream = StreamingEstimator::new(model.clone(), device.clone());
+        let mut stream = StreamingEstimator::new(&model);
         let streamed: Vec<Option<[f64; 4]>> = frames
             .iter()
             .zip(actions)
@@ -236,8 +223,7 @@ mod tests {
         let model = EstimatorConfig::new().init(&device);
         let actions = [0u8, 1, 1, 0, 1, 0];
         let frames = episode_frames(State::new(-0.2, 0.3, -0.04, 0.1), &actions);
-        let mut stream = StreamingEstimator::new(model.clone(), device.clone())
-            .with_target(EstimateTarget::Current);
+        let mut stream = StreamingEstimator::new(&model).with_target(EstimateTarget::Current);
         for (k, (f, &a)) in frames.iter().zip(&actions).enumerate() {
             let features = stream.encode(f);
             let got = stream.estimate_current(&features);

@@ -20,9 +20,9 @@
 //! ([`Perception::frame_lost`]), and restarts when an action is missing (it cannot predict
 //! without it). A non-finite estimate is refused, counted, and restarts the ring.
 
-use burn::prelude::Tensor;
 use serde::Serialize;
 
+use crate::estimator::host::EncodedFrame;
 use crate::estimator::model::EstimateTarget;
 use crate::estimator::stream::StreamingEstimator;
 use crate::filter::Ekf;
@@ -51,7 +51,7 @@ impl StepKey {
 
 /// One frame's CNN features: computed once on arrival, before its step is known.
 #[derive(Clone)]
-pub struct Features(Tensor<2>);
+pub struct Features(EncodedFrame);
 
 /// What perception knows of the state of one step.
 #[derive(Debug, Clone, Copy, PartialEq)]

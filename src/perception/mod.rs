@@ -26,6 +26,6 @@ pub(crate) fn twin_streams(
     use crate::estimator::stream::StreamingEstimator;
     let device = burn::prelude::Device::flex();
     let model = crate::estimator::model::EstimatorConfig::new().init(&device);
-    let make = |m| StreamingEstimator::new(m, device.clone()).with_target(target);
-    (make(model.clone()), make(model))
+    let stream = StreamingEstimator::new(&model).with_target(target);
+    (stream.clone(), stream)
 }

@@ -1,0 +1,428 @@
+//! The estimator's streaming inference without tensors: the same network as [`Estimator`],
+//! evaluated on one frame at a time on the calling thread, from weights laid out once for it.
+//!
+//! Why: a node runs the network on one 64x64 frame 30 times a second. Through burn's `flex`
+//! backend every op allocates its output and hands its work to rayon workers that have gone to
+//! sleep since the last frame: in `bench pipeline` the CNN and the GRU took 0.82 and 0.28 ms
+//! (p50) for about 6 M multiply-adds. Training and batch evaluation stay in burn; the tests hold
+//! this path to burn's forward.
+//!
+//! What a frame costs here: the two convolutions as im2col + one SGEMM each (matrixmultiply,
+//! which picks AVX2/FMA kernels at run time), the dense layers as row accumulations that skip
+//! the zeros ReLU leaves, and the GRU's input transform done once per frame, when it arrives
+//! (only its action column differs between the windows that reuse it).
+
+use burn::module::Param;
+use burn::nn::Linear;
+use burn::nn::conv::Conv2d;
+use burn::prelude::*;
+
+use super::model::Estimator;
+use crate::vision::{FRAME_BYTES, FRAME_SIDE, Frame64};
+
+/// One frame as the GRU sees it: its CNN features already through the GRU's input transform
+/// (the three gates' input weights and biases), action not included. `[3 * hidden]`.
+#[derive(Clone, Debug)]
+pub struct EncodedFrame(Box<[f32]>);
+
+/// The estimator's weights, laid out for one-frame inference.
+#[derive(Clone, Debug)]
+pub struct HostEstimator {
+    conv1: HostConv,
+    conv2: HostConv,
+    fc: Dense,
+    gru: HostGru,
+    head1: Dense,
+    head2: Dense,
+    scratch: Scratch,
+}
+
+/// Buffers reused from frame to frame (the largest are ~150 kB: allocated per frame, glibc would
+/// map and unmap them each time).
+#[derive(Clone, Debug, Default)]
+struct Scratch {
+    input: Vec<f32>,
+    patches: Vec<f32>,
+    map1: Vec<f32>,
+    map2: Vec<f32>,
+    features: Vec<f32>,
+}
+
+impl HostEstimator {
+    pub fn new(model: &Estimator) -> Self {
+        let (conv1, conv2, fc) = model.layers();
+        let (gru, head1, head2) = model.recurrent_layers();
+        let conv1 = HostConv::new(conv1);
+        let conv2 = HostConv::new(conv2);
+        // burn flattens the second map channel-major (c, y, x); this path keeps maps pixel-major
+        // (y, x, c), so the rows of the first dense layer are put in that order once.
+        let side = FRAME_SIDE / 4;
+        let fc = Dense::new(fc).with_rows_permuted(|row| {
+            let (pixel, c) = (row / conv2.c_out, row % conv2.c_out);
+            c * side * side + pixel
+        });
+        Self {
+            conv1,
+            conv2,
+            fc,
+            gru: HostGru::new(gru),
+            head1: Dense::new(head1),
+            head2: Dense::new(head2),
+            scratch: Scratch::default(),
+        }
+    }
+
+    /// CNN features of one frame, through the GRU's input transform.
+    pub fn encode(&mut self, frame: &Frame64) -> EncodedFrame {
+        let s = &mut self.scratch;
+        s.input.clear();
+        s.input.extend(frame.iter().map(|&v| v as f32 / 255.0));
+        debug_assert_eq!(s.input.len(), FRAME_BYTES);
+        self.conv1
+            .forward(&s.input, FRAME_SIDE, &mut s.patches, &mut s.map1);
+        self.conv2
+            .forward(&s.map1, FRAME_SIDE / 2, &mut s.patches, &mut s.map2);
+        s.features.resize(self.fc.n, 0.0);
+        self.fc.apply(&s.map2, &mut s.features);
+        relu(&mut s.features);
+        EncodedFrame(self.gru.encode(&s.features))
+    }
+
+    /// The normalised state after the last of `steps` (encoded frame, action input), the GRU run
+    /// from a zero state as burn's is.
+    pub fn estimate<'a>(&self, steps: impl Iterator<Item = (&'a EncodedFrame, f32)>) -> [f32; 4] {
+        let hidden = self.gru.run(steps);
+        let mut h1 = vec![0.0; self.head1.n];
+        self.head1.apply(&hidden, &mut h1);
+        relu(&mut h1);
+        let mut out = [0.0; 4];
+        self.head2.apply(&h1, &mut out);
+        out
+    }
+}
+
+fn relu(x: &mut [f32]) {
+    x.iter_mut().for_each(|v| *v = v.max(0.0));
+}
+
+fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data().try_to_vec::<f32>().expect("f32 weights")
+}
+
+fn bias_of(bias: &Option<Param<Tensor<1>>>, n: usize) -> Vec<f32> {
+    bias.as_ref()
+        .map(|b| to_vec(b.val()))
+        .unwrap_or_else(|| vec![0.0; n])
+}
+
+/// A 3x3 convolution with stride 2 and padding 1, on pixel-major maps ([H, W, C] -> [H/2, W/2,
+/// O], H = W even), followed by ReLU.
+#[derive(Clone, Debug)]
+struct HostConv {
+    c_in: usize,
+    c_out: usize,
+    /// `[(ky, kx, c), o]`, the order of a patch's columns.
+    w: Vec<f32>,
+    b: Vec<f32>,
+}
+
+impl HostConv {
+    fn new(conv: &Conv2d) -> Self {
+        let weight = conv.weight.val();
+        let [c_out, c_in, kh, kw] = weight.dims();
+        assert_eq!((kh, kw), (3, 3), "3x3 kernels");
+        let burn_w = to_vec(weight);
+        let mut w = vec![0.0; 9 * c_in * c_out];
+        for o in 0..c_out {
+            for c in 0..c_in {
+                for tap in 0..9 {
+                    w[(tap * c_in + c) * c_out + o] = burn_w[(o * c_in + c) * 9 + tap];
+                }
+            }
+        }
+        Self {
+            c_in,
+            c_out,
+            w,
+            b: bias_of(&conv.bias, c_out),
+        }
+    }
+
+    fn forward(&self, input: &[f32], side: usize, patches: &mut Vec<f32>, out: &mut Vec<f32>) {
+        let (c, o) = (self.c_in, self.c_out);
+        debug_assert_eq!(input.len(), side * side * c);
+        let out_side = side / 2;
+        let (m, k) = (out_side * out_side, 9 * c);
+        patches.clear();
+        patches.resize(m * k, 0.0);
+        // Output pixel (i, j) reads input rows 2i-1..=2i+1 and columns 2j-1..=2j+1; only row and
+        // column -1 fall in the padding (even sizes never read the bottom or right one).
+        for i in 0..out_side {
+            for j in 0..out_side {
+                let patch = &mut patches[(i * out_side + j) * k..][..k];
+                for ky in 0..3 {
+                    let Some(y) = (2 * i + ky).checked_sub(1) else {
+                        continue;
+                    };
+                    for kx in 0..3 {
+                        let Some(x) = (2 * j + kx).checked_sub(1) else {
+                            continue;
+                        };
+                        patch[(ky * 3 + kx) * c..][..c]
+                            .copy_from_slice(&input[(y * side + x) * c..][..c]);
+                    }
+                }
+            }
+        }
+        out.clear();
+        for _ in 0..m {
+            out.extend_from_slice(&self.b);
+        }
+        // SAFETY: row-major A [m, k], B [k, o] and C [m, o], each slice exactly that long.
+        unsafe {
+            matrixmultiply::sgemm(
+                m,
+                k,
+                o,
+                1.0,
+                patches.as_ptr(),
+                k as isize,
+                1,
+                self.w.as_ptr(),
+                o as isize,
+                1,
+                1.0,
+                out.as_mut_ptr(),
+                o as isize,
+                1,
+            );
+        }
+        relu(out);
+    }
+}
+
+/// A dense layer, `x W + b` with W row-major `[k, n]` as burn's `Linear` stores it.
+#[derive(Clone, Debug)]
+struct Dense {
+    k: usize,
+    n: usize,
+    w: Vec<f32>,
+    b: Vec<f32>,
+}
+
+impl Dense {
+    fn new(linear: &Linear) -> Self {
+        let weight = linear.weight.val();
+        let [k, n] = weight.dims();
+        Self {
+            k,
+            n,
+            w: to_vec(weight),
+            b: bias_of(&linear.bias, n),
+        }
+    }
+
+    /// The same layer with its input rows reordered: new row r is old row `old_row(r)`.
+    fn with_rows_permuted(mut self, old_row: impl Fn(usize) -> usize) -> Self {
+        let n = self.n;
+        self.w = (0..self.k)
+            .flat_map(|r| self.w[old_row(r) * n..][..n].to_vec())
+            .collect();
+        self
+    }
+
+    /// The columns `cols` of this layer as a layer of their own.
+    fn columns(&self, cols: std::ops::Range<usize>) -> Self {
+        Self {
+            k: self.k,
+            n: cols.len(),
+            w: self
+                .w
+                .chunks_exact(self.n)
+                .flat_map(|row| row[cols.clone()].to_vec())
+                .collect(),
+            b: self.b[cols].to_vec(),
+        }
+    }
+
+    /// Input row `r` of the weights.
+    fn row(&self, r: usize) -> &[f32] {
+        &self.w[r * self.n..][..self.n]
+    }
+
+    fn apply(&self, x: &[f32], out: &mut [f32]) {
+        debug_assert_eq!((x.len(), out.len()), (self.k, self.n));
+        out.copy_from_slice(&self.b);
+        accumulate_rows(x, &self.w, out);
+    }
+}
+
+/// `out += x W` (W row-major `[x.len(), out.len()]`), one weight row per input, skipping the
+/// zero inputs (after ReLU, most of the first dense layer's).
+fn accumulate_rows(x: &[f32], w: &[f32], out: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has the features the function is compiled for.
+        return unsafe { accumulate_rows_avx2(x, w, out) };
+    }
+    let n = out.len();
+    for (&xi, row) in x.iter().zip(w.chunks_exact(n)) {
+        if xi != 0.0 {
+            out.iter_mut().zip(row).for_each(|(o, &wv)| *o += xi * wv);
+        }
+    }
+}
+
+/// [`accumulate_rows`] compiled for AVX2 with fused multiply-adds (the default x86-64 target
+/// vectorises 4 lanes wide, without FMA).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn accumulate_rows_avx2(x: &[f32], w: &[f32], out: &mut [f32]) {
+    let n = out.len();
+    for (&xi, row) in x.iter().zip(w.chunks_exact(n)) {
+        if xi != 0.0 {
+            out.iter_mut()
+                .zip(row)
+                .for_each(|(o, &wv)| *o = xi.mul_add(wv, *o));
+        }
+    }
+}
+
+/// burn's GRU (`reset_after` false, sigmoid gates, tanh candidate, no clipping):
+/// z = σ(x Wz + h Uz), r = σ(x Wr + h Ur), n = tanh(x Wn + (r ⊙ h) Un), h' = (1 - z) n + z h,
+/// each transform with its bias.
+#[derive(Clone, Debug)]
+struct HostGru {
+    hidden: usize,
+    /// The three gates' input transforms (z | r | n) over the frame's features.
+    input: Dense,
+    /// The input weights' last row: the action input.
+    action_row: Vec<f32>,
+    /// The hidden transforms of the update and reset gates (z | r).
+    hidden_zr: Dense,
+    /// The candidate's hidden transform.
+    hidden_n: Dense,
+}
+
+impl HostGru {
+    fn new(gru: &burn::nn::gru::Gru) -> Self {
+        assert!(
+            !gru.reset_after && gru.clip.is_none(),
+            "the estimator's GRU"
+        );
+        let gates = [&gru.update_gate, &gru.reset_gate, &gru.new_gate];
+        let join = |part: fn(&burn::nn::GateController) -> &Linear| {
+            let layers: Vec<Dense> = gates.iter().map(|g| Dense::new(part(g))).collect();
+            let (k, n) = (layers[0].k, layers.iter().map(|l| l.n).sum());
+            let w = (0..k)
+                .flat_map(|r| layers.iter().flat_map(move |l| l.row(r).to_vec()))
+                .collect();
+            let b = layers.iter().flat_map(|l| l.b.clone()).collect();
+            Dense { k, n, w, b }
+        };
+        let input = join(|g| &g.input_transform);
+        let hidden_all = join(|g| &g.hidden_transform);
+        let hidden = gru.d_hidden;
+        let features = input.k - 1;
+        let action_row = input.row(features).to_vec();
+        let input = Dense {
+            k: features,
+            n: input.n,
+            w: input.w[..features * input.n].to_vec(),
+            b: input.b,
+        };
+        Self {
+            hidden,
+            input,
+            action_row,
+            hidden_zr: hidden_all.columns(0..2 * hidden),
+            hidden_n: hidden_all.columns(2 * hidden..3 * hidden),
+        }
+    }
+
+    fn encode(&self, features: &[f32]) -> Box<[f32]> {
+        let mut out = vec![0.0; self.input.n];
+        self.input.apply(features, &mut out);
+        out.into_boxed_slice()
+    }
+
+    /// The hidden state after `steps`, from zero.
+    fn run<'a>(&self, steps: impl Iterator<Item = (&'a EncodedFrame, f32)>) -> Vec<f32> {
+        let h_len = self.hidden;
+        let mut h = vec![0.0f32; h_len];
+        let mut zr = vec![0.0f32; 2 * h_len];
+        let mut rh = vec![0.0f32; h_len];
+        let mut n = vec![0.0f32; h_len];
+        for (frame, action) in steps {
+            let x = |i: usize| frame.0[i] + action * self.action_row[i];
+            self.hidden_zr.apply(&h, &mut zr);
+            for i in 0..h_len {
+                zr[i] = sigmoid(x(i) + zr[i]);
+                zr[h_len + i] = sigmoid(x(h_len + i) + zr[h_len + i]);
+                rh[i] = zr[h_len + i] * h[i];
+            }
+            self.hidden_n.apply(&rh, &mut n);
+            for i in 0..h_len {
+                let candidate = (x(2 * h_len + i) + n[i]).tanh();
+                let z = zr[i];
+                h[i] = candidate * (1.0 - z) + z * h[i];
+            }
+        }
+        h
+    }
+}
+
+fn sigmoid(v: f32) -> f32 {
+    1.0 / (1.0 + (-v).exp())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::estimator::model::EstimatorConfig;
+
+    /// burn's forward on one window against this path's, on random weights and frames.
+    #[test]
+    fn the_host_path_computes_burns_forward() {
+        let device = Device::flex();
+        device.seed(11);
+        for config in [
+            EstimatorConfig::new(),
+            EstimatorConfig::new()
+                .with_conv_channels(Some([8, 24]))
+                .with_features(96)
+                .with_hidden(80)
+                .with_head_hidden(48),
+        ] {
+            let model = config.init(&device);
+            let mut host = HostEstimator::new(&model);
+            let frames: Vec<Frame64> = (0..4u32)
+                .map(|f| std::array::from_fn(|i| ((i as u32 * 7919 + f * 104_729) % 251) as u8))
+                .collect();
+            let actions = [1.0f32, 0.0, 1.0, 0.5];
+            let mut x = Vec::new();
+            frames
+                .iter()
+                .for_each(|f| crate::vision::to_chw_f32(f, &mut x));
+            let want = model
+                .forward(
+                    Tensor::from_data(
+                        TensorData::new(x, [1, 4, 3, FRAME_SIDE, FRAME_SIDE]),
+                        &device,
+                    ),
+                    Tensor::from_data(TensorData::new(actions.to_vec(), [1, 4]), &device),
+                )
+                .into_data()
+                .try_to_vec::<f32>()
+                .unwrap();
+            let encoded: Vec<EncodedFrame> = frames.iter().map(|f| host.encode(f)).collect();
+            let got = host.estimate(encoded.iter().zip(actions));
+            for d in 0..4 {
+                assert!(
+                    (got[d] - want[d]).abs() <= 1e-5 * (1.0 + want[d].abs()),
+                    "dim {d}: {got:?} vs burn's {want:?}"
+                );
+            }
+        }
+    }
+}
