@@ -93,56 +93,221 @@ impl Preprocessor {
             out.copy_from_slice(&img.data);
             return Ok(());
         }
-        let (mut data, mut sw, mut sh) = (&img.data[..], w, h);
         if let Some(win) = self.window.filter(|w| w.roll_deg != 0.0) {
-            // Turned upright by bilinear sampling at about one sample per image pixel, then
-            // area-resized like any frame.
-            let (uw, uh) = upright(&win, img, &mut self.upright)?;
-            (data, sw, sh) = (&self.upright[..], uw, uh);
-        } else if let Some(win) = self.window {
-            // Pad by repeating edge pixels where the window reaches past the image.
-            let margin = [
-                -win.x,
-                -win.y,
-                win.x + win.width - w as f64,
-                win.y + win.height - h as f64,
-            ]
-            .into_iter()
-            .fold(0.0f64, f64::max)
-            .ceil() as usize;
-            if margin > 0 {
-                let (pw, ph) = (w + 2 * margin, h + 2 * margin);
-                if margin > w.max(h) {
-                    return Err(ImageError::WindowOutside {
-                        margin,
-                        width: w,
-                        height: h,
-                    });
-                }
-                self.padded.resize(pw * ph * 3, 0);
-                for y in 0..ph {
-                    let sy = y.saturating_sub(margin).min(h - 1);
-                    for x in 0..pw {
-                        let sx = x.saturating_sub(margin).min(w - 1);
-                        let (d, s) = ((y * pw + x) * 3, (sy * w + sx) * 3);
-                        self.padded[d..d + 3].copy_from_slice(&img.data[s..s + 3]);
-                    }
-                }
-                (data, sw, sh) = (&self.padded[..], pw, ph);
+            if upright_reduced(
+                &win,
+                img,
+                &mut self.resizer,
+                &mut self.padded,
+                &mut self.upright,
+                out,
+            )? {
+                return Ok(());
             }
-            let m = margin as f64;
-            options = options.crop(win.x + m, win.y + m, win.width, win.height);
+            // A small window: turned upright by bilinear sampling at about one sample per image
+            // pixel, then area-resized like any frame.
+            let (uw, uh) = upright(&win, img, &mut self.upright)?;
+            resize_to_frame(&mut self.resizer, &self.upright, uw, uh, &options, out);
+            return Ok(());
         }
-        let src = ImageRef::new(sw as u32, sh as u32, data, PixelType::U8x3)
-            .expect("RgbImage holds width x height x 3 bytes");
-        let mut dst =
-            Image::from_slice_u8(FRAME_SIDE as u32, FRAME_SIDE as u32, out, PixelType::U8x3)
-                .expect("Frame64 holds 64 x 64 x 3 bytes");
-        self.resizer
-            .resize(&src, &mut dst, &options)
-            .expect("pixel types match and sizes are non-zero");
+        if let Some(win) = self.window {
+            return area_resize_window(
+                &win,
+                img,
+                &mut self.resizer,
+                &mut self.padded,
+                out,
+                FRAME_SIDE,
+                FRAME_SIDE,
+            );
+        }
+        resize_to_frame(&mut self.resizer, &img.data, w, h, &options, out);
         Ok(())
     }
+}
+
+/// Area-resizes the RGB8 image `data` (`w` x `h`) to the 64x64 `out`, as `options` say.
+fn resize_to_frame(
+    resizer: &mut Resizer,
+    data: &[u8],
+    w: usize,
+    h: usize,
+    options: &ResizeOptions,
+    out: &mut Frame64,
+) {
+    let src = ImageRef::new(w as u32, h as u32, data, PixelType::U8x3)
+        .expect("the source holds width x height x 3 bytes");
+    let mut dst = Image::from_slice_u8(FRAME_SIDE as u32, FRAME_SIDE as u32, out, PixelType::U8x3)
+        .expect("Frame64 holds 64 x 64 x 3 bytes");
+    resizer
+        .resize(&src, &mut dst, options)
+        .expect("pixel types match and sizes are non-zero");
+}
+
+/// Area-resizes the (unrolled) region `win` of `img` to `ow` x `oh` into `out`, repeating edge
+/// pixels where the region reaches past the image.
+fn area_resize_window(
+    win: &Window,
+    img: &RgbImage,
+    resizer: &mut Resizer,
+    padded: &mut Vec<u8>,
+    out: &mut [u8],
+    ow: usize,
+    oh: usize,
+) -> Result<(), ImageError> {
+    let (w, h) = (img.width, img.height);
+    let margin = [
+        -win.x,
+        -win.y,
+        win.x + win.width - w as f64,
+        win.y + win.height - h as f64,
+    ]
+    .into_iter()
+    .fold(0.0f64, f64::max)
+    .ceil() as usize;
+    let (mut data, mut sw, mut sh) = (&img.data[..], w, h);
+    if margin > 0 {
+        let (pw, ph) = (w + 2 * margin, h + 2 * margin);
+        if margin > w.max(h) {
+            return Err(ImageError::WindowOutside {
+                margin,
+                width: w,
+                height: h,
+            });
+        }
+        padded.resize(pw * ph * 3, 0);
+        // Row by row: the image row copied whole, its end pixels repeated into the margins.
+        for (y, row) in padded.chunks_exact_mut(pw * 3).enumerate() {
+            let sy = y.saturating_sub(margin).min(h - 1);
+            let src = &img.data[sy * w * 3..][..w * 3];
+            let (left, rest) = row.split_at_mut(margin * 3);
+            let (middle, right) = rest.split_at_mut(w * 3);
+            middle.copy_from_slice(src);
+            left.chunks_exact_mut(3)
+                .for_each(|px| px.copy_from_slice(&src[..3]));
+            right
+                .chunks_exact_mut(3)
+                .for_each(|px| px.copy_from_slice(&src[(w - 1) * 3..]));
+        }
+        (data, sw, sh) = (&padded[..], pw, ph);
+    }
+    let m = margin as f64;
+    let options = ResizeOptions::new()
+        .resize_alg(ResizeAlg::Convolution(FilterType::Box))
+        .crop(win.x + m, win.y + m, win.width, win.height);
+    let src = ImageRef::new(sw as u32, sh as u32, data, PixelType::U8x3)
+        .expect("the source holds width x height x 3 bytes");
+    let mut dst = Image::from_slice_u8(ow as u32, oh as u32, out, PixelType::U8x3)
+        .expect("the destination holds ow x oh x 3 bytes");
+    resizer
+        .resize(&src, &mut dst, &options)
+        .expect("pixel types match and sizes are non-zero");
+    Ok(())
+}
+
+/// Samples per output pixel and axis when a rolled window is turned upright at reduced size.
+/// Measured through the eight gymnasium cameras' calibrated (rolled) windows: 4 leaves the
+/// any-camera estimator's RMSE % where the exact path has it (theta 2.45 / theta_dot 2.93 on
+/// average, against 2.55 / 2.92); 2 is 1.7x faster again but costs theta_dot 0.07.
+const UPRIGHT_SUPERSAMPLING: usize = 4;
+
+/// A rolled `win` of `img`, turned upright, into the 64x64 `out` at half the exact path's cost
+/// or less: the window's bounding box is area-resized to an intermediate image of
+/// `UPRIGHT_SUPERSAMPLING` pixels per output pixel (the same scale on both axes, so the roll
+/// stays a rotation), the window is sampled upright from it bilinearly at that density, and each
+/// output pixel averages its samples. Returns false, doing nothing, when the window is too small
+/// for that (a side under `UPRIGHT_SUPERSAMPLING` x 64 image pixels): then the exact path runs.
+fn upright_reduced(
+    win: &Window,
+    img: &RgbImage,
+    resizer: &mut Resizer,
+    padded: &mut Vec<u8>,
+    reduced: &mut Vec<u8>,
+    out: &mut Frame64,
+) -> Result<bool, ImageError> {
+    let samples = UPRIGHT_SUPERSAMPLING * FRAME_SIDE;
+    // Image pixels per intermediate pixel.
+    let scale = win.width.min(win.height) / samples as f64;
+    if scale <= 1.0 {
+        return Ok(false);
+    }
+    let corners = [
+        win.point(0.0, 0.0),
+        win.point(win.width, 0.0),
+        win.point(0.0, win.height),
+        win.point(win.width, win.height),
+    ];
+    let fold = |f: fn(f64, f64) -> f64, pick: fn(&(f64, f64)) -> f64, init: f64| {
+        corners.iter().map(pick).fold(init, f)
+    };
+    // The bounding box, one intermediate pixel wider on each side for the bilinear taps.
+    let x0 = fold(f64::min, |p| p.0, f64::INFINITY) - scale;
+    let y0 = fold(f64::min, |p| p.1, f64::INFINITY) - scale;
+    let x1 = fold(f64::max, |p| p.0, f64::NEG_INFINITY) + scale;
+    let y1 = fold(f64::max, |p| p.1, f64::NEG_INFINITY) + scale;
+    let (rw, rh) = (((x1 - x0) / scale).ceil(), ((y1 - y0) / scale).ceil());
+    let region = Window {
+        x: x0,
+        y: y0,
+        width: rw * scale,
+        height: rh * scale,
+        roll_deg: 0.0,
+    };
+    let (rw, rh) = (rw as usize, rh as usize);
+    reduced.resize(rw * rh * 3, 0);
+    area_resize_window(&region, img, resizer, padded, reduced, rw, rh)?;
+    // Sample (a, b) sits at window coordinates ((a + 0.5) su, (b + 0.5) sv); in intermediate
+    // pixels (relative to pixel centres) a row starts at its first sample and steps by a
+    // constant, as in `upright`.
+    let (su, sv) = (win.width / samples as f64, win.height / samples as f64);
+    let (sin, cos) = win.roll_deg.to_radians().sin_cos();
+    let (step_x, step_y) = ((su * cos / scale) as f32, (-su * sin / scale) as f32);
+    let (max_x, max_y) = (rw as isize - 1, rh as isize - 1);
+    let k = UPRIGHT_SUPERSAMPLING;
+    let mut acc = vec![[0.0f32; 3]; FRAME_SIDE * FRAME_SIDE];
+    for b in 0..samples {
+        let (x, y) = win.point(0.5 * su, (b as f64 + 0.5) * sv);
+        // Shifted positive, so truncation is the floor (no libm call per sample); the bounding
+        // box keeps every position above -1.
+        const OFFSET: f32 = 16.0;
+        let (mut x, mut y) = (
+            ((x - x0) / scale - 0.5) as f32 + OFFSET,
+            ((y - y0) / scale - 0.5) as f32 + OFFSET,
+        );
+        let cells = &mut acc[(b / k) * FRAME_SIDE..][..FRAME_SIDE];
+        for a in 0..samples {
+            let (xt, yt) = (x as isize, y as isize);
+            let (fx, fy) = (x - xt as f32, y - yt as f32);
+            let (xi, yi) = (xt - OFFSET as isize, yt - OFFSET as isize);
+            let xa = xi.clamp(0, max_x) as usize;
+            let xb = (xi + 1).clamp(0, max_x) as usize;
+            let ya = yi.clamp(0, max_y) as usize * rw;
+            let yb = (yi + 1).clamp(0, max_y) as usize * rw;
+            let (ta, tb) = (
+                &reduced[(ya + xa) * 3..][..3],
+                &reduced[(ya + xb) * 3..][..3],
+            );
+            let (tc, td) = (
+                &reduced[(yb + xa) * 3..][..3],
+                &reduced[(yb + xb) * 3..][..3],
+            );
+            let cell = &mut cells[a / k];
+            for c in 0..3 {
+                let top = ta[c] as f32 + (tb[c] as f32 - ta[c] as f32) * fx;
+                let bottom = tc[c] as f32 + (td[c] as f32 - tc[c] as f32) * fx;
+                cell[c] += top + (bottom - top) * fy;
+            }
+            x += step_x;
+            y += step_y;
+        }
+    }
+    let per_cell = (k * k) as f32;
+    for (px, cell) in out.chunks_exact_mut(3).zip(&acc) {
+        for (o, v) in px.iter_mut().zip(cell) {
+            *o = (v / per_cell).round() as u8;
+        }
+    }
+    Ok(true)
 }
 
 /// Samples a rolled `win` of `img` upright into `out` (edge pixels repeated past the image);
@@ -243,6 +408,97 @@ mod tests {
         assert_eq!(&f[(63) * 3..][..3], &[255, 255, 255]);
         assert_eq!(&f[31 * 3..][..3], &[0, 0, 0]);
         assert_eq!(&f[32 * 3..][..3], &[255, 255, 255]);
+    }
+
+    /// A 600x400 scene with edges at every scale: a checker wall, a dark bar and a thin line.
+    fn scene() -> RgbImage {
+        let (w, h) = (600, 400);
+        let mut data = vec![0u8; w * h * 3];
+        for y in 0..h {
+            for x in 0..w {
+                let checker = if (x / 37 + y / 23) % 2 == 0 { 200 } else { 90 };
+                let px = if (280..330).contains(&y) && (250..300).contains(&x) {
+                    [0, 0, 0]
+                } else if y == 300 {
+                    [10, 10, 10]
+                } else if (x as i64 - 2 * y as i64 + 100).abs() < 4 {
+                    [202, 152, 101]
+                } else {
+                    [checker, checker + 30, 255 - checker]
+                };
+                data[(y * w + x) * 3..][..3].copy_from_slice(&px);
+            }
+        }
+        RgbImage::new(w, h, data)
+    }
+
+    fn mean_difference(a: &Frame64, b: &Frame64) -> f64 {
+        a.iter()
+            .zip(b.iter())
+            .map(|(&x, &y)| (x as f64 - y as f64).abs())
+            .sum::<f64>()
+            / a.len() as f64
+    }
+
+    /// The exact path: upright at one sample per image pixel, then the area resize.
+    fn exact_upright(win: &Window, img: &RgbImage) -> Frame64 {
+        let mut upright_px = Vec::new();
+        let (uw, uh) = upright(win, img, &mut upright_px).unwrap();
+        Preprocessor::new(None)
+            .to_frame64(&RgbImage::new(uw, uh, upright_px))
+            .unwrap()
+    }
+
+    /// Bounds measured on this high-contrast scene (a 110-level checker edge every 3-6 output
+    /// pixels): the reduced path blurs an edge by up to about one intermediate pixel more than
+    /// the exact one.
+    #[test]
+    fn a_rolled_window_at_reduced_size_matches_the_exact_sampling() {
+        let img = scene();
+        let win = |roll_deg| Window {
+            x: -4.1,
+            y: 16.0,
+            width: 584.8,
+            height: 389.9,
+            roll_deg,
+        };
+        let through = |w: Window| {
+            Preprocessor::new(None)
+                .with_window(Some(w))
+                .to_frame64(&img)
+                .unwrap()
+        };
+        // Barely rolled, both paths against the area resize of the unrolled window (1.74 and
+        // 1.07 levels when measured).
+        let area = through(win(0.0));
+        let fast = through(win(0.001));
+        assert!(mean_difference(&fast, &area) < 2.0);
+        assert!(mean_difference(&exact_upright(&win(0.001), &img), &area) < 1.5);
+        for roll_deg in [-2.0, 0.4, 1.55] {
+            let d = mean_difference(
+                &through(win(roll_deg)),
+                &exact_upright(&win(roll_deg), &img),
+            );
+            // 2.12-2.24 levels when measured.
+            assert!(d < 2.5, "roll {roll_deg}: mean difference {d:.2} levels");
+        }
+    }
+
+    #[test]
+    fn a_small_rolled_window_is_sampled_exactly() {
+        let img = scene();
+        let win = Window {
+            x: 200.0,
+            y: 150.0,
+            width: 120.0,
+            height: 100.0,
+            roll_deg: 1.0,
+        };
+        let got = Preprocessor::new(None)
+            .with_window(Some(win))
+            .to_frame64(&img)
+            .unwrap();
+        assert_eq!(got, exact_upright(&win, &img));
     }
 
     #[test]
