@@ -337,8 +337,9 @@ pub async fn run(
                     publisher.rejections.reject(NODE, e.reason(), &e);
                     continue;
                 }
-                // Decoding and the CNN are milliseconds of CPU: off the reactor, so the other
-                // tasks on this runtime (the DDS spinner, other nodes of a launch) keep running.
+                // Decoding and the CNN are 0.2-1.5 ms of CPU (more for large or rolled frames):
+                // off the reactor, so the other tasks on this runtime (the DDS spinner, other
+                // nodes of a launch) keep running.
                 let encoded = tokio::task::block_in_place(|| {
                     img.into_rgb()
                         .and_then(|rgb| pre.to_frame64_into(&rgb, &mut frame))
