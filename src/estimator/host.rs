@@ -101,8 +101,14 @@ impl HostEstimator {
     }
 }
 
+/// ReLU that keeps a NaN a NaN, as burn's does (`f32::max` would turn it into 0 and hide a
+/// broken weight from perception's non-finite check).
 fn relu(x: &mut [f32]) {
-    x.iter_mut().for_each(|v| *v = v.max(0.0));
+    x.iter_mut().for_each(|v| {
+        if *v < 0.0 {
+            *v = 0.0;
+        }
+    });
 }
 
 fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
@@ -424,5 +430,17 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// A NaN weight shows in the estimate (perception refuses it), as it does through burn.
+    #[test]
+    fn a_nan_weight_is_not_hidden_by_relu() {
+        let device = Device::flex();
+        let mut host = HostEstimator::new(&EstimatorConfig::new().init(&device));
+        host.conv1.b.fill(f32::NAN);
+        let frame: Frame64 = [128; FRAME_BYTES];
+        let encoded = host.encode(&frame);
+        let out = host.estimate(std::iter::repeat_n((&encoded, 1.0), 4));
+        assert!(out.iter().all(|v| v.is_nan()), "{out:?}");
     }
 }
