@@ -406,21 +406,7 @@ mod tests {
                 .map(|f| std::array::from_fn(|i| ((i as u32 * 7919 + f * 104_729) % 251) as u8))
                 .collect();
             let actions = [1.0f32, 0.0, 1.0, 0.5];
-            let mut x = Vec::new();
-            frames
-                .iter()
-                .for_each(|f| crate::vision::to_chw_f32(f, &mut x));
-            let want = model
-                .forward(
-                    Tensor::from_data(
-                        TensorData::new(x, [1, 4, 3, FRAME_SIDE, FRAME_SIDE]),
-                        &device,
-                    ),
-                    Tensor::from_data(TensorData::new(actions.to_vec(), [1, 4]), &device),
-                )
-                .into_data()
-                .try_to_vec::<f32>()
-                .unwrap();
+            let want = model.forward_window(&device, &frames, &actions);
             let encoded: Vec<EncodedFrame> = frames.iter().map(|f| host.encode(f)).collect();
             let got = host.estimate(encoded.iter().zip(actions));
             for d in 0..4 {

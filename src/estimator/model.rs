@@ -197,6 +197,32 @@ impl Estimator {
         self.forward_with(frames, actions, ConvImpl::default())
     }
 
+    /// For tests: burn's forward on one window of frames and action inputs, normalised.
+    #[cfg(test)]
+    pub(crate) fn forward_window(
+        &self,
+        device: &Device,
+        frames: &[crate::vision::Frame64],
+        actions: &[f32],
+    ) -> [f32; 4] {
+        use crate::vision::{FRAME_SIDE, to_chw_f32};
+        let mut x = Vec::new();
+        frames.iter().for_each(|f| to_chw_f32(f, &mut x));
+        let t = frames.len();
+        let v = self
+            .forward(
+                Tensor::from_data(
+                    TensorData::new(x, [1, t, 3, FRAME_SIDE, FRAME_SIDE]),
+                    device,
+                ),
+                Tensor::from_data(TensorData::new(actions.to_vec(), [1, t]), device),
+            )
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("f32 output");
+        [v[0], v[1], v[2], v[3]]
+    }
+
     /// [`Self::forward`] with the convolutions computed by `conv`.
     pub fn forward_with(&self, frames: Tensor<5>, actions: Tensor<2>, conv: ConvImpl) -> Tensor<2> {
         let [b, t, c, h, w] = frames.dims();

@@ -145,7 +145,7 @@ mod tests {
     use crate::estimator::model::{EstimateTarget, EstimatorConfig};
     use crate::sim::camera::{FrameMaker, RenderPath};
     use crate::sim::{State, dynamics};
-    use crate::vision::{FRAME_BYTES, FRAME_SIDE, to_chw_f32};
+    use crate::vision::FRAME_BYTES;
     use burn::prelude::*;
 
     /// Frames of the states `actions` lead through from `start` (frame k before action k).
@@ -170,17 +170,7 @@ mod tests {
         frames: &[Frame64],
         acts: Vec<f32>,
     ) -> [f64; 4] {
-        let mut x = Vec::new();
-        frames.iter().for_each(|f| to_chw_f32(f, &mut x));
-        let out = model.forward(
-            Tensor::from_data(
-                TensorData::new(x, [1, WINDOW, 3, FRAME_SIDE, FRAME_SIDE]),
-                device,
-            ),
-            Tensor::from_data(TensorData::new(acts, [1, WINDOW]), device),
-        );
-        let v = out.into_data().try_to_vec::<f32>().unwrap();
-        denormalise([v[0], v[1], v[2], v[3]])
+        denormalise(model.forward_window(device, frames, &acts))
     }
 
     fn assert_close(got: [f64; 4], want: [f64; 4], what: &str) {

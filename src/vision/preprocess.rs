@@ -9,6 +9,9 @@ use fast_image_resize::{
 use super::encoding::{Crop, ImageError};
 use super::frame::{FRAME_BYTES, FRAME_SIDE, Frame64, RgbImage};
 
+/// The estimator's input size, as (width, height).
+const FRAME: (usize, usize) = (FRAME_SIDE, FRAME_SIDE);
+
 /// Reusable preprocessing state (the resizer keeps its buffers between frames).
 pub struct Preprocessor {
     resizer: Resizer,
@@ -40,6 +43,16 @@ impl Window {
     pub fn point(&self, u: f64, v: f64) -> (f64, f64) {
         let (sin, cos) = self.roll_deg.to_radians().sin_cos();
         (self.x + u * cos + v * sin, self.y - u * sin + v * cos)
+    }
+
+    /// Its four corners in the image (top-left, top-right, bottom-left, bottom-right).
+    fn corners(&self) -> [(f64, f64); 4] {
+        [
+            self.point(0.0, 0.0),
+            self.point(self.width, 0.0),
+            self.point(0.0, self.height),
+            self.point(self.width, self.height),
+        ]
     }
 }
 
@@ -107,38 +120,37 @@ impl Preprocessor {
             // A small window: turned upright by bilinear sampling at about one sample per image
             // pixel, then area-resized like any frame.
             let (uw, uh) = upright(&win, img, &mut self.upright)?;
-            resize_to_frame(&mut self.resizer, &self.upright, uw, uh, &options, out);
+            resize_into(
+                &mut self.resizer,
+                &self.upright,
+                (uw, uh),
+                &options,
+                out,
+                FRAME,
+            );
             return Ok(());
         }
         if let Some(win) = self.window {
-            return area_resize_window(
-                &win,
-                img,
-                &mut self.resizer,
-                &mut self.padded,
-                out,
-                FRAME_SIDE,
-                FRAME_SIDE,
-            );
+            return area_resize_window(&win, img, &mut self.resizer, &mut self.padded, out, FRAME);
         }
-        resize_to_frame(&mut self.resizer, &img.data, w, h, &options, out);
+        resize_into(&mut self.resizer, &img.data, (w, h), &options, out, FRAME);
         Ok(())
     }
 }
 
-/// Area-resizes the RGB8 image `data` (`w` x `h`) to the 64x64 `out`, as `options` say.
-fn resize_to_frame(
+/// Area-resizes the RGB8 image `data` (`w` x `h`) to the `ow` x `oh` `out`, as `options` say.
+fn resize_into(
     resizer: &mut Resizer,
     data: &[u8],
-    w: usize,
-    h: usize,
+    (w, h): (usize, usize),
     options: &ResizeOptions,
-    out: &mut Frame64,
+    out: &mut [u8],
+    (ow, oh): (usize, usize),
 ) {
     let src = ImageRef::new(w as u32, h as u32, data, PixelType::U8x3)
         .expect("the source holds width x height x 3 bytes");
-    let mut dst = Image::from_slice_u8(FRAME_SIDE as u32, FRAME_SIDE as u32, out, PixelType::U8x3)
-        .expect("Frame64 holds 64 x 64 x 3 bytes");
+    let mut dst = Image::from_slice_u8(ow as u32, oh as u32, out, PixelType::U8x3)
+        .expect("the destination holds ow x oh x 3 bytes");
     resizer
         .resize(&src, &mut dst, options)
         .expect("pixel types match and sizes are non-zero");
@@ -152,8 +164,7 @@ fn area_resize_window(
     resizer: &mut Resizer,
     padded: &mut Vec<u8>,
     out: &mut [u8],
-    ow: usize,
-    oh: usize,
+    (ow, oh): (usize, usize),
 ) -> Result<(), ImageError> {
     let (w, h) = (img.width, img.height);
     let margin = [
@@ -195,13 +206,7 @@ fn area_resize_window(
     let options = ResizeOptions::new()
         .resize_alg(ResizeAlg::Convolution(FilterType::Box))
         .crop(win.x + m, win.y + m, win.width, win.height);
-    let src = ImageRef::new(sw as u32, sh as u32, data, PixelType::U8x3)
-        .expect("the source holds width x height x 3 bytes");
-    let mut dst = Image::from_slice_u8(ow as u32, oh as u32, out, PixelType::U8x3)
-        .expect("the destination holds ow x oh x 3 bytes");
-    resizer
-        .resize(&src, &mut dst, &options)
-        .expect("pixel types match and sizes are non-zero");
+    resize_into(resizer, data, (sw, sh), &options, out, (ow, oh));
     Ok(())
 }
 
@@ -231,20 +236,12 @@ fn upright_reduced(
     if scale <= 1.0 {
         return Ok(false);
     }
-    let corners = [
-        win.point(0.0, 0.0),
-        win.point(win.width, 0.0),
-        win.point(0.0, win.height),
-        win.point(win.width, win.height),
-    ];
-    let fold = |f: fn(f64, f64) -> f64, pick: fn(&(f64, f64)) -> f64, init: f64| {
-        corners.iter().map(pick).fold(init, f)
-    };
     // The bounding box, one intermediate pixel wider on each side for the bilinear taps.
-    let x0 = fold(f64::min, |p| p.0, f64::INFINITY) - scale;
-    let y0 = fold(f64::min, |p| p.1, f64::INFINITY) - scale;
-    let x1 = fold(f64::max, |p| p.0, f64::NEG_INFINITY) + scale;
-    let y1 = fold(f64::max, |p| p.1, f64::NEG_INFINITY) + scale;
+    let (mut x0, mut y0, mut x1, mut y1) = (f64::INFINITY, f64::INFINITY, f64::MIN, f64::MIN);
+    for (x, y) in win.corners() {
+        (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x), y1.max(y));
+    }
+    let (x0, y0, x1, y1) = (x0 - scale, y0 - scale, x1 + scale, y1 + scale);
     let (rw, rh) = (((x1 - x0) / scale).ceil(), ((y1 - y0) / scale).ceil());
     let region = Window {
         x: x0,
@@ -255,7 +252,7 @@ fn upright_reduced(
     };
     let (rw, rh) = (rw as usize, rh as usize);
     reduced.resize(rw * rh * 3, 0);
-    area_resize_window(&region, img, resizer, padded, reduced, rw, rh)?;
+    area_resize_window(&region, img, resizer, padded, reduced, (rw, rh))?;
     // Sample (a, b) sits at window coordinates ((a + 0.5) su, (b + 0.5) sv); in intermediate
     // pixels (relative to pixel centres) a row starts at its first sample and steps by a
     // constant, as in `upright`.
@@ -264,7 +261,9 @@ fn upright_reduced(
     let (step_x, step_y) = ((su * cos / scale) as f32, (-su * sin / scale) as f32);
     let (max_x, max_y) = (rw as isize - 1, rh as isize - 1);
     let k = UPRIGHT_SUPERSAMPLING;
-    let mut acc = vec![[0.0f32; 3]; FRAME_SIDE * FRAME_SIDE];
+    let per_cell = (k * k) as f32;
+    // One output row's sums, over its k rows of samples.
+    let mut sums = [[0.0f32; 3]; FRAME_SIDE];
     for b in 0..samples {
         let (x, y) = win.point(0.5 * su, (b as f64 + 0.5) * sv);
         // Shifted positive, so truncation is the floor (no libm call per sample); the bounding
@@ -274,7 +273,6 @@ fn upright_reduced(
             ((x - x0) / scale - 0.5) as f32 + OFFSET,
             ((y - y0) / scale - 0.5) as f32 + OFFSET,
         );
-        let cells = &mut acc[(b / k) * FRAME_SIDE..][..FRAME_SIDE];
         for a in 0..samples {
             let (xt, yt) = (x as isize, y as isize);
             let (fx, fy) = (x - xt as f32, y - yt as f32);
@@ -291,7 +289,7 @@ fn upright_reduced(
                 &reduced[(yb + xa) * 3..][..3],
                 &reduced[(yb + xb) * 3..][..3],
             );
-            let cell = &mut cells[a / k];
+            let cell = &mut sums[a / k];
             for c in 0..3 {
                 let top = ta[c] as f32 + (tb[c] as f32 - ta[c] as f32) * fx;
                 let bottom = tc[c] as f32 + (td[c] as f32 - tc[c] as f32) * fx;
@@ -300,11 +298,14 @@ fn upright_reduced(
             x += step_x;
             y += step_y;
         }
-    }
-    let per_cell = (k * k) as f32;
-    for (px, cell) in out.chunks_exact_mut(3).zip(&acc) {
-        for (o, v) in px.iter_mut().zip(cell) {
-            *o = (v / per_cell).round() as u8;
+        if b % k == k - 1 {
+            let row = &mut out[(b / k) * FRAME_SIDE * 3..][..FRAME_SIDE * 3];
+            for (px, cell) in row.chunks_exact_mut(3).zip(&mut sums) {
+                for (o, v) in px.iter_mut().zip(cell.iter_mut()) {
+                    *o = (*v / per_cell).round() as u8;
+                    *v = 0.0;
+                }
+            }
         }
     }
     Ok(true)
@@ -314,16 +315,10 @@ fn upright_reduced(
 /// returns its size.
 fn upright(win: &Window, img: &RgbImage, out: &mut Vec<u8>) -> Result<(usize, usize), ImageError> {
     let (w, h) = (img.width, img.height);
-    let corners = [
-        (0.0, 0.0),
-        (win.width, 0.0),
-        (0.0, win.height),
-        (win.width, win.height),
-    ];
-    let margin = corners
-        .iter()
-        .map(|&(u, v)| {
-            let (x, y) = win.point(u, v);
+    let margin = win
+        .corners()
+        .into_iter()
+        .map(|(x, y)| {
             [-x, -y, x - w as f64, y - h as f64]
                 .into_iter()
                 .fold(0.0f64, f64::max)
