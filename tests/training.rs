@@ -8,7 +8,7 @@ use cartpole::control::policy::save_agent;
 use cartpole::estimator::Binning;
 use cartpole::estimator::collect::{CollectConfig, collect};
 use cartpole::estimator::model_dir::load_estimator;
-use cartpole::estimator::train::{EvalPoint, TrainConfig, train};
+use cartpole::estimator::train::{Backprop, EvalPoint, TrainConfig, train};
 use cartpole::eval::training_plots::plot_estimator_history;
 
 fn tiny_dataset(dir: &Path) {
@@ -45,6 +45,7 @@ fn train_config(dataset: &Path, run: &Path, max_windows: usize) -> TrainConfig {
         init_from: None,
         target: None,
         shards: 1,
+        backprop: Backprop::Host,
         quiet: true,
     }
 }

@@ -1,6 +1,7 @@
 //! `cartpole bench train-step`: where a training step of the estimator spends its time on this
-//! machine: the whole step (forward, MSE, backward, Adam) and each block's forward + backward,
-//! with burn's `Conv2d` and with the im2col convolution.
+//! machine: the whole step (forward, MSE, backward, Adam) through burn's autodiff, with burn's
+//! `Conv2d` and with the im2col convolution, sharded, and with the host backward pass that
+//! `train-estimator` uses by default; then each block's forward + backward in burn.
 
 use std::time::Instant;
 
@@ -11,8 +12,9 @@ use burn::prelude::*;
 use burn::tensor::Distribution;
 use burn::tensor::activation::relu;
 
-use crate::estimator::batch::Batch;
+use crate::estimator::batch::{Batch, HostBatch};
 use crate::estimator::conv::conv3x3_s2_nhwc;
+use crate::estimator::host::backprop::HostBackprop;
 use crate::estimator::model::{ConvImpl, EstimatorConfig};
 use crate::estimator::shards::{self, ShardPools};
 
@@ -27,16 +29,16 @@ pub struct BenchTrainArgs {
     /// Time only this convolution (default: both).
     #[arg(long, value_enum)]
     pub conv: Option<ConvImpl>,
-    /// Also time the whole step (im2col) split into this many shards, each on its own thread
-    /// with a one-thread pool and its own copy of the parameters, the gradients summed: what
-    /// `train-estimator --shards` does, 2 by default (1: skip).
+    /// Shards of a batch, each on its own thread, the gradients summed, as `train-estimator
+    /// --shards` splits it: timed for the host backward pass (beside 1 shard) and for burn's
+    /// autodiff (each shard with a one-thread pool and its own copy of the parameters; 1: skip).
     #[arg(long, default_value_t = 2)]
     pub shards: usize,
     /// Skip the per-block table.
     #[arg(long)]
     pub no_blocks: bool,
     /// Also write the figures as JSON (`windows_per_s`: the whole step as `train-estimator`
-    /// runs it by default: im2col, in `--shards` shards).
+    /// runs it by default: the host backward pass in `--shards` shards).
     #[arg(long, value_name = "FILE")]
     pub json: Option<std::path::PathBuf>,
 }
@@ -157,15 +159,65 @@ pub fn run(args: &BenchTrainArgs) -> Result<()> {
     } else {
         None
     };
+    // The default: the host backward pass (`estimator::host::backprop`), in one shard and in
+    // `--shards`, with and without burn's Adam step (which also lays the weights out again).
+    let host_batch = HostBatch {
+        len: b,
+        frames: frames.clone().into_data().try_to_vec::<f32>().expect("f32"),
+        actions: actions
+            .clone()
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("f32"),
+        targets: targets
+            .clone()
+            .into_data()
+            .try_to_vec::<f32>()
+            .expect("f32"),
+        track_calibrated: vec![true; b],
+    };
+    let mut host = Vec::new();
+    let mut shard_counts = vec![1, args.shards.max(1)];
+    shard_counts.dedup();
+    for k in shard_counts {
+        anyhow::ensure!(b.is_multiple_of(k), "--batch must divide into --shards");
+        let inner = Device::flex();
+        let mut m = model.clone();
+        let mut optim = AdamConfig::new().init();
+        let mut backprop = HostBackprop::new(&m, k);
+        let step = median_s(r, || {
+            let (_, grads) = backprop.loss_and_grads(&m, &host_batch, &inner);
+            m = optim.step(1e-4, m.clone(), grads);
+        });
+        let grads_only = median_s(r, || {
+            std::hint::black_box(backprop.loss_and_grads(&m, &host_batch, &inner));
+        });
+        println!(
+            "{:<48} {:>10.1} {:>12.0}",
+            format!("whole step, host backprop, {k} shard(s)"),
+            step * 1e3,
+            b as f64 / step
+        );
+        println!(
+            "{:<48} {:>10.1} {:>12.0}",
+            "  loss and gradients only",
+            grads_only * 1e3,
+            b as f64 / grads_only
+        );
+        host.push(serde_json::json!({
+            "shards": k,
+            "step_ms": step * 1e3,
+            "windows_per_s": b as f64 / step,
+            "gradients_ms": grads_only * 1e3,
+        }));
+    }
     if let Some(path) = &args.json {
-        let default = figures.iter().find(|f| f.conv == ConvImpl::default());
         let json = serde_json::json!({
             "batch": b,
             "threads": rayon::current_num_threads(),
-            "windows_per_s": sharded
-                .as_ref()
-                .map(|v| v["windows_per_s"].clone())
-                .or(default.map(|f| f.windows_per_s.into())),
+            "windows_per_s": host.last().map(|v| v["windows_per_s"].clone()),
+            "default": "host backprop, --shards shards",
+            "host_backprop": host,
             "default_conv": ConvImpl::default(),
             "steps": figures,
             "sharded": sharded,

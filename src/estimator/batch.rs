@@ -8,6 +8,7 @@ use super::model::{EstimateTarget, UNKNOWN_ACTION, normalise};
 use crate::vision::{FRAME_BYTES, FRAME_SIDE, to_chw_f32};
 
 /// A batch on the host, ready to become tensors.
+#[derive(Clone, Debug)]
 pub struct HostBatch {
     pub len: usize,
     pub frames: Vec<f32>,

@@ -20,6 +20,11 @@ use burn::prelude::*;
 use super::model::Estimator;
 use crate::vision::{FRAME_BYTES, FRAME_SIDE, Frame64};
 
+pub mod backprop;
+mod linalg;
+
+use linalg::{gemm, im2col, mat};
+
 /// One frame as the GRU sees it: its CNN features already through the GRU's input transform
 /// (the three gates' input weights and biases), action not included. `[3 * hidden]`.
 #[derive(Clone, Debug)]
@@ -72,6 +77,56 @@ impl HostEstimator {
         }
     }
 
+    /// Every weight and bias, in a fixed order (the training gradients share this layout).
+    fn weights(&self) -> impl Iterator<Item = &Vec<f32>> {
+        let g = &self.gru;
+        [
+            &self.conv1.w,
+            &self.conv1.b,
+            &self.conv2.w,
+            &self.conv2.b,
+            &self.fc.w,
+            &self.fc.b,
+            &g.input.w,
+            &g.input.b,
+            &g.action_row,
+            &g.hidden_zr.w,
+            &g.hidden_zr.b,
+            &g.hidden_n.w,
+            &g.hidden_n.b,
+            &self.head1.w,
+            &self.head1.b,
+            &self.head2.w,
+            &self.head2.b,
+        ]
+        .into_iter()
+    }
+
+    /// [`Self::weights`], to write.
+    fn weights_mut(&mut self) -> impl Iterator<Item = &mut Vec<f32>> {
+        let g = &mut self.gru;
+        [
+            &mut self.conv1.w,
+            &mut self.conv1.b,
+            &mut self.conv2.w,
+            &mut self.conv2.b,
+            &mut self.fc.w,
+            &mut self.fc.b,
+            &mut g.input.w,
+            &mut g.input.b,
+            &mut g.action_row,
+            &mut g.hidden_zr.w,
+            &mut g.hidden_zr.b,
+            &mut g.hidden_n.w,
+            &mut g.hidden_n.b,
+            &mut self.head1.w,
+            &mut self.head1.b,
+            &mut self.head2.w,
+            &mut self.head2.b,
+        ]
+        .into_iter()
+    }
+
     /// CNN features of one frame, through the GRU's input transform.
     pub fn encode(&mut self, frame: &Frame64) -> EncodedFrame {
         let s = &mut self.scratch;
@@ -104,15 +159,13 @@ impl HostEstimator {
 /// ReLU that keeps a NaN a NaN, as burn's does (`f32::max` would turn it into 0 and hide a
 /// broken weight from perception's non-finite check).
 fn relu(x: &mut [f32]) {
-    x.iter_mut().for_each(|v| {
-        if *v < 0.0 {
-            *v = 0.0;
-        }
-    });
+    // A select, not a conditional store: it vectorises.
+    x.iter_mut()
+        .for_each(|v| *v = if *v < 0.0 { 0.0 } else { *v });
 }
 
 fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().try_to_vec::<f32>().expect("f32 weights")
+    t.into_data().try_into_vec::<f32>().expect("f32 weights")
 }
 
 fn bias_of(bias: &Option<Param<Tensor<1>>>, n: usize) -> Vec<f32> {
@@ -155,54 +208,26 @@ impl HostConv {
     }
 
     fn forward(&self, input: &[f32], side: usize, patches: &mut Vec<f32>, out: &mut Vec<f32>) {
-        let (c, o) = (self.c_in, self.c_out);
+        let c = self.c_in;
         debug_assert_eq!(input.len(), side * side * c);
-        let out_side = side / 2;
-        let (m, k) = (out_side * out_side, 9 * c);
-        patches.clear();
-        patches.resize(m * k, 0.0);
-        // Output pixel (i, j) reads input rows 2i-1..=2i+1 and columns 2j-1..=2j+1; only row and
-        // column -1 fall in the padding (even sizes never read the bottom or right one).
-        for i in 0..out_side {
-            for j in 0..out_side {
-                let patch = &mut patches[(i * out_side + j) * k..][..k];
-                for ky in 0..3 {
-                    let Some(y) = (2 * i + ky).checked_sub(1) else {
-                        continue;
-                    };
-                    for kx in 0..3 {
-                        let Some(x) = (2 * j + kx).checked_sub(1) else {
-                            continue;
-                        };
-                        patch[(ky * 3 + kx) * c..][..c]
-                            .copy_from_slice(&input[(y * side + x) * c..][..c]);
-                    }
-                }
-            }
+        let rows = (side / 2) * (side / 2);
+        patches.resize(rows * 9 * c, 0.0);
+        im2col(side, c, patches, |y, x, dst| {
+            dst.copy_from_slice(&input[(y * side + x) * c..][..c])
+        });
+        out.resize(rows * self.c_out, 0.0);
+        self.apply(patches, rows, out);
+    }
+
+    /// `relu(patches W + b)` for `rows` patches laid out as [`im2col`] writes them, into `out`
+    /// (`rows` x `c_out`).
+    fn apply(&self, patches: &[f32], rows: usize, out: &mut [f32]) {
+        let out = &mut out[..rows * self.c_out];
+        for row in out.chunks_exact_mut(self.c_out) {
+            row.copy_from_slice(&self.b);
         }
-        out.clear();
-        for _ in 0..m {
-            out.extend_from_slice(&self.b);
-        }
-        // SAFETY: row-major A [m, k], B [k, o] and C [m, o], each slice exactly that long.
-        unsafe {
-            matrixmultiply::sgemm(
-                m,
-                k,
-                o,
-                1.0,
-                patches.as_ptr(),
-                k as isize,
-                1,
-                self.w.as_ptr(),
-                o as isize,
-                1,
-                1.0,
-                out.as_mut_ptr(),
-                o as isize,
-                1,
-            );
-        }
+        let k = 9 * self.c_in;
+        gemm(mat(patches, rows, k), mat(&self.w, k, self.c_out), 1.0, out);
         relu(out);
     }
 }
@@ -231,9 +256,11 @@ impl Dense {
     /// The same layer with its input rows reordered: new row r is old row `old_row(r)`.
     fn with_rows_permuted(mut self, old_row: impl Fn(usize) -> usize) -> Self {
         let n = self.n;
-        self.w = (0..self.k)
-            .flat_map(|r| self.w[old_row(r) * n..][..n].to_vec())
-            .collect();
+        let mut w = Vec::with_capacity(self.w.len());
+        for r in 0..self.k {
+            w.extend_from_slice(&self.w[old_row(r) * n..][..n]);
+        }
+        self.w = w;
         self
     }
 
@@ -245,7 +272,8 @@ impl Dense {
             w: self
                 .w
                 .chunks_exact(self.n)
-                .flat_map(|row| row[cols.clone()].to_vec())
+                .flat_map(|row| &row[cols.clone()])
+                .copied()
                 .collect(),
             b: self.b[cols].to_vec(),
         }
@@ -320,9 +348,10 @@ impl HostGru {
         let join = |part: fn(&burn::nn::GateController) -> &Linear| {
             let layers: Vec<Dense> = gates.iter().map(|g| Dense::new(part(g))).collect();
             let (k, n) = (layers[0].k, layers.iter().map(|l| l.n).sum());
-            let w = (0..k)
-                .flat_map(|r| layers.iter().flat_map(move |l| l.row(r).to_vec()))
-                .collect();
+            let mut w = Vec::with_capacity(k * n);
+            for r in 0..k {
+                layers.iter().for_each(|l| w.extend_from_slice(l.row(r)));
+            }
             let b = layers.iter().flat_map(|l| l.b.clone()).collect();
             Dense { k, n, w, b }
         };
@@ -392,14 +421,7 @@ mod tests {
     fn the_host_path_computes_burns_forward() {
         let device = Device::flex();
         device.seed(11);
-        for config in [
-            EstimatorConfig::new(),
-            EstimatorConfig::new()
-                .with_conv_channels(Some([8, 24]))
-                .with_features(96)
-                .with_hidden(80)
-                .with_head_hidden(48),
-        ] {
+        for config in EstimatorConfig::test_architectures() {
             let model = config.init(&device);
             let mut host = HostEstimator::new(&model);
             let frames: Vec<Frame64> = (0..4u32)

@@ -114,6 +114,19 @@ impl EstimatorConfig {
         self.with_target((target != EstimateTarget::Next).then_some(target))
     }
 
+    /// For tests: the paper's architecture and one resized in every layer.
+    #[cfg(test)]
+    pub(crate) fn test_architectures() -> [Self; 2] {
+        [
+            Self::new(),
+            Self::new()
+                .with_conv_channels(Some([8, 24]))
+                .with_features(96)
+                .with_hidden(80)
+                .with_head_hidden(48),
+        ]
+    }
+
     pub fn init(&self, device: &Device) -> Estimator {
         let conv = |c_in, c_out| {
             Conv2dConfig::new([c_in, c_out], [3, 3])

@@ -135,6 +135,46 @@ fn sum_grads<M: Module>(model: &M, mut parts: Vec<GradientsParams>) -> Gradients
     v.out
 }
 
+/// For tests: asserts every parameter of `model` has a gradient in both sets, within
+/// `tolerance` of that parameter's largest; returns how many parameters were compared.
+#[cfg(test)]
+pub(crate) fn assert_same_gradients<M: Module>(
+    model: &M,
+    want: &GradientsParams,
+    got: &GradientsParams,
+    tolerance: f32,
+) -> usize {
+    struct Compare<'a>(&'a GradientsParams, &'a GradientsParams, f32, usize);
+    impl ModuleVisitor for Compare<'_> {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            let get = |g: &GradientsParams| -> Vec<f32> {
+                g.get::<D>(p.id)
+                    .unwrap_or_else(|| panic!("no gradient for {:?}", p.id))
+                    .into_data()
+                    .try_to_vec::<f32>()
+                    .expect("f32 gradients")
+            };
+            let (a, b) = (get(self.0), get(self.1));
+            assert_eq!(a.len(), b.len(), "parameter {:?}", p.id);
+            let scale = a.iter().fold(1e-7f32, |m, v| m.max(v.abs()));
+            let worst = a
+                .iter()
+                .zip(&b)
+                .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
+            assert!(
+                worst <= self.2 * scale,
+                "parameter {:?} {:?}: {worst} of {scale}",
+                p.id,
+                p.val().dims()
+            );
+            self.3 += 1;
+        }
+    }
+    let mut c = Compare(want, got, tolerance, 0);
+    model.visit(&mut c);
+    c.3
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -179,33 +219,8 @@ mod tests {
                 (value - whole_value).abs() <= 1e-5 * whole_value,
                 "{value} vs {whole_value}"
             );
-            struct Compare<'a>(&'a GradientsParams, &'a GradientsParams, usize);
-            impl ModuleVisitor for Compare<'_> {
-                fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-                    let get = |g: &GradientsParams| -> Vec<f32> {
-                        g.get::<D>(p.id)
-                            .unwrap()
-                            .into_data()
-                            .try_to_vec::<f32>()
-                            .unwrap()
-                    };
-                    let (a, b) = (get(self.0), get(self.1));
-                    let scale = a.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
-                    let worst = a
-                        .iter()
-                        .zip(&b)
-                        .fold(0f32, |m, (x, y)| m.max((x - y).abs()));
-                    assert!(
-                        worst <= 1e-4 * scale,
-                        "parameter {:?}: {worst} of {scale}",
-                        p.id
-                    );
-                    self.2 += 1;
-                }
-            }
-            let mut c = Compare(&full, &sharded, 0);
-            model.visit(&mut c);
-            assert!(c.2 >= 10, "only {} parameters compared", c.2);
+            let compared = assert_same_gradients(&model, &full, &sharded, 1e-4);
+            assert!(compared >= 10, "only {compared} parameters compared");
         }
     }
 }

@@ -87,16 +87,34 @@ pub struct TrainConfig {
     #[arg(long, value_enum)]
     #[serde(default)]
     pub target: Option<EstimateTarget>,
-    /// Split each batch into this many shards, each on its own thread and core with its own
-    /// copy of the parameters, the gradients summed (the same step as 1, up to float rounding;
-    /// `estimator::shards`): 1.3-1.85x the windows/s of 1 on two cores. 1: burn's own
-    /// threading inside each op (what runs before 2026-12-21 used).
+    /// Split each batch into this many shards, each on its own thread and core, the gradients
+    /// summed (the same step as 1, up to float rounding). With `--backprop burn` each shard has
+    /// its own copy of the parameters (`estimator::shards`), and 1 means burn's own threading
+    /// inside each op (what runs before 2026-12-21 used).
     #[arg(long, default_value_t = 2)]
     #[serde(default = "one_shard")]
     pub shards: usize,
+    /// How the gradients are computed on the CPU: `host` (the backward pass written out,
+    /// `estimator::host::backprop`; the same gradients as burn's to float rounding) or `burn`
+    /// (burn's autodiff). A GPU device always uses burn's.
+    #[arg(long, value_enum, default_value_t = Backprop::Host)]
+    #[serde(default)]
+    pub backprop: Backprop,
     /// No progress bar.
     #[arg(long)]
     pub quiet: bool,
+}
+
+/// Where a CPU training step's gradients come from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Backprop {
+    /// The forward and backward passes on host buffers, one SGEMM per product, the batch's
+    /// shards on their own cores.
+    Host,
+    /// burn's autodiff (what run files written before 2026-12-22 used: the serde default).
+    #[default]
+    Burn,
 }
 
 /// Run files written before `--shards` existed trained unsharded.
@@ -127,6 +145,7 @@ impl Default for TrainConfig {
             sizes: paper_sizes(),
             target: None,
             shards: 2,
+            backprop: Backprop::Host,
             quiet: false,
         }
     }
@@ -300,7 +319,8 @@ pub fn train(
     } else {
         1
     };
-    let pools = (shards > 1)
+    let host_backprop = cfg.backprop == Backprop::Host && *device == Device::flex();
+    let pools = (shards > 1 && !host_backprop)
         .then(|| super::shards::ShardPools::new(shards))
         .transpose()?;
     let mut ds = Dataset::load(&cfg.dataset)?;
@@ -429,32 +449,45 @@ pub fn train(
     let mut interval_batches = 0usize;
     let mut interval_windows = 0usize;
     let mut stop_reason = "window budget reached";
+    let mut backprop =
+        host_backprop.then(|| super::host::backprop::HostBackprop::new(&model, shards));
     while state.windows < total {
         let host = rx.recv().context("batch producer stopped")?;
-        let batch_tensors = host.to_tensors(&train_device);
-        let (grads, loss_value) = match &pools {
-            None => {
-                let Batch {
-                    frames,
-                    actions,
-                    targets,
-                    weights,
-                } = batch_tensors;
-                let loss = masked_mse(model.forward(frames, actions), targets, weights);
-                let value: f32 = loss.clone().into_scalar::<f32>();
-                ensure_finite(value, state.windows)?;
-                (GradientsParams::from_grads(loss.backward(), &model), value)
-            }
-            Some(pools) => {
-                let count = super::shards::batch_count(&batch_tensors);
-                let parts = super::shards::split(&batch_tensors, pools.len());
-                let (grads, value) =
-                    super::shards::sharded_grads(&model, &parts, pools, &train_device, |m, s| {
-                        let pred = m.forward(s.frames.clone(), s.actions.clone());
-                        super::shards::shard_loss(pred, s, count)
-                    });
-                ensure_finite(value, state.windows)?;
-                (grads, value)
+        let (grads, loss_value) = if let Some(backprop) = &mut backprop {
+            let (value, grads) = backprop.loss_and_grads(&model, &host, device);
+            ensure_finite(value, state.windows)?;
+            (grads, value)
+        } else {
+            let batch_tensors = host.to_tensors(&train_device);
+            match &pools {
+                None => {
+                    let Batch {
+                        frames,
+                        actions,
+                        targets,
+                        weights,
+                    } = batch_tensors;
+                    let loss = masked_mse(model.forward(frames, actions), targets, weights);
+                    let value: f32 = loss.clone().into_scalar::<f32>();
+                    ensure_finite(value, state.windows)?;
+                    (GradientsParams::from_grads(loss.backward(), &model), value)
+                }
+                Some(pools) => {
+                    let count = super::shards::batch_count(&batch_tensors);
+                    let parts = super::shards::split(&batch_tensors, pools.len());
+                    let (grads, value) = super::shards::sharded_grads(
+                        &model,
+                        &parts,
+                        pools,
+                        &train_device,
+                        |m, s| {
+                            let pred = m.forward(s.frames.clone(), s.actions.clone());
+                            super::shards::shard_loss(pred, s, count)
+                        },
+                    );
+                    ensure_finite(value, state.windows)?;
+                    (grads, value)
+                }
             }
         };
         let lr = cosine_lr(cfg, state.windows, total);
