@@ -477,6 +477,37 @@ fn a_moved_camera_is_calibrated_from_a_recording() {
         "calibrated RMSE % {after:?}"
     );
     assert!(after[0] < before[0] / 3.0, "{before:?} -> {after:?}");
+
+    // Without the states: the scale and the row from the frames alone (x = 0 is taken at the
+    // image's centre, 10 px left of the truth here, so x stays off but theta need not).
+    let frames_cam = d("frames.toml");
+    let out = run_ok(cartpole(&[
+        "calibrate",
+        "--bag",
+        &d("moved.mcap"),
+        "--seconds",
+        "5",
+        "--camera",
+        &frames_cam,
+    ]));
+    eprintln!("{}", String::from_utf8_lossy(&out.stdout));
+    let cal = cartpole::perception::calibration::load(&dir.path().join("frames.toml"))
+        .unwrap()
+        .unwrap();
+    let scale = cal.track.px_per_m / (62.5 * 0.92);
+    assert!(cal.track.from_frames, "{cal:?}");
+    assert!(
+        (scale - 1.0).abs() < 0.02 && cal.track.roll_deg.abs() < 0.1,
+        "from frames: scale off by {:.2} %, roll {:.2} deg",
+        100.0 * (scale - 1.0),
+        cal.track.roll_deg
+    );
+    let through_frames = rmse(&["--camera", &frames_cam]);
+    eprintln!("RMSE % calibrated from frames alone: {through_frames:?}");
+    assert!(
+        through_frames[2] < 0.6 * before[2] && through_frames[3] < before[3],
+        "{before:?} -> {through_frames:?}"
+    );
 }
 
 /// Fine-tuning from a recording (docs/own_camera.md), at a small scale: a camera outside the

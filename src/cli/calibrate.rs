@@ -1,5 +1,6 @@
 //! `cartpole calibrate`: the track's centre and scale in a camera's image, from a recording
-//! with measured states (a bag: images, and `CartPoleState`s of the same instants).
+//! with measured states (a bag: images, and `CartPoleState`s of the same instants), or without
+//! states the roll, row and scale from the frames alone.
 
 use std::path::PathBuf;
 
@@ -7,19 +8,23 @@ use anyhow::{Result, bail};
 use clap::Args;
 
 use crate::perception::calibration::{self, Calibration, cart_centre};
-use crate::ros::bag::read_messages;
+use crate::ros::bag::{BagMessage, read_messages};
 use crate::ros::bag_estimate::pick;
 use crate::ros::msgs::CartPoleState;
 use crate::ros::types::RosType;
+use crate::vision::RgbImage;
 
 #[derive(Args, Debug)]
 pub struct CalibrateArgs {
     /// The recording (`.mcap` or rosbag2 directory).
     #[arg(long)]
     pub bag: PathBuf,
-    /// Its measured states (`cartpole_msgs/CartPoleState`, e.g. from encoders).
+    /// Its measured states (`cartpole_msgs/CartPoleState`, e.g. from encoders). Without:
+    /// the roll, the track's row and the scale are read from the frames alone (the track line's
+    /// tilt, the cart's width) and x = 0 is taken at the image's centre, which is enough for
+    /// theta and theta_dot but leaves x and x_dot relative to that assumption.
     #[arg(long)]
-    pub state_topic: String,
+    pub state_topic: Option<String>,
     /// Its images (raw or compressed); default: its only image topic.
     #[arg(long)]
     pub image_topic: Option<String>,
@@ -44,9 +49,12 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         "image_raw",
         "image",
     )?;
+    let Some(state_topic) = &args.state_topic else {
+        return from_frames(args, &all, &image_topic);
+    };
     let mut states: Vec<(i64, CartPoleState)> = all
         .iter()
-        .filter(|m| m.topic == args.state_topic)
+        .filter(|m| m.topic == *state_topic)
         .map(|m| {
             m.decode::<CartPoleState>()
                 .map(|s| (s.header.stamp.as_nanos(), s))
@@ -54,26 +62,13 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
         .collect::<Result<_>>()?;
     states.sort_by_key(|s| s.0);
     if states.is_empty() {
-        bail!(
-            "no states on {} in {}",
-            args.state_topic,
-            args.bag.display()
-        );
+        bail!("no states on {} in {}", state_topic, args.bag.display());
     }
     let gap = (args.max_stamp_gap_ms * 1e6) as i64;
-    let (mut samples, mut size, mut first, mut unmatched, mut no_cart) =
-        (Vec::new(), None, None, 0, 0);
-    for m in all.iter().filter(|m| m.topic == image_topic) {
-        let (stamp, img) = m.image()?;
-        let stamp = stamp.as_nanos();
-        let t0 = *first.get_or_insert(stamp);
-        if (stamp - t0) as f64 * 1e-9 > args.seconds {
-            break;
-        }
-        let Ok(img) = img else { continue };
-        if *size.get_or_insert((img.width, img.height)) != (img.width, img.height) {
-            bail!("the image size changes within the recording");
-        }
+    let (frames, _) = first_frames(args, &all, &image_topic)?;
+    let (mut samples, mut unmatched, mut no_cart) = (Vec::new(), 0, 0);
+    for (stamp, img) in &frames {
+        let stamp = *stamp;
         let i = states.partition_point(|s| s.0 < stamp);
         let nearest = [i.checked_sub(1), Some(i)]
             .into_iter()
@@ -85,14 +80,12 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
             unmatched += 1;
             continue;
         };
-        match cart_centre(&img) {
+        match cart_centre(img) {
             Some(c) => samples.push((state.x, c)),
             None => no_cart += 1,
         }
     }
-    let Some((w, h)) = size else {
-        bail!("no images on {image_topic}")
-    };
+    let (w, h) = image_size(&frames, &image_topic)?;
     let Some(cal): Option<Calibration> = Calibration::from_samples(&samples, w, h) else {
         bail!(
             "{} frames with a cart and a measured state: not enough spread along the track",
@@ -103,8 +96,7 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
     let t = cal.track;
     println!(
         "{} frames ({} without a measured state within {} ms, {} without a visible cart) of {w}x{h} from {}:\n\
-         track centre at column {:.2}, {:.2} px per metre, cart row {:.2}, roll {:.2} deg{}; residual {:.2} px\n\
-         window {:.1},{:.1} {:.1}x{:.1} rolled {:.2} deg written to {}",
+         track centre at column {:.2}, {:.2} px per metre, cart row {:.2}, roll {:.2} deg{}; residual {:.2} px\n{}",
         t.frames,
         unmatched,
         args.max_stamp_gap_ms,
@@ -124,12 +116,83 @@ pub fn run(args: &CalibrateArgs) -> Result<()> {
             )
         },
         t.residual_px,
-        cal.window.x,
-        cal.window.y,
-        cal.window.width,
-        cal.window.height,
-        cal.window.roll_deg,
+        written(&cal, args)
+    );
+    Ok(())
+}
+
+/// The report's last line: the window, and where it went.
+fn written(cal: &Calibration, args: &CalibrateArgs) -> String {
+    let w = cal.window;
+    format!(
+        "window {:.1},{:.1} {:.1}x{:.1} rolled {:.2} deg written to {}",
+        w.x,
+        w.y,
+        w.width,
+        w.height,
+        w.roll_deg,
         args.camera.display()
+    )
+}
+
+/// The frames' common size.
+fn image_size(frames: &[(i64, RgbImage)], image_topic: &str) -> Result<(usize, usize)> {
+    let Some((w, h)) = frames.first().map(|(_, f)| (f.width, f.height)) else {
+        bail!("no images on {image_topic}")
+    };
+    if frames.iter().any(|(_, f)| (f.width, f.height) != (w, h)) {
+        bail!("the image size changes within the recording");
+    }
+    Ok((w, h))
+}
+
+/// The first `--seconds` of frames of `image_topic` with their stamps (ns), undecodable ones
+/// skipped, and how many were.
+fn first_frames(
+    args: &CalibrateArgs,
+    all: &[BagMessage],
+    image_topic: &str,
+) -> Result<(Vec<(i64, RgbImage)>, usize)> {
+    let (mut frames, mut first, mut broken) = (Vec::new(), None, 0);
+    for m in all.iter().filter(|m| m.topic == image_topic) {
+        let (stamp, img) = m.image()?;
+        let stamp = stamp.as_nanos();
+        let t0 = *first.get_or_insert(stamp);
+        if (stamp - t0) as f64 * 1e-9 > args.seconds {
+            break;
+        }
+        match img {
+            Ok(img) => frames.push((stamp, img)),
+            Err(_) => broken += 1,
+        }
+    }
+    Ok((frames, broken))
+}
+
+/// Without measured states: [`Calibration::from_frames`].
+fn from_frames(args: &CalibrateArgs, all: &[BagMessage], image_topic: &str) -> Result<()> {
+    let (frames, broken) = first_frames(args, all, image_topic)?;
+    let (w, h) = image_size(&frames, image_topic)?;
+    let images: Vec<RgbImage> = frames.into_iter().map(|(_, f)| f).collect();
+    let Some(cal) = Calibration::from_frames(&images) else {
+        bail!(
+            "none of {} frames shows both the track line and the whole cart",
+            images.len()
+        );
+    };
+    calibration::save(&args.camera, &cal)?;
+    let t = cal.track;
+    println!(
+        "{} of {} frames ({broken} undecodable) of {w}x{h} from {image_topic}, without states:\n\
+         roll {:.2} deg, cart row {:.2}, {:.2} px per metre (x = 0 taken at column {:.2}); the track line's row varies by {:.2} px (median)\n{}",
+        t.frames,
+        images.len(),
+        t.roll_deg,
+        t.cart_row_px,
+        t.px_per_m,
+        t.centre_px,
+        t.residual_px,
+        written(&cal, args)
     );
     Ok(())
 }

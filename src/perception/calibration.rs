@@ -7,6 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use super::frame_geometry;
 use crate::sim::{Renderer, State};
 use crate::vision::{RgbImage, Window};
 
@@ -62,9 +63,15 @@ pub struct TrackFit {
     /// How far the cart's centre moved along the image, pixels (0 in older files).
     #[serde(default)]
     pub span_px: f64,
+    /// Whether this came from frames alone, without measured states
+    /// ([`Calibration::from_frames`]): x = 0 was then taken at the image's centre, so x and
+    /// x_dot are relative to it; false in files written before.
+    #[serde(default)]
+    pub from_frames: bool,
     /// Frames the fit used.
     pub frames: usize,
-    /// RMS distance of the cart's centre from the fitted track, pixels.
+    /// RMS distance of the cart's centre from the fitted track, pixels (from frames alone: the
+    /// median distance of a frame's track line from the median line, at the image's centre).
     pub residual_px: f64,
 }
 
@@ -112,6 +119,7 @@ pub fn fit(samples: &[(f64, (f64, f64))], width: usize) -> Option<TrackFit> {
         roll_deg: (-av).atan2(au).to_degrees(),
         roll_measured,
         span_px,
+        from_frames: false,
         frames: samples.len(),
         residual_px: residual,
     })
@@ -171,6 +179,70 @@ impl Calibration {
         height: usize,
     ) -> Option<Self> {
         let track = fit(samples, width)?;
+        Some(Self {
+            image_width: width,
+            image_height: height,
+            track,
+            window: window(&track, width, height),
+        })
+    }
+}
+
+impl Calibration {
+    /// From frames alone, without measured states: the roll and the cart's row from the track
+    /// line, the scale from the cart's width (each the median over the frames that show both,
+    /// measured against our renderer's by the same detectors); x = 0 is taken at the image's
+    /// centre, as a camera aimed at the track's middle sees it. None where no frame shows the
+    /// track line and the whole cart.
+    pub fn from_frames(frames: &[RgbImage]) -> Option<Self> {
+        let (width, height) = frames.first().map(|f| (f.width, f.height))?;
+        let measure = |img: &RgbImage| {
+            let line = frame_geometry::track_line(img)?;
+            Some((line, frame_geometry::cart_width(img, &line)?))
+        };
+        let mut lines: Vec<_> = frames.iter().filter_map(measure).collect();
+        if lines.is_empty() {
+            return None;
+        }
+        let mut renderer = Renderer::new(width, height).ok()?;
+        let (r_line, r_width) = measure(&renderer.render(&State::new(0.0, 0.0, 0.0, 0.0)))?;
+        let r = reference(width, height);
+        let mut pick = |f: fn(&(frame_geometry::TrackLine, f64)) -> f64| {
+            lines.sort_by(|a, b| f(a).total_cmp(&f(b)));
+            f(&lines[lines.len() / 2])
+        };
+        let slope = pick(|l| l.0.slope);
+        let row = pick(|l| l.0.row_at_centre);
+        let k = pick(|l| l.1) / r_width;
+        let line = frame_geometry::TrackLine {
+            slope,
+            row_at_centre: row,
+            inlier_share: 1.0,
+        };
+        let centre = width as f64 / 2.0;
+        let centre_px = centre + (r.centre_px - centre) * k;
+        // The cart-centre detector's row sits where it does on the reference, scaled.
+        let cart_row_px =
+            line.row_at(centre_px, width) + (r.cart_row_px - r_line.row_at(r.centre_px, width)) * k;
+        let residual_px = {
+            let mut d: Vec<f64> = lines
+                .iter()
+                .map(|l| (l.0.row_at_centre - row).abs())
+                .collect();
+            d.sort_by(f64::total_cmp);
+            d[d.len() / 2]
+        };
+        let track = TrackFit {
+            centre_px,
+            px_per_m: r.px_per_m * k,
+            cart_row_px,
+            roll_deg: r.roll_deg + line.roll_deg() - r_line.roll_deg(),
+            roll_measured: true,
+            span_px: 0.0,
+            from_frames: true,
+            frames: lines.len(),
+            residual_px,
+        };
         Some(Self {
             image_width: width,
             image_height: height,
@@ -320,6 +392,73 @@ mod tests {
         );
         assert!(through < 2.0, "mean |diff| {through}/255 after calibration");
         assert!(raw > 3.0 * through, "{raw} vs {through}");
+    }
+
+    /// Without states, from frames of a balancing-like run at one spot: the roll, row and scale
+    /// are found (the offset along the track is not: x = 0 is the image's centre), and through
+    /// the window the pole looks as it does to the reference camera.
+    #[test]
+    fn a_camera_is_levelled_and_scaled_from_frames_alone() {
+        let pose = Pose {
+            offset_x_px: 0.0,
+            offset_y_px: 16.0,
+            zoom: 1.07,
+            roll_deg: -1.4,
+        };
+        let cam = CameraModel {
+            pose,
+            ..Default::default()
+        };
+        let mut r = Renderer::new(600, 400).unwrap();
+        cam.configure(&mut r);
+        let frames: Vec<_> = (0..20)
+            .map(|i| r.render(&State::new(0.1 * (i as f64 * 0.7).sin(), 0.0, 0.03, 0.0)))
+            .collect();
+        let cal = Calibration::from_frames(&frames).unwrap();
+        assert!(cal.track.from_frames && cal.track.frames == 20, "{cal:?}");
+        assert!((cal.track.roll_deg - -1.4).abs() < 0.1, "{cal:?}");
+        assert!(
+            (cal.track.px_per_m / (125.0 * 1.07) - 1.0).abs() < 0.02,
+            "{cal:?}"
+        );
+        let with_states = {
+            let samples: Vec<_> = (-12..=12)
+                .map(|i| i as f64 * 0.15)
+                .filter_map(|x| {
+                    cart_centre(&r.render(&State::new(x, 0.0, 0.02, 0.0))).map(|c| (x, c))
+                })
+                .collect();
+            Calibration::from_samples(&samples, 600, 400).unwrap()
+        };
+        assert!(
+            (cal.track.cart_row_px - with_states.track.cart_row_px).abs() < 1.0,
+            "{cal:?} vs {with_states:?}"
+        );
+        let s = State::new(0.0, 0.0, 0.06, 0.0);
+        let reference = crate::vision::Preprocessor::new(None)
+            .to_frame64(&Renderer::new(600, 400).unwrap().render(&s))
+            .unwrap();
+        let through = crate::vision::Preprocessor::new(None)
+            .with_window(Some(cal.window))
+            .to_frame64(&r.render(&s))
+            .unwrap();
+        let raw = crate::vision::Preprocessor::new(None)
+            .to_frame64(&r.render(&s))
+            .unwrap();
+        let diff = |f: &[u8]| {
+            f.iter()
+                .zip(&reference)
+                .map(|(a, b)| a.abs_diff(*b) as f64)
+                .sum::<f64>()
+                / f.len() as f64
+        };
+        assert!(diff(&through) < 2.5, "mean |diff| {}", diff(&through));
+        assert!(
+            diff(&raw) > 2.0 * diff(&through),
+            "{} vs {}",
+            diff(&raw),
+            diff(&through)
+        );
     }
 
     #[test]

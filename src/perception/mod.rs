@@ -6,6 +6,7 @@
 pub mod calibration;
 pub mod closed_loop;
 pub mod core;
+pub mod frame_geometry;
 pub mod load;
 
 pub use crate::estimator::dataset::WINDOW;

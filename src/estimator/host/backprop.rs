@@ -25,7 +25,7 @@ use crate::vision::FRAME_SIDE;
 
 /// The gradients of every weight, in the host path's layouts (a [`HostEstimator`] whose
 /// numbers are derivatives).
-pub struct Gradients(HostEstimator);
+struct Gradients(HostEstimator);
 
 /// The training step's host half: the weights laid out for it, and one workspace per shard.
 pub struct HostBackprop {
