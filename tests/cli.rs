@@ -125,9 +125,15 @@ fn bench_train_step_writes_its_figures_as_json() {
     let steps = v["steps"].as_array().unwrap();
     assert_eq!(steps.len(), 2);
     let im2col = steps.iter().find(|s| s["conv"] == "Im2col").unwrap();
-    // The headline is the step as train-estimator runs it by default: im2col, in 2 shards.
     assert!(im2col["windows_per_s"].as_f64().unwrap() > 0.0, "{v}");
-    assert_eq!(v["sharded"]["windows_per_s"], v["windows_per_s"]);
+    // The headline is the step as train-estimator runs it by default: the host backward pass,
+    // in 2 shards (timed beside 1).
+    let host = v["host_backprop"].as_array().unwrap();
+    assert_eq!(host.len(), 2, "{v}");
+    assert_eq!(host[0]["shards"], 1);
+    assert_eq!(host[1]["shards"], 2);
+    assert!(host[1]["gradients_ms"].as_f64().unwrap() > 0.0, "{v}");
+    assert_eq!(host[1]["windows_per_s"], v["windows_per_s"]);
 }
 
 #[test]
