@@ -209,6 +209,16 @@ pub fn cart_width(img: &RgbImage, line: &TrackLine) -> Option<f64> {
     };
     let half = (cart + wall) / 2.0;
     let (mut left, mut right) = (end(half, -1)?, end(half, 1)?);
+    // The cart's level as the median of its inside, not its darkest sample: under sensor noise
+    // that sits a few sigma below, and the halfway crossings would move inwards.
+    let mut inside: Vec<f32> = profile
+        [(left + 3.0).ceil() as usize..(right - 3.0).floor().max(0.0) as usize]
+        .iter()
+        .copied()
+        .filter(|v| v.is_finite())
+        .collect();
+    inside.sort_by(f32::total_cmp);
+    let cart = inside.get(inside.len() / 2).copied().unwrap_or(cart);
     let beyond = |from: f64, step: f64| -> Option<f32> {
         let mut v: Vec<f32> = (4..14)
             .filter_map(|k| {
