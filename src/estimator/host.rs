@@ -4,8 +4,9 @@
 //! Why: a node runs the network on one 64x64 frame 30 times a second. Through burn's `flex`
 //! backend every op allocates its output and hands its work to rayon workers that have gone to
 //! sleep since the last frame: in `bench pipeline` the CNN and the GRU took 0.82 and 0.28 ms
-//! (p50) for about 6 M multiply-adds. Training and batch evaluation stay in burn; the tests hold
-//! this path to burn's forward.
+//! (p50) for about 6 M multiply-adds. Batch evaluation stays in burn; a CPU training step's
+//! gradients come from this path's weights too ([`backprop`]). The tests hold both to burn's
+//! forward and autodiff.
 //!
 //! What a frame costs here: the two convolutions as im2col + one SGEMM each (matrixmultiply,
 //! which picks AVX2/FMA kernels at run time), the dense layers as row accumulations that skip

@@ -12,7 +12,8 @@ pub(super) struct Mat<'a> {
 }
 
 pub(super) fn mat(data: &[f32], rows: usize, cols: usize) -> Mat<'_> {
-    debug_assert!(data.len() >= rows * cols, "{} < {rows}x{cols}", data.len());
+    // Checked in release builds too: `gemm`'s unsafe call relies on it.
+    assert!(data.len() >= rows * cols, "{} < {rows}x{cols}", data.len());
     Mat {
         data,
         rows,
