@@ -27,6 +27,16 @@ pub struct Batch {
     pub weights: Option<Tensor<2>>,
 }
 
+/// The loss weight of each of a window's four targets: a window whose track is not calibrated
+/// ([`Dataset::track_calibrated`]) gives its x and x_dot none.
+pub fn loss_weights(track_calibrated: bool) -> [f32; 4] {
+    if track_calibrated {
+        [1.0; 4]
+    } else {
+        [0.0, 0.0, 1.0, 1.0]
+    }
+}
+
 /// Mean squared error over the targets that carry loss (all of them without `weights`).
 pub fn masked_mse(pred: Tensor<2>, targets: Tensor<2>, weights: Option<Tensor<2>>) -> Tensor<1> {
     let sq = (pred - targets).powi_scalar(2);
@@ -89,7 +99,7 @@ impl HostBatch {
             let w: Vec<f32> = self
                 .track_calibrated
                 .iter()
-                .flat_map(|&c| if c { [1.0; 4] } else { [0.0, 0.0, 1.0, 1.0] })
+                .flat_map(|&c| loss_weights(c))
                 .collect();
             Tensor::from_data(TensorData::new(w, [self.len, 4]), device)
         });

@@ -24,7 +24,7 @@ use crate::vision::{FRAME_BYTES, FRAME_SIDE, Frame64};
 pub mod backprop;
 mod linalg;
 
-use linalg::{gemm, im2col, mat};
+use linalg::{affine_rows, im2col};
 
 /// One frame as the GRU sees it: its CNN features already through the GRU's input transform
 /// (the three gates' input weights and biases), action not included. `[3 * hidden]`.
@@ -223,13 +223,8 @@ impl HostConv {
     /// `relu(patches W + b)` for `rows` patches laid out as [`im2col`] writes them, into `out`
     /// (`rows` x `c_out`).
     fn apply(&self, patches: &[f32], rows: usize, out: &mut [f32]) {
-        let out = &mut out[..rows * self.c_out];
-        for row in out.chunks_exact_mut(self.c_out) {
-            row.copy_from_slice(&self.b);
-        }
-        let k = 9 * self.c_in;
-        gemm(mat(patches, rows, k), mat(&self.w, k, self.c_out), 1.0, out);
-        relu(out);
+        affine_rows(patches, rows, &self.w, &self.b, out);
+        relu(&mut out[..rows * self.c_out]);
     }
 }
 

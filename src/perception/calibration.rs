@@ -217,7 +217,6 @@ impl Calibration {
         let line = frame_geometry::TrackLine {
             slope,
             row_at_centre: row,
-            inlier_share: 1.0,
         };
         let centre = width as f64 / 2.0;
         let centre_px = centre + (r.centre_px - centre) * k;

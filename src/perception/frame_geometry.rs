@@ -15,8 +15,6 @@ use crate::vision::RgbImage;
 pub struct TrackLine {
     pub slope: f64,
     pub row_at_centre: f64,
-    /// Columns (in bins) whose darkest thin ridge lies on the line, of those searched.
-    pub inlier_share: f64,
 }
 
 impl TrackLine {
@@ -104,15 +102,13 @@ pub fn track_line(img: &RgbImage) -> Option<TrackLine> {
         .copied()
         .filter(|p| (p.1 - (intercept + slope * p.0)).abs() <= INLIER_ROWS)
         .collect();
-    let share = inliers.len() as f64 / bins as f64;
-    if share < MIN_INLIER_SHARE {
+    if (inliers.len() as f64) < MIN_INLIER_SHARE * bins as f64 {
         return None;
     }
     let (slope, row_at_centre) = least_squares(&inliers)?;
     Some(TrackLine {
         slope,
         row_at_centre,
-        inlier_share: share,
     })
 }
 

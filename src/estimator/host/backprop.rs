@@ -16,10 +16,10 @@ use burn::module::{Param, ParamId};
 use burn::optim::GradientsParams;
 use burn::prelude::*;
 
-use super::linalg::{col2im_add, gemm, im2col, mat};
+use super::linalg::{affine_rows, col2im_add, gemm, im2col, mat};
 use super::{Dense, HostConv, HostEstimator, relu, sigmoid};
 use crate::estimator::WINDOW;
-use crate::estimator::batch::HostBatch;
+use crate::estimator::batch::{HostBatch, loss_weights};
 use crate::estimator::model::Estimator;
 use crate::vision::FRAME_SIDE;
 
@@ -27,9 +27,8 @@ use crate::vision::FRAME_SIDE;
 /// numbers are derivatives).
 struct Gradients(HostEstimator);
 
-/// The training step's host half: the weights laid out for it, and one workspace per shard.
+/// The training step's host half: one workspace and one set of gradients per shard.
 pub struct HostBackprop {
-    weights: HostEstimator,
     shards: Vec<(Workspace, Gradients)>,
 }
 
@@ -41,7 +40,7 @@ impl HostBackprop {
         let shards = (0..shards)
             .map(|_| (Workspace::default(), Gradients::zeros_like(&weights)))
             .collect();
-        Self { weights, shards }
+        Self { shards }
     }
 
     /// The masked mean squared error of `batch` under `model`'s current weights, and its
@@ -54,7 +53,8 @@ impl HostBackprop {
         batch: &HostBatch,
         device: &Device,
     ) -> (f32, GradientsParams) {
-        self.weights = HostEstimator::new(model);
+        // The weights change every step: laid out afresh from burn's model (~1 ms).
+        let weights = &HostEstimator::new(model);
         let k = self.shards.len();
         assert!(
             batch.len.is_multiple_of(k),
@@ -63,7 +63,6 @@ impl HostBackprop {
         );
         let count = loss_count(batch);
         let per = batch.len / k;
-        let weights = &self.weights;
         let losses: Vec<f32> = std::thread::scope(|s| {
             let mut shards = self.shards.iter_mut().enumerate();
             let (_, first) = shards.next().expect("one shard");
@@ -101,7 +100,7 @@ fn loss_count(batch: &HostBatch) -> f32 {
     batch
         .track_calibrated
         .iter()
-        .map(|&c| if c { 4.0 } else { 2.0 })
+        .map(|&c| loss_weights(c).iter().sum::<f32>())
         .sum()
 }
 
@@ -119,18 +118,10 @@ fn relu_backward(grad: &mut [f32], out: &[f32]) {
         .for_each(|(g, &y)| *g = if y > 0.0 { *g } else { 0.0 });
 }
 
-/// Rows of `bias`, one per output row, then `+= x W`, then ReLU if asked.
+/// `x W + b` for `rows` rows into `out` (resized to fit), then ReLU if asked.
 fn dense_forward(layer: &Dense, x: &[f32], rows: usize, out: &mut Vec<f32>, relu_after: bool) {
-    out.clear();
-    for _ in 0..rows {
-        out.extend_from_slice(&layer.b);
-    }
-    gemm(
-        mat(x, rows, layer.k),
-        mat(&layer.w, layer.k, layer.n),
-        1.0,
-        out,
-    );
+    out.resize(rows * layer.n, 0.0);
+    affine_rows(x, rows, &layer.w, &layer.b, out);
     if relu_after {
         relu(out);
     }
@@ -299,8 +290,7 @@ impl Workspace {
             let h = &before[t * step_len..];
             let h_next = &mut after[..step_len];
             let zr = &mut self.zr[t * 2 * step_len..][..2 * step_len];
-            dense_forward(&w.gru.hidden_zr, h, b, &mut self.scratch, false);
-            zr.copy_from_slice(&self.scratch);
+            affine_rows(h, b, &w.gru.hidden_zr.w, &w.gru.hidden_zr.b, zr);
             let rh = &mut self.rh[t * step_len..][..step_len];
             for win in 0..b {
                 let x = &self.gates_in[(win * WINDOW + t) * g3..][..g3];
@@ -335,10 +325,8 @@ impl Workspace {
         self.d_out.resize(b * 4, 0.0);
         let mut loss = 0.0f32;
         for (win, &calibrated) in calibrated.iter().enumerate() {
-            for d in 0..4 {
+            for (d, weight) in loss_weights(calibrated).into_iter().enumerate() {
                 let at = win * 4 + d;
-                // An uncalibrated track's x and x_dot carry no loss.
-                let weight = if calibrated || d >= 2 { 1.0 } else { 0.0 };
                 let e = self.out[at] - targets[at];
                 loss += weight * e * e;
                 self.d_out[at] = 2.0 * weight * e / count;
@@ -600,23 +588,23 @@ mod tests {
         for config in EstimatorConfig::test_architectures() {
             let model = config.init(&dev);
             for calibrated in [vec![true; 4], vec![true, false, true, false]] {
-                let batch = |seed: u32| HostBatch {
+                let batch = HostBatch {
                     len: 4,
                     frames: (0..4 * WINDOW * 3 * FRAME_SIDE * FRAME_SIDE)
-                        .map(|i| ((i as u32 * 7919 + seed) % 251) as f32 / 250.0)
+                        .map(|i| ((i as u32 * 7919 + 1) % 251) as f32 / 250.0)
                         .collect(),
                     actions: (0..4 * WINDOW).map(|i| [0.0, 1.0, 0.5][i % 3]).collect(),
                     targets: (0..16).map(|i| (i as f32 * 0.37).sin() * 0.6).collect(),
                     track_calibrated: calibrated.clone(),
                 };
-                let tensors = batch(1).to_tensors(&dev);
+                let tensors = batch.clone().to_tensors(&dev);
                 let pred = model.forward(tensors.frames, tensors.actions);
                 let whole = masked_mse(pred, tensors.targets, tensors.weights);
                 let want_loss = whole.clone().into_scalar::<f32>();
                 let want = GradientsParams::from_grads(whole.backward(), &model);
                 for shards in [1, 2] {
                     let mut host = HostBackprop::new(&model, shards);
-                    let (loss, got) = host.loss_and_grads(&model, &batch(1), &Device::flex());
+                    let (loss, got) = host.loss_and_grads(&model, &batch, &Device::flex());
                     assert!(
                         (loss - want_loss).abs() <= 1e-5 * want_loss,
                         "{loss} vs burn's {want_loss}"

@@ -38,6 +38,16 @@ impl<'a> Mat<'a> {
     }
 }
 
+/// `out = x W + b` for `rows` rows of `x` (`[rows, k]`), `W` row-major `[k, b.len()]`.
+pub(super) fn affine_rows(x: &[f32], rows: usize, w: &[f32], b: &[f32], out: &mut [f32]) {
+    let (k, n) = (w.len() / b.len(), b.len());
+    let out = &mut out[..rows * n];
+    for row in out.chunks_exact_mut(n) {
+        row.copy_from_slice(b);
+    }
+    gemm(mat(x, rows, k), mat(w, k, n), 1.0, out);
+}
+
 /// `c = a b + beta c`, `c` row-major `[a's rows, b's columns]`.
 pub(super) fn gemm(a: Mat, b: Mat, beta: f32, c: &mut [f32]) {
     let (m, k, rsa, csa) = a.shape();
