@@ -215,6 +215,9 @@ async fn ready_or_timeout(rx: oneshot::Receiver<()>, who: &str, timeout: Duratio
 pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
     let (perception, policy) = load_models(args)?;
     let (stop_tx, stop_rx) = watch::channel(false);
+    // The camera stops first, on its own channel, so that a signal drains the loop as the
+    // end of the last episode does: the frames and commands in flight still arrive.
+    let (sim_stop_tx, sim_stop_rx) = watch::channel(false);
     let (snap_tx, snap_rx) = watch::channel(Snapshot::default());
     let timeout = Duration::from_secs_f64(args.discovery_timeout);
 
@@ -293,7 +296,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
             guard,
             ..Default::default()
         },
-        stop_rx.clone(),
+        sim_stop_rx,
         Some(go_rx),
     ));
 
@@ -344,6 +347,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
         Ok::<(), anyhow::Error>(())
     };
     if let Err(e) = started.await {
+        let _ = sim_stop_tx.send(true);
         let _ = stop_tx.send(true);
         return Err(e);
     }
@@ -356,7 +360,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
         r = &mut sim => r,
         signal = super::context::stop_requested() => {
             tracing::info!("{signal}: stopping");
-            let _ = stop_tx.send(true);
+            let _ = sim_stop_tx.send(true);
             sim.await
         }
     }
