@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # An estimator on gymnasium-rendered episodes through drawn cameras (scripts/gym_camera_bags.py):
-# for each camera, RMSE % on its evaluation bag as it is, through a calibration from the frames
-# alone of its 10 s calibration bag (no states: roll, row and scale; x = 0 at the image's
-# centre), and through a calibration with its measured states. Prints a markdown table
-# (docs/cameras.md).
+# for each camera, RMSE % on its evaluation bag as it is (no camera file: the estimator
+# calibrates itself from the bag's first frames), raw (`--self-calibrate false`), through a
+# calibration from the frames alone of its 10 s calibration bag (no states: roll, row, scale,
+# and x = 0 where the episodes start), and through a calibration with its measured states.
+# Prints a markdown table (docs/cameras.md).
 # Usage: scripts/gym_camera_eval.sh MODEL_DIR BAGS_DIR
 set -euo pipefail
 repo="$(cd "$(dirname "$0")/.." && pwd)"
@@ -13,8 +14,8 @@ bin="${CARGO_TARGET_DIR:-$repo/target}/release/cartpole"
 work="$(mktemp -d)"
 trap 'rm -rf "$work"' EXIT
 rmse() { python3 -c "import json,sys; r=json.load(open(sys.argv[1]))['rmse_pct']; print(' | '.join(f'{v:.2f}' for v in r))" "$1"; }
-echo "| camera | as it is: x | x_dot | theta | theta_dot | from frames: x | x_dot | theta | theta_dot | calibrated: x | x_dot | theta | theta_dot |"
-echo "|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+echo "| camera | as it is: x | x_dot | theta | theta_dot | raw: x | x_dot | theta | theta_dot | from frames: x | x_dot | theta | theta_dot | calibrated: x | x_dot | theta | theta_dot |"
+echo "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
 for cam in "$bags"/cam_*; do
   name="$(basename "$cam")"
   : > "$work/$name.toml"
@@ -24,10 +25,12 @@ for cam in "$bags"/cam_*; do
   "$bin" --log error calibrate --bag "$cam/calibration" --seconds 10 \
     --camera "$work/$name.frames.toml" > /dev/null
   "$bin" --log error estimate --bag "$cam/evaluation" --state-topic /rig/encoders --model "$model" \
-    --json "$work/raw.json" > /dev/null 2>> "$work/log"
+    --json "$work/self.json" > /dev/null 2>> "$work/log"
+  "$bin" --log error estimate --bag "$cam/evaluation" --state-topic /rig/encoders --model "$model" \
+    --self-calibrate false --json "$work/raw.json" > /dev/null 2>> "$work/log"
   "$bin" --log error estimate --bag "$cam/evaluation" --state-topic /rig/encoders --model "$model" \
     --camera "$work/$name.frames.toml" --json "$work/frames.json" > /dev/null 2>> "$work/log"
   "$bin" --log error estimate --bag "$cam/evaluation" --state-topic /rig/encoders --model "$model" \
     --camera "$work/$name.toml" --json "$work/cal.json" > /dev/null 2>> "$work/log"
-  echo "| $name | $(rmse "$work/raw.json") | $(rmse "$work/frames.json") | $(rmse "$work/cal.json") |"
+  echo "| $name | $(rmse "$work/self.json") | $(rmse "$work/raw.json") | $(rmse "$work/frames.json") | $(rmse "$work/cal.json") |"
 done

@@ -461,16 +461,16 @@ fn a_moved_camera_is_calibrated_from_a_recording() {
     );
     assert!(centre.abs() < 0.5, "centre off by {centre:.2} px");
 
-    let rmse = |extra: &[&str]| -> Vec<f64> {
+    let rmse = |label: &str, extra: &[&str]| -> Vec<f64> {
         bag_rmse(
             &dir.path().join("moved.mcap"),
-            &dir.path().join(format!("est{}.json", extra.len())),
+            &dir.path().join(format!("est_{label}.json")),
             extra,
         )
     };
-    let before = rmse(&[]);
+    let before = rmse("raw", &["--self-calibrate", "false"]);
     let camera = d("cam.toml");
-    let after = rmse(&["--camera", &camera]);
+    let after = rmse("states", &["--camera", &camera]);
     eprintln!("RMSE % through the moved camera: {before:?}; calibrated: {after:?}");
     assert!(
         after[0] < 0.5 && after[2] < 2.5,
@@ -502,11 +502,19 @@ fn a_moved_camera_is_calibrated_from_a_recording() {
         100.0 * (scale - 1.0),
         cal.track.roll_deg
     );
-    let through_frames = rmse(&["--camera", &frames_cam]);
+    let through_frames = rmse("frames", &["--camera", &frames_cam]);
     eprintln!("RMSE % calibrated from frames alone: {through_frames:?}");
     assert!(
         through_frames[2] < 0.6 * before[2] && through_frames[3] < before[3],
         "{before:?} -> {through_frames:?}"
+    );
+    // With no camera file the estimator learns the same geometry from the bag's first frames
+    // (one episode, no resets: x = 0 at the image's centre, as above).
+    let learnt = rmse("self", &[]);
+    eprintln!("RMSE % self-calibrated: {learnt:?}");
+    assert!(
+        learnt[2] < 0.6 * before[2] && learnt[3] < before[3],
+        "{before:?} -> {learnt:?}"
     );
 }
 

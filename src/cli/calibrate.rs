@@ -184,13 +184,17 @@ fn from_frames(args: &CalibrateArgs, all: &[BagMessage], image_topic: &str) -> R
     let t = cal.track;
     println!(
         "{} of {} frames ({broken} undecodable) of {w}x{h} from {image_topic}, without states:\n\
-         roll {:.2} deg, cart row {:.2}, {:.2} px per metre (x = 0 taken at column {:.2}); the track line's row varies by {:.2} px (median)\n{}",
+         roll {:.2} deg, cart row {:.2}, {:.2} px per metre, x = 0 at column {:.2} ({}); the track line's row varies by {:.2} px (median)\n{}",
         t.frames,
         images.len(),
         t.roll_deg,
         t.cart_row_px,
         t.px_per_m,
         t.centre_px,
+        match t.home_starts {
+            0 => "the image's centre: no three episode starts agreed on a home off it".to_string(),
+            n => format!("where {n} episode starts agree"),
+        },
         t.residual_px,
         written(&cal, args)
     );

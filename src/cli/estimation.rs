@@ -11,6 +11,7 @@ use crate::estimator::train::{TrainConfig, train};
 use crate::eval::training_plots::plot_estimator_history;
 use crate::model_io::{Shipped, resolve, resolve_filter_noise};
 use crate::perception::StepKey;
+use crate::perception::self_calibration::CameraFront;
 
 #[derive(Args, Debug)]
 pub struct TrainEstimatorArgs {
@@ -90,6 +91,11 @@ pub struct EstimateArgs {
     /// A calibrated camera file (`cartpole calibrate`): frames are cut through its window.
     #[arg(long, conflicts_with = "crop")]
     pub camera: Option<PathBuf>,
+    /// Without `--camera` or `--crop`, frames of 300x200 and more are seen through the
+    /// calibration the estimator learns from the first 10 s of them (docs/cameras.md); false
+    /// keeps them as they are.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub self_calibrate: bool,
     /// With `--bag`: write the summary (counts, RMSE %) as JSON here.
     #[arg(long, requires = "bag")]
     pub json: Option<PathBuf>,
@@ -134,6 +140,18 @@ pub fn preprocessor(
     Ok(crate::vision::Preprocessor::new(crop).with_window(window))
 }
 
+/// `estimate`'s frames to the model: a crop, a calibrated camera's window, or neither and the
+/// calibration it learns itself.
+fn camera_front(args: &EstimateArgs) -> Result<CameraFront> {
+    Ok(
+        if args.crop.is_none() && args.camera.is_none() && args.self_calibrate {
+            CameraFront::self_calibrating()
+        } else {
+            CameraFront::fixed(preprocessor(args.crop, args.camera.as_deref())?)
+        },
+    )
+}
+
 fn estimate_from_bag(args: &EstimateArgs, bag: &std::path::Path) -> Result<()> {
     use std::io::Write;
     let model = resolve(args.model.as_deref(), Shipped::Estimator);
@@ -148,7 +166,7 @@ fn estimate_from_bag(args: &EstimateArgs, bag: &std::path::Path) -> Result<()> {
     let report = crate::ros::bag_estimate::estimate_bag(
         bag,
         &topics,
-        preprocessor(args.crop, args.camera.as_deref())?,
+        camera_front(args)?,
         perception,
         &mut |due, measured| {
             let mut extra = serde_json::json!({
@@ -213,13 +231,14 @@ pub fn estimate(args: &EstimateArgs) -> Result<()> {
     let model = resolve(args.model.as_deref(), Shipped::Estimator);
     let mut perception =
         crate::perception::load(&model, args.filter, args.filter_noise.as_deref())?;
-    let mut pre = preprocessor(args.crop, args.camera.as_deref())?;
+    let mut front = camera_front(args)?;
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
+    let mut frame = [0u8; crate::vision::FRAME_BYTES];
     for (k, (path, &a)) in args.frames.iter().zip(actions).enumerate() {
         let img = crate::vision::RgbImage::load_png(path)?;
-        let frame = pre
-            .to_frame64(&img)
+        front
+            .to_frame64_into(&img, &mut frame)
             .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         let key = StepKey::new(0, k as u64);
         let due = [perception.frame(key, &frame), perception.action(key, a)];

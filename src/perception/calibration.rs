@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::frame_geometry;
+use super::frame_geometry::{self, FrameGeometry};
 use crate::sim::{Renderer, State};
 use crate::vision::{RgbImage, Window};
 
@@ -64,10 +64,14 @@ pub struct TrackFit {
     #[serde(default)]
     pub span_px: f64,
     /// Whether this came from frames alone, without measured states
-    /// ([`Calibration::from_frames`]): x = 0 was then taken at the image's centre, so x and
-    /// x_dot are relative to it; false in files written before.
+    /// ([`Calibration::from_frames`]); false in files written before.
     #[serde(default)]
     pub from_frames: bool,
+    /// From frames alone: how many episode starts agreed on where x = 0 lies; 0 where it was
+    /// taken at the image's centre instead (no three starts agreed, or they agreed with the
+    /// centre within their spread).
+    #[serde(default)]
+    pub home_starts: usize,
     /// Frames the fit used.
     pub frames: usize,
     /// RMS distance of the cart's centre from the fitted track, pixels (from frames alone: the
@@ -120,6 +124,7 @@ pub fn fit(samples: &[(f64, (f64, f64))], width: usize) -> Option<TrackFit> {
         roll_measured,
         span_px,
         from_frames: false,
+        home_starts: 0,
         frames: samples.len(),
         residual_px: residual,
     })
@@ -188,38 +193,144 @@ impl Calibration {
     }
 }
 
+/// Between two frames the cart's centre moves at most ~0.1 m (3 m/s at 30 Hz): a jump of more
+/// than this is a reset, a new episode's first frame.
+const RESET_JUMP_M: f64 = 0.25;
+/// CartPole's reset puts the cart within 0.05 m of the track's middle (a rig's homing, at its
+/// home): episode starts within this distance of each other count as one home.
+const HOME_RADIUS_M: f64 = 0.1;
+/// Episode starts that must agree on a home for it to stand for x = 0.
+const MIN_HOME_STARTS: usize = 3;
+/// The standard deviation of CartPole's reset position (uniform over +-0.05 m).
+const RESET_SIGMA_M: f64 = 0.05 / 1.732_050_8;
+/// Under [`HomeRule::UnlessNearCentre`], a home within this many standard errors of its mean
+/// from the image's centre leaves x = 0 at the centre.
+const HOME_SIGNIFICANCE: f64 = 2.0;
+
+/// Where x = 0 goes when the episode starts agree on a home.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HomeRule {
+    /// At the home (`cartpole calibrate`: the user asked for this camera's geometry).
+    Home,
+    /// At the home only where it lies clearly off the image's centre (`HOME_SIGNIFICANCE`):
+    /// a camera aimed at the middle, ours included, keeps its exact centre rather than the
+    /// mean of a few random resets (7 starts: 0.011 m of error). The self-calibration's rule.
+    UnlessNearCentre,
+}
+
+/// The cart's column at the densest cluster of episode starts (`HOME_RADIUS_M` at this scale)
+/// and how many starts it holds: None with fewer than `MIN_HOME_STARTS`. A start is a frame
+/// whose cart lies more than `RESET_JUMP_M` from the previous frame's; half of the gymnasium
+/// bags' episodes start anywhere on the track, which is why one start is not enough.
+fn home_column(columns: &[Option<f64>], px_per_m: f64) -> Option<(f64, usize)> {
+    let mut previous = None;
+    let mut starts = Vec::new();
+    for c in columns.iter().flatten() {
+        if previous.is_some_and(|p: f64| (c - p).abs() > RESET_JUMP_M * px_per_m) {
+            starts.push(*c);
+        }
+        previous = Some(*c);
+    }
+    let radius = HOME_RADIUS_M * px_per_m;
+    let near = |s: f64| starts.iter().filter(move |t| (*t - s).abs() <= radius);
+    let densest = starts.iter().copied().max_by_key(|s| near(*s).count())?;
+    let members: Vec<f64> = near(densest).copied().collect();
+    (members.len() >= MIN_HOME_STARTS).then(|| {
+        (
+            members.iter().sum::<f64>() / members.len() as f64,
+            members.len(),
+        )
+    })
+}
+
+/// Our renderer's frame of the cart at x = 0, measured by the frame detectors, beside its
+/// calibration (`reference`): the detectors' own bias cancels out.
+#[derive(Debug, Clone, Copy)]
+pub struct FrameReference {
+    geometry: FrameGeometry,
+    fit: TrackFit,
+}
+
+impl FrameReference {
+    pub fn new(width: usize, height: usize) -> Option<Self> {
+        let mut renderer = Renderer::new(width, height).ok()?;
+        Some(Self {
+            geometry: frame_geometry::measure(&renderer.render(&State::new(0.0, 0.0, 0.0, 0.0)))?,
+            fit: reference(width, height),
+        })
+    }
+}
+
 impl Calibration {
-    /// From frames alone, without measured states: the roll and the cart's row from the track
-    /// line, the scale from the cart's width (each the median over the frames that show both,
-    /// measured against our renderer's by the same detectors); x = 0 is taken at the image's
-    /// centre, as a camera aimed at the track's middle sees it. None where no frame shows the
-    /// track line and the whole cart.
+    /// From frames alone, without measured states ([`Calibration::from_measurements`]), x = 0
+    /// at the home where the episode starts agree on one.
     pub fn from_frames(frames: &[RgbImage]) -> Option<Self> {
         let (width, height) = frames.first().map(|f| (f.width, f.height))?;
-        let measure = |img: &RgbImage| {
-            let line = frame_geometry::track_line(img)?;
-            Some((line, frame_geometry::cart_width(img, &line)?))
-        };
-        let mut lines: Vec<_> = frames.iter().filter_map(measure).collect();
+        let seen: Vec<_> = frames.iter().map(frame_geometry::measure).collect();
+        Self::from_measurements(
+            &seen,
+            &FrameReference::new(width, height)?,
+            width,
+            height,
+            HomeRule::Home,
+        )
+    }
+
+    /// From frames alone (`seen`, each frame's geometry in recording order): the roll and the
+    /// cart's row from the track line, the scale from the cart's width (each the median over
+    /// the frames that show both, against `reference`). x = 0 is where the episodes start
+    /// (`home_column`, under `rule`), else the image's centre, as a camera aimed at the
+    /// track's middle sees it. None where no frame shows the track line and the whole cart.
+    pub fn from_measurements(
+        seen: &[Option<FrameGeometry>],
+        reference: &FrameReference,
+        width: usize,
+        height: usize,
+        rule: HomeRule,
+    ) -> Option<Self> {
+        let mut lines: Vec<_> = seen
+            .iter()
+            .flatten()
+            .map(|g| (g.line, g.cart.width(&g.line)))
+            .collect();
         if lines.is_empty() {
             return None;
         }
-        let mut renderer = Renderer::new(width, height).ok()?;
-        let (r_line, r_width) = measure(&renderer.render(&State::new(0.0, 0.0, 0.0, 0.0)))?;
-        let r = reference(width, height);
+        let (r_line, r_span, r) = (
+            reference.geometry.line,
+            reference.geometry.cart,
+            reference.fit,
+        );
         let mut pick = |f: fn(&(frame_geometry::TrackLine, f64)) -> f64| {
             lines.sort_by(|a, b| f(a).total_cmp(&f(b)));
             f(&lines[lines.len() / 2])
         };
         let slope = pick(|l| l.0.slope);
         let row = pick(|l| l.0.row_at_centre);
-        let k = pick(|l| l.1) / r_width;
+        let k = pick(|l| l.1) / r_span.width(&r_line);
         let line = frame_geometry::TrackLine {
             slope,
             row_at_centre: row,
         };
+        let px_per_m = r.px_per_m * k;
+        let columns: Vec<Option<f64>> = seen.iter().map(|g| g.map(|g| g.cart.centre())).collect();
         let centre = width as f64 / 2.0;
-        let centre_px = centre + (r.centre_px - centre) * k;
+        let image_centre = centre + (r.centre_px - centre) * k;
+        let (centre_px, home_starts) = match home_column(&columns, px_per_m) {
+            // The reference's x = 0 lies where it does from its own cart's span, scaled.
+            Some((column, n)) => {
+                let home = column + (r.centre_px - r_span.centre()) * k;
+                let standard_error = RESET_SIGMA_M * px_per_m / (n as f64).sqrt();
+                if rule == HomeRule::Home
+                    || (home - image_centre).abs() > HOME_SIGNIFICANCE * standard_error
+                {
+                    (home, n)
+                } else {
+                    (image_centre, 0)
+                }
+            }
+            None => (image_centre, 0),
+        };
         // The cart-centre detector's row sits where it does on the reference, scaled.
         let cart_row_px =
             line.row_at(centre_px, width) + (r.cart_row_px - r_line.row_at(r.centre_px, width)) * k;
@@ -233,12 +344,13 @@ impl Calibration {
         };
         let track = TrackFit {
             centre_px,
-            px_per_m: r.px_per_m * k,
+            px_per_m,
             cart_row_px,
             roll_deg: r.roll_deg + line.roll_deg() - r_line.roll_deg(),
             roll_measured: true,
             span_px: 0.0,
             from_frames: true,
+            home_starts,
             frames: lines.len(),
             residual_px,
         };
@@ -310,6 +422,34 @@ pub fn save(path: &std::path::Path, cal: &Calibration) -> anyhow::Result<()> {
     };
     doc.insert("calibration".into(), toml::Value::try_from(cal)?);
     crate::atomic_file::write(path, toml::to_string_pretty(&doc)?)
+}
+
+/// For tests of a calibration from frames: the pole leaning at 0.06 rad, rendered through the
+/// camera of `camera` and taken to 64x64 by `through`, is within 2.5/255 on average of our
+/// reference camera's frame, and less than half as far as the camera's raw frame.
+#[cfg(test)]
+pub(crate) fn assert_seen_as_the_reference_sees(
+    camera: &mut Renderer,
+    mut through: impl FnMut(&RgbImage) -> crate::vision::Frame64,
+) {
+    let s = State::new(0.0, 0.0, 0.06, 0.0);
+    let plain = |img: &RgbImage| {
+        crate::vision::Preprocessor::new(None)
+            .to_frame64(img)
+            .unwrap()
+    };
+    let reference = plain(&Renderer::new(600, 400).unwrap().render(&s));
+    let img = camera.render(&s);
+    let diff = |f: &[u8]| {
+        f.iter()
+            .zip(&reference)
+            .map(|(a, b)| a.abs_diff(*b) as f64)
+            .sum::<f64>()
+            / f.len() as f64
+    };
+    let (seen, raw) = (diff(&through(&img)), diff(&plain(&img)));
+    assert!(seen < 2.5, "mean |diff| {seen}");
+    assert!(raw > 2.0 * seen, "{raw} vs {seen}");
 }
 
 #[cfg(test)]
@@ -433,31 +573,74 @@ mod tests {
             (cal.track.cart_row_px - with_states.track.cart_row_px).abs() < 1.0,
             "{cal:?} vs {with_states:?}"
         );
-        let s = State::new(0.0, 0.0, 0.06, 0.0);
-        let reference = crate::vision::Preprocessor::new(None)
-            .to_frame64(&Renderer::new(600, 400).unwrap().render(&s))
-            .unwrap();
-        let through = crate::vision::Preprocessor::new(None)
-            .with_window(Some(cal.window))
-            .to_frame64(&r.render(&s))
-            .unwrap();
-        let raw = crate::vision::Preprocessor::new(None)
-            .to_frame64(&r.render(&s))
-            .unwrap();
-        let diff = |f: &[u8]| {
-            f.iter()
-                .zip(&reference)
-                .map(|(a, b)| a.abs_diff(*b) as f64)
-                .sum::<f64>()
-                / f.len() as f64
+        let mut pre = crate::vision::Preprocessor::new(None).with_window(Some(cal.window));
+        assert_seen_as_the_reference_sees(&mut r, |img| pre.to_frame64(img).unwrap());
+    }
+
+    /// Random-action episodes, every other one started far from the middle (as the gymnasium
+    /// bags' are), through a camera moved 21 px to the right: x = 0 is found where the
+    /// episodes from CartPole's own reset start, as exactly as a calibration with states finds it.
+    #[test]
+    fn the_track_centre_is_found_where_the_episodes_start() {
+        use crate::sim::{Action, CartPoleEnv};
+        use rand::Rng;
+        let cam = CameraModel {
+            pose: Pose {
+                offset_x_px: 21.0,
+                offset_y_px: -8.0,
+                zoom: 0.95,
+                roll_deg: 0.9,
+            },
+            ..Default::default()
         };
-        assert!(diff(&through) < 2.5, "mean |diff| {}", diff(&through));
+        let mut r = Renderer::new(600, 400).unwrap();
+        cam.configure(&mut r);
+        let mut env = CartPoleEnv::new(3);
+        let mut frames = Vec::new();
+        let mut samples = Vec::new();
+        let far = [1.4, -1.1, 0.8, -0.6, 1.2, -1.3, 0.7, -0.9];
+        for episode in 0..16 {
+            let mut s = env.reset();
+            if episode % 2 == 1 {
+                s = env.reset_to(State::new(far[episode / 2], 0.0, 0.0, 0.0));
+            }
+            for _ in 0..25 {
+                let img = r.render(&s);
+                if let Some(c) = cart_centre(&img) {
+                    samples.push((s.x, c));
+                }
+                frames.push(img);
+                let a = Action::from_index(env.rng().random_range(0..2)).unwrap();
+                let out = env.step(a);
+                if out.done() {
+                    break;
+                }
+                s = out.state;
+            }
+        }
+        let cal = Calibration::from_frames(&frames).unwrap();
+        let with_states = Calibration::from_samples(&samples, 600, 400).unwrap();
+        assert!(cal.track.home_starts >= 5, "{cal:?}");
+        // Resets land within 0.05 m (6 px) of the middle; their mean within about 2.
         assert!(
-            diff(&raw) > 2.0 * diff(&through),
-            "{} vs {}",
-            diff(&raw),
-            diff(&through)
+            (cal.track.centre_px - with_states.track.centre_px).abs() < 2.5,
+            "{:?} vs {:?}",
+            cal.track,
+            with_states.track
         );
+        // Starts that agree on no home leave x = 0 at the image's centre.
+        let scattered: Vec<_> = [-1.2, 0.3, 1.1]
+            .iter()
+            .flat_map(|x| {
+                [
+                    State::new(*x, 0.0, 0.0, 0.0),
+                    State::new(x + 0.6, 0.0, 0.0, 0.0),
+                ]
+            })
+            .map(|s| r.render(&s))
+            .collect();
+        let cal = Calibration::from_frames(&scattered).unwrap();
+        assert_eq!(cal.track.home_starts, 0, "{cal:?}");
     }
 
     #[test]

@@ -35,11 +35,42 @@ const MIN_INLIER_SHARE: f64 = 0.4;
 /// A bin lies on the line within this many rows.
 const INLIER_ROWS: f64 = 1.5;
 
-fn luminance(img: &RgbImage) -> Vec<f32> {
-    img.data
-        .chunks_exact(3)
-        .map(|p| (p[0] as f32 + p[1] as f32 + p[2] as f32) / 3.0)
-        .collect()
+/// A frame's mean of its three channels, once for both detectors.
+struct Luminance {
+    width: usize,
+    height: usize,
+    values: Vec<f32>,
+}
+
+impl Luminance {
+    fn of(img: &RgbImage) -> Self {
+        Self {
+            width: img.width,
+            height: img.height,
+            values: img
+                .data
+                .chunks_exact(3)
+                .map(|p| (p[0] as f32 + p[1] as f32 + p[2] as f32) / 3.0)
+                .collect(),
+        }
+    }
+}
+
+/// What one frame tells of the camera: the track line and the cart along it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameGeometry {
+    pub line: TrackLine,
+    pub cart: CartSpan,
+}
+
+/// None where the frame shows no track line or not the whole cart.
+pub fn measure(img: &RgbImage) -> Option<FrameGeometry> {
+    let lum = Luminance::of(img);
+    let line = track_line_in(&lum)?;
+    Some(FrameGeometry {
+        line,
+        cart: cart_span_in(&lum, &line)?,
+    })
 }
 
 /// The track line: in each bin of columns, the row of the strongest thin dark ridge (how much
@@ -48,24 +79,34 @@ fn luminance(img: &RgbImage) -> Vec<f32> {
 /// through the bins (Theil-Sen, refined by least squares on the bins within `INLIER_ROWS`).
 /// None where too few bins agree.
 pub fn track_line(img: &RgbImage) -> Option<TrackLine> {
-    let (w, h) = (img.width, img.height);
+    track_line_in(&Luminance::of(img))
+}
+
+fn track_line_in(lum: &Luminance) -> Option<TrackLine> {
+    let (w, h) = (lum.width, lum.height);
     let d = ((3.0 * h as f64 / 400.0).round() as usize).max(2);
     if w < 4 * BIN_COLUMNS || h < 4 * d {
         return None;
     }
-    let lum = luminance(img);
+    let lum = &lum.values;
     let bins = w / BIN_COLUMNS;
     let mut points = Vec::with_capacity(bins);
-    let mut response = vec![0f32; h];
-    for bin in 0..bins {
-        response.fill(0.0);
-        for x in bin * BIN_COLUMNS..(bin + 1) * BIN_COLUMNS {
-            for (y, r) in response.iter_mut().enumerate().take(h - d).skip(d) {
-                let above = lum[(y - d) * w + x];
-                let below = lum[(y + d) * w + x];
-                *r += (above.min(below) - lum[y * w + x]).max(0.0);
-            }
+    // Row by row (the image's own order), each bin's ridge response summed over its columns:
+    // `responses[bin * h + y]`.
+    let mut responses = vec![0f32; bins * h];
+    for y in d..h - d {
+        let (above, row, below) = (&lum[(y - d) * w..], &lum[y * w..], &lum[(y + d) * w..]);
+        for bin in 0..bins {
+            let cols = bin * BIN_COLUMNS..(bin + 1) * BIN_COLUMNS;
+            responses[bin * h + y] = above[cols.clone()]
+                .iter()
+                .zip(&below[cols.clone()])
+                .zip(&row[cols])
+                .map(|((a, b), v)| (a.min(*b) - v).max(0.0))
+                .sum();
         }
+    }
+    for (bin, response) in responses.chunks_exact(h).enumerate() {
         let (best, &peak) = response
             .iter()
             .enumerate()
@@ -138,14 +179,36 @@ fn least_squares(points: &[(f64, f64)]) -> Option<(f64, f64)> {
 /// side at zooms 0.6-1.6.
 const CART_ROW_BELOW_LINE: f64 = 7.0;
 
-/// The cart's width along `line`, pixels: the dark run around the darkest stretch of the row
-/// `CART_ROW_BELOW_LINE` below the line, its ends where the luminance crosses halfway between
-/// the cart's and the wall's just beyond that end. None where no run stands out or it touches
-/// the image's side (the cart partly out of view).
-pub fn cart_width(img: &RgbImage, line: &TrackLine) -> Option<f64> {
-    let (w, h) = (img.width, img.height);
+/// Where the cart lies along a row just below the track line: its two ends, columns.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CartSpan {
+    pub left: f64,
+    pub right: f64,
+}
+
+impl CartSpan {
+    /// Its width along `line` (not along the row), pixels.
+    pub fn width(&self, line: &TrackLine) -> f64 {
+        (self.right - self.left) * line.slope.hypot(1.0)
+    }
+
+    pub fn centre(&self) -> f64 {
+        (self.left + self.right) / 2.0
+    }
+}
+
+/// The cart along the row `CART_ROW_BELOW_LINE` below `line`: the dark run around that row's
+/// darkest stretch, its ends where the luminance crosses halfway between the cart's and the
+/// wall's just beyond that end. None where no run stands out or it touches the image's side
+/// (the cart partly out of view).
+pub fn cart_span(img: &RgbImage, line: &TrackLine) -> Option<CartSpan> {
+    cart_span_in(&Luminance::of(img), line)
+}
+
+fn cart_span_in(lum: &Luminance, line: &TrackLine) -> Option<CartSpan> {
+    let (w, h) = (lum.width, lum.height);
     let below = CART_ROW_BELOW_LINE * h as f64 / 400.0;
-    let lum = luminance(img);
+    let lum = &lum.values;
     let sample = |x: f64, y: f64| -> Option<f32> {
         let (x0, y0) = (x.floor(), y.floor());
         if x0 < 0.0 || y0 < 0.0 || x0 + 1.0 >= w as f64 || y0 + 1.0 >= h as f64 {
@@ -231,8 +294,7 @@ pub fn cart_width(img: &RgbImage, line: &TrackLine) -> Option<f64> {
         left = end((cart + wl) / 2.0, -1)?;
         right = end((cart + wr) / 2.0, 1)?;
     }
-    // Along the line, not along the row.
-    Some((right - left) * line.slope.hypot(1.0))
+    Some(CartSpan { left, right })
 }
 
 #[cfg(test)]
@@ -258,8 +320,11 @@ mod tests {
         assert!(line.roll_deg().abs() < 0.05, "{line:?}");
         // gymnasium's line is pixel row 299.
         assert!((line.row_at_centre - 299.5).abs() < 0.5, "{line:?}");
-        let width = cart_width(&level, &line).unwrap();
+        let span = cart_span(&level, &line).unwrap();
+        let width = span.width(&line);
         assert!((width - 50.0).abs() < 1.5, "{width}");
+        // x = 0.3 m lies 0.3 * 600 / 4.8 = 37.5 px right of the centre.
+        assert!((span.centre() - 337.5).abs() < 0.5, "{span:?}");
         for (roll, zoom) in [(1.6, 1.0), (-1.9, 1.08), (0.7, 0.92)] {
             let pose = Pose {
                 offset_x_px: 14.0,
@@ -273,7 +338,7 @@ mod tests {
                 (line.roll_deg() - roll).abs() < 0.1,
                 "roll {roll}: {line:?}"
             );
-            let w = cart_width(&img, &line).unwrap() / width;
+            let w = cart_span(&img, &line).unwrap().width(&line) / width;
             assert!((w / zoom - 1.0).abs() < 0.02, "zoom {zoom}: {w}");
         }
     }

@@ -8,6 +8,7 @@ pub mod closed_loop;
 pub mod core;
 pub mod frame_geometry;
 pub mod load;
+pub mod self_calibration;
 
 pub use crate::estimator::dataset::WINDOW;
 pub use crate::estimator::model::EstimateTarget;

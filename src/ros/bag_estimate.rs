@@ -15,8 +15,9 @@ use super::msgs::{CartPoleAction, CartPoleState};
 use super::pairing::PairingCounts;
 use super::types::RosType;
 use crate::metrics::RmseAccumulator;
+use crate::perception::self_calibration::CameraFront;
 use crate::perception::{Perception, PerceptionCounts};
-use crate::vision::{FRAME_BYTES, Preprocessor};
+use crate::vision::FRAME_BYTES;
 
 /// Which topics of the bag to read; `None` picks the bag's only topic of the kind.
 #[derive(Debug, Clone, Default)]
@@ -44,6 +45,8 @@ pub struct BagEstimateReport {
     /// RMSE of the published estimate (filtered where a filter runs) against the measured
     /// states, % of the state ranges.
     pub rmse_pct: Option<[f64; 4]>,
+    /// Without a camera file: the geometry the estimator learnt from the bag's first frames.
+    pub self_calibration: Option<crate::perception::calibration::TrackFit>,
 }
 
 /// The topic of a kind: the one named (it must be in the bag), else the only one of the
@@ -113,7 +116,7 @@ pub type OnEstimate<'a> = &'a mut dyn FnMut(&Due, Option<[f64; 4]>) -> Result<()
 pub fn estimate_bag(
     bag: &Path,
     topics: &BagTopics,
-    mut pre: Preprocessor,
+    mut front: CameraFront,
     perception: Perception,
     on_estimate: OnEstimate<'_>,
 ) -> Result<BagEstimateReport> {
@@ -158,7 +161,7 @@ pub fn estimate_bag(
         let due = if m.topic == image_topic {
             frames += 1;
             match m.image() {
-                Ok((stamp, Ok(rgb))) => match pre.to_frame64_into(&rgb, &mut frame) {
+                Ok((stamp, Ok(rgb))) => match front.to_frame64_into(&rgb, &mut frame) {
                     Ok(()) => {
                         let features = stream.perception.encode(&frame);
                         stream.frame(stamp, features)
@@ -224,5 +227,9 @@ pub fn estimate_bag(
     report.pairing = stream.pairing_counts();
     report.perception = stream.perception.counts();
     report.rmse_pct = (scored > 0).then(|| rmse.rmse_pct());
+    report.self_calibration = front
+        .learner()
+        .and_then(|l| l.calibration())
+        .map(|c| c.track);
     Ok(report)
 }

@@ -41,6 +41,7 @@ use super::ros_args::ParamValue;
 use super::stats::{Latencies, LatencySummary, Rejections};
 use super::timeline::{Timeline, TimelineArgs, wall_ns};
 use crate::filter::FilterKind;
+use crate::perception::self_calibration::CameraFront;
 use crate::perception::{Perception, PerceptionCounts};
 use crate::vision::{
     Crop, FRAME_BYTES, ImageError, MAX_SIDE, Preprocessor, compressed_dimensions, decode_compressed,
@@ -59,6 +60,12 @@ pub struct EstimatorNodeConfig {
     #[arg(long, conflicts_with = "crop")]
     #[serde(default)]
     pub camera: Option<PathBuf>,
+    /// Without `--camera` or `--crop`, frames of 300x200 and more are seen through the
+    /// calibration the node learns from its first 10 s of them (roll, row, scale and where
+    /// the episodes start; docs/cameras.md); false keeps them as they are.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    #[serde(default = "default_true")]
+    pub self_calibrate: bool,
     /// Image subscription reliability: best effort matches every camera driver; reliable
     /// repairs lost fragments (our sim publishes reliably).
     #[arg(long, value_enum, default_value = "best-effort")]
@@ -113,6 +120,35 @@ fn default_max_pixels() -> u64 {
     DEFAULT_MAX_PIXELS
 }
 
+fn default_true() -> bool {
+    true
+}
+
+/// The diagnostics' line on the geometry the node learns of its camera.
+fn self_calibration_status(front: &CameraFront) -> String {
+    let Some(learner) = front.learner() else {
+        return "off (a camera file, a crop or self_calibrate false)".into();
+    };
+    match learner.calibration() {
+        None => format!(
+            "{} frames seen, none with the track line and the whole cart (or under 300x200)",
+            learner.frames()
+        ),
+        Some(c) => format!(
+            "from {} of {} frames: roll {:.2} deg, {:.1} px per metre, x = 0 at column {:.1} ({})",
+            c.track.frames,
+            learner.frames(),
+            c.track.roll_deg,
+            c.track.px_per_m,
+            c.track.centre_px,
+            match c.track.home_starts {
+                0 => "the image's centre".to_string(),
+                n => format!("where {n} episodes started"),
+            }
+        ),
+    }
+}
+
 /// The flags' defaults (a test checks they agree).
 impl Default for EstimatorNodeConfig {
     fn default() -> Self {
@@ -120,6 +156,7 @@ impl Default for EstimatorNodeConfig {
             model: None,
             crop: None,
             camera: None,
+            self_calibrate: true,
             image_reliability: ReliabilityKind::BestEffort,
             filter: FilterKind::Ekf,
             paper: false,
@@ -269,7 +306,11 @@ pub async fn run(
     let departures = ros.departures();
     let mut image_follower = cfg.guard.follower(&cfg.image_topic, &departures);
     let mut action_follower = cfg.guard.follower(&cfg.applied_action_topic, &departures);
-    let mut pre = Preprocessor::new(cfg.crop).with_window(window);
+    let mut front = if cfg.crop.is_none() && window.is_none() && cfg.self_calibrate {
+        CameraFront::self_calibrating()
+    } else {
+        CameraFront::fixed(Preprocessor::new(cfg.crop).with_window(window))
+    };
     let mut frame = [0u8; FRAME_BYTES];
     let mut publisher = EstimatePublisher {
         state_pub: &state_pub,
@@ -342,7 +383,7 @@ pub async fn run(
                 // nodes of a launch) keep running.
                 let encoded = tokio::task::block_in_place(|| {
                     img.into_rgb()
-                        .and_then(|rgb| pre.to_frame64_into(&rgb, &mut frame))
+                        .and_then(|rgb| front.to_frame64_into(&rgb, &mut frame))
                         .map(|()| {
                             publisher.timeline.mark(stamp, "decoded");
                             let features = publisher.stream.perception.encode(&frame);
@@ -398,6 +439,7 @@ pub async fn run(
                     .value("filter", if publisher.stream.perception.has_filter() { "ekf" } else { "none" })
                     .value("filter NIS, mean over the period (4 when consistent)", publisher.stream.perception.take_filter_consistency().map_or("-".into(), |c| format!("{:.2} over {} estimates", c.mean_nis, c.count)))
                     .value("model", cfg.model.as_ref().map_or("shipped".into(), |m| m.display().to_string()))
+                    .value("self-calibration", self_calibration_status(&front))
                     .value("followed camera", format!("{:?}", image_follower.followed()))
                     .value("followed actuator", format!("{:?}", action_follower.followed()))
                     .rejections(&publisher.rejections.counts())

@@ -69,11 +69,16 @@ impl Preprocessor {
 
     /// Looks through a calibrated window instead of a crop.
     pub fn with_window(mut self, window: Option<Window>) -> Self {
+        self.set_window(window);
+        self
+    }
+
+    /// Looks through `window` from the next frame on (a crop stays where there is none).
+    pub fn set_window(&mut self, window: Option<Window>) {
         if window.is_some() {
             self.crop = None;
         }
         self.window = window;
-        self
     }
 
     /// Crop (if set) and area-resize to 64x64 RGB8.

@@ -1,0 +1,197 @@
+//! A camera without a calibration file calibrates itself from its own first seconds of frames,
+//! as `cartpole calibrate` does without states ([`Calibration::from_measurements`]): the roll,
+//! the cart's row and the scale from the track line and the cart's width, x = 0 where the
+//! episodes start if that is clearly off the image's centre (`HomeRule::UnlessNearCentre`). So a camera as it is comes, after its first frames, to be seen through the
+//! window the estimator learnt, and the operator does nothing.
+//!
+//! Why: the any-camera estimator is trained on calibrated windows; seen as it is, a camera
+//! rolled by 1.5° doubled its theta error (docs/cameras.md, "What limits 'as it is'"). The fit
+//! runs after 1, 2, 4, ... frames, so the window settles within the first second, and stops
+//! after `LEARNING_FRAMES`: a fixed camera's geometry does not change, and a window that kept
+//! moving would move the estimates with it.
+
+use super::calibration::{Calibration, FrameReference, HomeRule};
+use super::frame_geometry::{self, FrameGeometry};
+use crate::vision::{Frame64, ImageError, Preprocessor, RgbImage};
+
+/// Frames it learns from, then holds: 10 s at 30 Hz, what `cartpole calibrate` reads.
+pub const LEARNING_FRAMES: usize = 300;
+/// A learnt window closer than this to the whole frame (pixels at the corners, degrees) is the
+/// whole frame: our own camera then keeps the exact resize the estimator was trained on, not
+/// a resampling that differs from it only by the fit's noise.
+const SAME_AS_FRAME_PX: f64 = 0.5;
+const SAME_AS_FRAME_DEG: f64 = 0.05;
+
+/// The smallest frame it calibrates: the detectors' rows and bins were set at 600x400; at
+/// 128x128 the track line is one faint pixel and the cart 11 px wide.
+const MIN_WIDTH: usize = 300;
+const MIN_HEIGHT: usize = 200;
+
+#[derive(Debug, Clone, Default)]
+pub struct SelfCalibration {
+    size: Option<(usize, usize)>,
+    reference: Option<FrameReference>,
+    seen: Vec<Option<FrameGeometry>>,
+    next_fit: usize,
+    calibration: Option<Calibration>,
+}
+
+impl SelfCalibration {
+    /// Learns from `img`: the new calibration where this frame brought one. A frame of
+    /// another size is another camera: it starts over.
+    pub fn observe(&mut self, img: &RgbImage) -> Option<Calibration> {
+        let size = (img.width, img.height);
+        if self.size != Some(size) {
+            *self = Self {
+                size: Some(size),
+                reference: (size.0 >= MIN_WIDTH && size.1 >= MIN_HEIGHT)
+                    .then(|| FrameReference::new(size.0, size.1))
+                    .flatten(),
+                next_fit: 1,
+                ..Self::default()
+            };
+        }
+        let reference = self.reference.as_ref()?;
+        if self.seen.len() >= LEARNING_FRAMES {
+            return None;
+        }
+        self.seen.push(frame_geometry::measure(img));
+        if self.seen.len() < self.next_fit {
+            return None;
+        }
+        self.next_fit = (self.next_fit * 2).min(LEARNING_FRAMES);
+        let fit = Calibration::from_measurements(
+            &self.seen,
+            reference,
+            size.0,
+            size.1,
+            HomeRule::UnlessNearCentre,
+        )?;
+        self.calibration = Some(fit);
+        Some(fit)
+    }
+
+    /// The latest fit, if any frame has shown the track line and the whole cart.
+    pub fn calibration(&self) -> Option<&Calibration> {
+        self.calibration.as_ref()
+    }
+
+    /// Frames learnt from so far (of this size).
+    pub fn frames(&self) -> usize {
+        self.seen.len()
+    }
+}
+
+/// A camera's frames to the estimator's 64x64 input: through its calibration file's window, a
+/// crop, or, with neither, the window it learns itself ([`SelfCalibration`]).
+pub struct CameraFront {
+    pre: Preprocessor,
+    learner: Option<SelfCalibration>,
+}
+
+impl CameraFront {
+    pub fn fixed(pre: Preprocessor) -> Self {
+        Self { pre, learner: None }
+    }
+
+    pub fn self_calibrating() -> Self {
+        Self {
+            pre: Preprocessor::new(None),
+            learner: Some(SelfCalibration::default()),
+        }
+    }
+
+    pub fn to_frame64_into(&mut self, img: &RgbImage, out: &mut Frame64) -> Result<(), ImageError> {
+        if let Some(cal) = self.learner.as_mut().and_then(|l| l.observe(img)) {
+            let whole = (cal.window.x.abs().max(cal.window.y.abs()) < SAME_AS_FRAME_PX)
+                && (cal.window.width - img.width as f64).abs() < SAME_AS_FRAME_PX
+                && (cal.window.height - img.height as f64).abs() < SAME_AS_FRAME_PX
+                && cal.window.roll_deg.abs() < SAME_AS_FRAME_DEG;
+            self.pre.set_window((!whole).then_some(cal.window));
+        }
+        self.pre.to_frame64_into(img, out)
+    }
+
+    /// The self-calibration, where it runs.
+    pub fn learner(&self) -> Option<&SelfCalibration> {
+        self.learner.as_ref()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::camera_model::Pose;
+    use crate::sim::{CameraModel, Renderer, State};
+
+    /// A rolled, zoomed, lowered camera: after its first frames the front end sees it through
+    /// the window a calibration from frames finds, and the 64x64 frame is the reference
+    /// camera's within what the calibration's own test allows.
+    #[test]
+    fn a_camera_calibrates_itself_from_its_first_frames() {
+        let cam = CameraModel {
+            pose: Pose {
+                offset_x_px: 0.0,
+                offset_y_px: 14.0,
+                zoom: 1.06,
+                roll_deg: 1.3,
+            },
+            ..Default::default()
+        };
+        let mut r = Renderer::new(600, 400).unwrap();
+        cam.configure(&mut r);
+        let frames: Vec<_> = (0..40)
+            .map(|i| r.render(&State::new(0.2 * (i as f64 * 0.3).sin(), 0.0, 0.04, 0.0)))
+            .collect();
+        let mut front = CameraFront::self_calibrating();
+        let mut out = [0u8; crate::vision::FRAME_BYTES];
+        for f in &frames {
+            front.to_frame64_into(f, &mut out).unwrap();
+        }
+        let learnt = *front.learner().unwrap().calibration().unwrap();
+        assert_eq!(front.learner().unwrap().frames(), 40);
+        // Its fits are the calibration's from frames alone over the frames seen (here no
+        // episode starts: x = 0 at the image's centre under either rule).
+        assert_eq!(Some(learnt), Calibration::from_frames(&frames[..32]));
+        assert!((learnt.track.roll_deg - 1.3).abs() < 0.1, "{learnt:?}");
+
+        crate::perception::calibration::assert_seen_as_the_reference_sees(&mut r, |img| {
+            front.to_frame64_into(img, &mut out).unwrap();
+            out
+        });
+    }
+
+    /// Our own camera learns the whole frame: its 64x64 frames stay exactly as they were.
+    #[test]
+    fn our_own_camera_keeps_its_frames_exactly() {
+        let mut r = Renderer::new(600, 400).unwrap();
+        let mut front = CameraFront::self_calibrating();
+        let mut plain = Preprocessor::new(None);
+        let mut out = [0u8; crate::vision::FRAME_BYTES];
+        for i in 0..20 {
+            let img = r.render(&State::new(0.3 * (i as f64 * 0.4).sin(), 0.0, 0.05, 0.1));
+            front.to_frame64_into(&img, &mut out).unwrap();
+            assert_eq!(out, plain.to_frame64(&img).unwrap(), "frame {i}");
+        }
+        assert!(front.learner().unwrap().calibration().is_some());
+    }
+
+    /// Small frames (a 128x128 sim) are left as they are, and a new size starts over.
+    #[test]
+    fn small_frames_are_not_calibrated_and_a_new_size_starts_over() {
+        let mut learner = SelfCalibration::default();
+        let small = Renderer::new(128, 128)
+            .unwrap()
+            .render(&State::new(0.0, 0.0, 0.0, 0.0));
+        assert_eq!(learner.observe(&small), None);
+        assert_eq!(learner.frames(), 0);
+        let large = Renderer::new(600, 400)
+            .unwrap()
+            .render(&State::new(0.1, 0.0, 0.0, 0.0));
+        let fit = learner.observe(&large).expect("a fit from the first frame");
+        assert!(fit.track.roll_deg.abs() < 0.05, "{fit:?}");
+        assert_eq!(learner.frames(), 1);
+        assert_eq!(learner.observe(&small), None);
+        assert_eq!(learner.frames(), 0);
+    }
+}
