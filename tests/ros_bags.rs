@@ -433,7 +433,20 @@ fn a_moved_camera_is_calibrated_from_a_recording() {
         &d("cam.toml"),
         "--record",
         &d("moved.mcap"),
+        "--json",
+        &d("launch.json"),
     ]));
+    // The estimator node had no calibration to go by (the camera file has none yet): it
+    // learnt the camera's scale and level from the frames it received over DDS.
+    let launch: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d("launch.json")).unwrap()).unwrap();
+    let learnt = &launch["estimator"]["self_calibration"];
+    let learnt_scale = learnt["px_per_m"].as_f64().unwrap() / (62.5 * 0.92);
+    assert!(
+        (learnt_scale - 1.0).abs() < 0.02 && learnt["roll_deg"].as_f64().unwrap().abs() < 0.1,
+        "the node's self-calibration: {learnt}"
+    );
+    assert!(learnt["frames"].as_u64().unwrap() >= 100, "{learnt}");
     let out = run_ok(cartpole(&[
         "calibrate",
         "--bag",

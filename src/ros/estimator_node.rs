@@ -196,6 +196,8 @@ pub struct EstimatorNodeReport {
     pub action_to_state: LatencySummary,
     /// Frames taken before the first estimate went out (4 when the first window was whole).
     pub frames_before_first_estimate: Option<u64>,
+    /// Without a camera file or crop: the geometry the node learnt from its first frames.
+    pub self_calibration: Option<crate::perception::calibration::TrackFit>,
 }
 
 const NODE: &str = "estimator";
@@ -465,7 +467,11 @@ pub async fn run(
             _ = shutdown.changed() => break,
         }
     }
-    let report = publisher.finish();
+    let mut report = publisher.finish();
+    report.self_calibration = front
+        .learner()
+        .and_then(|l| l.calibration())
+        .map(|c| c.track);
     drop(matched);
     drop(images);
     drop(actions);
