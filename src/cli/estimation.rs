@@ -131,25 +131,11 @@ fn estimate_line(e: &crate::perception::Estimate, extra: serde_json::Value) -> s
     line
 }
 
-/// A crop, or a calibrated camera's window.
-pub fn preprocessor(
-    crop: Option<crate::vision::Crop>,
-    camera: Option<&std::path::Path>,
-) -> Result<crate::vision::Preprocessor> {
-    let window = crate::perception::calibration::window_of(camera)?;
-    Ok(crate::vision::Preprocessor::new(crop).with_window(window))
-}
-
 /// `estimate`'s frames to the model: a crop, a calibrated camera's window, or neither and the
 /// calibration it learns itself.
 fn camera_front(args: &EstimateArgs) -> Result<CameraFront> {
-    Ok(
-        if args.crop.is_none() && args.camera.is_none() && args.self_calibrate {
-            CameraFront::self_calibrating()
-        } else {
-            CameraFront::fixed(preprocessor(args.crop, args.camera.as_deref())?)
-        },
-    )
+    let window = crate::perception::calibration::window_of(args.camera.as_deref())?;
+    Ok(CameraFront::new(args.crop, window, args.self_calibrate))
 }
 
 fn estimate_from_bag(args: &EstimateArgs, bag: &std::path::Path) -> Result<()> {

@@ -1,8 +1,8 @@
 //! A camera's pose read from its frames alone, without measured states: the track line's tilt
 //! and row, and the cart's width along it (the cart is 0.5 m wide, so its width in pixels is the
-//! scale). What no frame can tell, where x = 0 lies along the track, is taken as the image's
-//! centre, as a camera aimed at the track's middle would see it; x and x_dot need a calibration
-//! with measured states (`calibration::fit`), theta and theta_dot do not.
+//! scale), and where the cart lies along it. What no single frame can tell, where x = 0 lies
+//! along the track, `Calibration::from_measurements` takes from where the episodes start (the
+//! cart's column after each reset), else the image's centre.
 //!
 //! Why: the estimator learnt one camera's geometry. A camera rolled by 1.5° or zoomed by 8 %
 //! doubles its theta error as it is (docs/cameras.md, "What limits 'as it is'"), and at 64x64

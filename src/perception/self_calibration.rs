@@ -12,7 +12,7 @@
 
 use super::calibration::{Calibration, FrameReference, HomeRule};
 use super::frame_geometry::{self, FrameGeometry};
-use crate::vision::{Frame64, ImageError, Preprocessor, RgbImage};
+use crate::vision::{Crop, Frame64, ImageError, Preprocessor, RgbImage, Window};
 
 /// Frames it learns from, then holds: 10 s at 30 Hz, what `cartpole calibrate` reads.
 pub const LEARNING_FRAMES: usize = 300;
@@ -90,8 +90,17 @@ pub struct CameraFront {
 }
 
 impl CameraFront {
-    pub fn fixed(pre: Preprocessor) -> Self {
-        Self { pre, learner: None }
+    /// Through `window` (a camera file's), else `crop`, else, with `self_calibrate`, the
+    /// window it learns; else the whole frame.
+    pub fn new(crop: Option<Crop>, window: Option<Window>, self_calibrate: bool) -> Self {
+        if crop.is_none() && window.is_none() && self_calibrate {
+            Self::self_calibrating()
+        } else {
+            Self {
+                pre: Preprocessor::new(crop).with_window(window),
+                learner: None,
+            }
+        }
     }
 
     pub fn self_calibrating() -> Self {

@@ -44,7 +44,7 @@ use crate::filter::FilterKind;
 use crate::perception::self_calibration::CameraFront;
 use crate::perception::{Perception, PerceptionCounts};
 use crate::vision::{
-    Crop, FRAME_BYTES, ImageError, MAX_SIDE, Preprocessor, compressed_dimensions, decode_compressed,
+    Crop, FRAME_BYTES, ImageError, MAX_SIDE, compressed_dimensions, decode_compressed,
 };
 
 #[derive(clap::Args, Debug, Clone, Serialize, Deserialize)]
@@ -308,11 +308,7 @@ pub async fn run(
     let departures = ros.departures();
     let mut image_follower = cfg.guard.follower(&cfg.image_topic, &departures);
     let mut action_follower = cfg.guard.follower(&cfg.applied_action_topic, &departures);
-    let mut front = if cfg.crop.is_none() && window.is_none() && cfg.self_calibrate {
-        CameraFront::self_calibrating()
-    } else {
-        CameraFront::fixed(Preprocessor::new(cfg.crop).with_window(window))
-    };
+    let mut front = CameraFront::new(cfg.crop, window, cfg.self_calibrate);
     let mut frame = [0u8; FRAME_BYTES];
     let mut publisher = EstimatePublisher {
         state_pub: &state_pub,
