@@ -21,8 +21,8 @@ pub struct CalibrateArgs {
     pub bag: PathBuf,
     /// Its measured states (`cartpole_msgs/CartPoleState`, e.g. from encoders). Without:
     /// the roll, the track's row and the scale are read from the frames alone (the track line's
-    /// tilt, the cart's width) and x = 0 is taken at the image's centre, which is enough for
-    /// theta and theta_dot but leaves x and x_dot relative to that assumption.
+    /// tilt, the cart's width), and x = 0 where at least three episode starts agree (CartPole
+    /// resets the cart within 0.05 m of the middle), else at the image's centre.
     #[arg(long)]
     pub state_topic: Option<String>,
     /// Its images (raw or compressed); default: its only image topic.

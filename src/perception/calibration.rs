@@ -146,7 +146,13 @@ pub fn reference(width: usize, height: usize) -> TrackFit {
 /// The region of a `width` x `height` camera image that shows what the reference camera's whole
 /// image shows (same track centre, scale, cart row and roll).
 pub fn window(camera: &TrackFit, width: usize, height: usize) -> Window {
-    let r = reference(width, height);
+    window_against(camera, &reference(width, height), width, height)
+}
+
+/// [`window`] against a reference already measured (`r`, [`reference`] at this size): it
+/// renders 17 frames, which a caller that fits again and again (the self-calibration, on the
+/// estimator's frame path) should not pay each time.
+fn window_against(camera: &TrackFit, r: &TrackFit, width: usize, height: usize) -> Window {
     let k = camera.px_per_m / r.px_per_m;
     // An unmeasured roll means level, as level as the reference.
     let roll_deg = if camera.roll_measured {
@@ -358,7 +364,7 @@ impl Calibration {
             image_width: width,
             image_height: height,
             track,
-            window: window(&track, width, height),
+            window: window_against(&track, &r, width, height),
         })
     }
 }

@@ -1,8 +1,9 @@
 //! A camera without a calibration file calibrates itself from its own first seconds of frames,
 //! as `cartpole calibrate` does without states ([`Calibration::from_measurements`]): the roll,
 //! the cart's row and the scale from the track line and the cart's width, x = 0 where the
-//! episodes start if that is clearly off the image's centre (`HomeRule::UnlessNearCentre`). So a camera as it is comes, after its first frames, to be seen through the
-//! window the estimator learnt, and the operator does nothing.
+//! episodes start if that is clearly off the image's centre (`HomeRule::UnlessNearCentre`).
+//! So a camera as it is comes, after its first frames, to be seen through the window the
+//! estimator learnt, and the operator does nothing.
 //!
 //! Why: the any-camera estimator is trained on calibrated windows; seen as it is, a camera
 //! rolled by 1.5° doubled its theta error (docs/cameras.md, "What limits 'as it is'"). The fit
