@@ -96,6 +96,11 @@ pub struct EstimateArgs {
     /// keeps them as they are.
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     pub self_calibrate: bool,
+    /// Without `--crop`, frames of 300x200 and more have the static wall behind the cart
+    /// learnt from their first 10 s and replaced by the white wall the estimator reads best
+    /// (docs/cameras.md); false keeps the wall as it is.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub flatten_wall: bool,
     /// With `--bag`: write the summary (counts, RMSE %) as JSON here.
     #[arg(long, requires = "bag")]
     pub json: Option<PathBuf>,
@@ -135,7 +140,12 @@ fn estimate_line(e: &crate::perception::Estimate, extra: serde_json::Value) -> s
 /// calibration it learns itself.
 fn camera_front(args: &EstimateArgs) -> Result<CameraFront> {
     let window = crate::perception::calibration::window_of(args.camera.as_deref())?;
-    Ok(CameraFront::new(args.crop, window, args.self_calibrate))
+    Ok(CameraFront::new(
+        args.crop,
+        window,
+        args.self_calibrate,
+        args.flatten_wall,
+    ))
 }
 
 fn estimate_from_bag(args: &EstimateArgs, bag: &std::path::Path) -> Result<()> {

@@ -9,6 +9,7 @@ pub mod core;
 pub mod frame_geometry;
 pub mod load;
 pub mod self_calibration;
+pub mod wall;
 
 pub use crate::estimator::dataset::WINDOW;
 pub use crate::estimator::model::EstimateTarget;

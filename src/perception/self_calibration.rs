@@ -13,6 +13,7 @@
 
 use super::calibration::{Calibration, FrameReference, HomeRule};
 use super::frame_geometry::{self, FrameGeometry};
+use super::wall::{WallFit, WallFlattener};
 use crate::vision::{Crop, Frame64, ImageError, Preprocessor, RgbImage, Window};
 
 /// Frames it learns from, then holds: 10 s at 30 Hz, what `cartpole calibrate` reads.
@@ -28,6 +29,10 @@ const SAME_AS_FRAME_DEG: f64 = 0.05;
 const MIN_WIDTH: usize = 300;
 const MIN_HEIGHT: usize = 200;
 
+fn large_enough(w: usize, h: usize) -> bool {
+    w >= MIN_WIDTH && h >= MIN_HEIGHT
+}
+
 #[derive(Debug, Clone, Default)]
 pub struct SelfCalibration {
     size: Option<(usize, usize)>,
@@ -42,10 +47,25 @@ impl SelfCalibration {
     /// another size is another camera: it starts over.
     pub fn observe(&mut self, img: &RgbImage) -> Option<Calibration> {
         let size = (img.width, img.height);
+        let seen = self.learning(size).then(|| frame_geometry::measure(img));
+        self.learn(size, seen.flatten())
+    }
+
+    /// Whether it still learns from frames of this size (a new size: yes, it starts over).
+    pub fn learning(&self, (w, h): (usize, usize)) -> bool {
+        large_enough(w, h) && (self.size != Some((w, h)) || self.seen.len() < LEARNING_FRAMES)
+    }
+
+    /// [`observe`](Self::observe) of a frame of `size` already measured as `seen`.
+    pub fn learn(
+        &mut self,
+        size: (usize, usize),
+        seen: Option<FrameGeometry>,
+    ) -> Option<Calibration> {
         if self.size != Some(size) {
             *self = Self {
                 size: Some(size),
-                reference: (size.0 >= MIN_WIDTH && size.1 >= MIN_HEIGHT)
+                reference: large_enough(size.0, size.1)
                     .then(|| FrameReference::new(size.0, size.1))
                     .flatten(),
                 next_fit: 1,
@@ -56,7 +76,7 @@ impl SelfCalibration {
         if self.seen.len() >= LEARNING_FRAMES {
             return None;
         }
-        self.seen.push(frame_geometry::measure(img));
+        self.seen.push(seen);
         if self.seen.len() < self.next_fit {
             return None;
         }
@@ -84,47 +104,72 @@ impl SelfCalibration {
 }
 
 /// A camera's frames to the estimator's 64x64 input: through its calibration file's window, a
-/// crop, or, with neither, the window it learns itself ([`SelfCalibration`]).
+/// crop, or, with neither, the window it learns itself ([`SelfCalibration`]); and, unless
+/// cropped, with the wall behind the cart learnt and flattened ([`WallFlattener`]).
 pub struct CameraFront {
     pre: Preprocessor,
     learner: Option<SelfCalibration>,
+    wall: Option<WallFlattener>,
+    /// The window it looks through now (None: the whole frame, or the crop).
+    window: Option<Window>,
 }
 
 impl CameraFront {
     /// Through `window` (a camera file's), else `crop`, else, with `self_calibrate`, the
-    /// window it learns; else the whole frame.
-    pub fn new(crop: Option<Crop>, window: Option<Window>, self_calibrate: bool) -> Self {
-        if crop.is_none() && window.is_none() && self_calibrate {
-            Self::self_calibrating()
-        } else {
-            Self {
-                pre: Preprocessor::new(crop).with_window(window),
-                learner: None,
-            }
+    /// window it learns; else the whole frame. With `flatten_wall` and no crop, frames of
+    /// 300x200 and more have their wall flattened once it is learnt.
+    pub fn new(
+        crop: Option<Crop>,
+        window: Option<Window>,
+        self_calibrate: bool,
+        flatten_wall: bool,
+    ) -> Self {
+        let learns = crop.is_none() && window.is_none() && self_calibrate;
+        Self {
+            pre: Preprocessor::new(crop).with_window(window),
+            learner: learns.then(SelfCalibration::default),
+            wall: (crop.is_none() && flatten_wall).then(WallFlattener::default),
+            window,
         }
     }
 
+    /// With no camera file: it calibrates itself and flattens the wall.
     pub fn self_calibrating() -> Self {
-        Self {
-            pre: Preprocessor::new(None),
-            learner: Some(SelfCalibration::default()),
-        }
+        Self::new(None, None, true, true)
     }
 
     pub fn to_frame64_into(&mut self, img: &RgbImage, out: &mut Frame64) -> Result<(), ImageError> {
-        if let Some(cal) = self.learner.as_mut().and_then(|l| l.observe(img)) {
+        let size = (img.width, img.height);
+        let large = large_enough(size.0, size.1);
+        let wants = self.learner.as_ref().is_some_and(|l| l.learning(size))
+            || (large && self.wall.as_ref().is_some_and(|w| w.learning(img)));
+        let seen = wants.then(|| frame_geometry::measure(img)).flatten();
+        if let Some(cal) = self.learner.as_mut().and_then(|l| l.learn(size, seen)) {
             let whole = (cal.window.x.abs().max(cal.window.y.abs()) < SAME_AS_FRAME_PX)
                 && (cal.window.width - img.width as f64).abs() < SAME_AS_FRAME_PX
                 && (cal.window.height - img.height as f64).abs() < SAME_AS_FRAME_PX
                 && cal.window.roll_deg.abs() < SAME_AS_FRAME_DEG;
-            self.pre.set_window((!whole).then_some(cal.window));
+            self.window = (!whole).then_some(cal.window);
+            self.pre.set_window(self.window);
         }
-        self.pre.to_frame64_into(img, out)
+        let Some(wall) = self.wall.as_mut().filter(|_| large) else {
+            return self.pre.to_frame64_into(img, out);
+        };
+        wall.observe(img, seen.as_ref(), self.window.as_ref());
+        let frame = wall.flatten(img, self.window.as_ref());
+        let done = self.pre.to_frame64_into(frame.image(), out);
+        wall.recycle(frame);
+        done
     }
 
     /// The self-calibration, where it runs.
     pub fn learner(&self) -> Option<&SelfCalibration> {
         self.learner.as_ref()
+    }
+
+    /// The learnt wall, once fitted.
+    pub fn wall(&self) -> Option<WallFit> {
+        self.wall.as_ref().and_then(WallFlattener::fit_report)
     }
 }
 

@@ -47,6 +47,8 @@ pub struct BagEstimateReport {
     pub rmse_pct: Option<[f64; 4]>,
     /// Without a camera file: the geometry the estimator learnt from the bag's first frames.
     pub self_calibration: Option<crate::perception::calibration::TrackFit>,
+    /// Unless cropped or `--flatten-wall false`: the wall learnt behind the cart.
+    pub wall: Option<crate::perception::wall::WallFit>,
 }
 
 /// The topic of a kind: the one named (it must be in the bag), else the only one of the
@@ -231,5 +233,6 @@ pub fn estimate_bag(
         .learner()
         .and_then(|l| l.calibration())
         .map(|c| c.track);
+    report.wall = front.wall();
     Ok(report)
 }

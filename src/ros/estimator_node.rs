@@ -66,6 +66,12 @@ pub struct EstimatorNodeConfig {
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     #[serde(default = "default_true")]
     pub self_calibrate: bool,
+    /// Without `--crop`, frames of 300x200 and more have the static wall behind the cart
+    /// learnt from their first 10 s and replaced by the white wall the estimator reads best
+    /// (docs/cameras.md); false keeps the wall as it is.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    #[serde(default = "default_true")]
+    pub flatten_wall: bool,
     /// Image subscription reliability: best effort matches every camera driver; reliable
     /// repairs lost fragments (our sim publishes reliably).
     #[arg(long, value_enum, default_value = "best-effort")]
@@ -149,6 +155,24 @@ fn self_calibration_status(front: &CameraFront) -> String {
     }
 }
 
+/// The diagnostics' line on the wall the node learns behind the cart.
+fn wall_status(front: &CameraFront) -> String {
+    match front.wall() {
+        None => "not learnt (a crop, flatten_wall false, under 300x200, or the cart not found yet)"
+            .into(),
+        Some(w) if !w.flattening => format!(
+            "from {} frames: the reference's own white wall, frames kept as they are",
+            w.frames
+        ),
+        Some(w) => format!(
+            "from {} frames: flattened ({:.1} % of the pixels seen bare, noise {:.1})",
+            w.frames,
+            100.0 * w.known_share,
+            w.noise
+        ),
+    }
+}
+
 /// The flags' defaults (a test checks they agree).
 impl Default for EstimatorNodeConfig {
     fn default() -> Self {
@@ -157,6 +181,7 @@ impl Default for EstimatorNodeConfig {
             crop: None,
             camera: None,
             self_calibrate: true,
+            flatten_wall: true,
             image_reliability: ReliabilityKind::BestEffort,
             filter: FilterKind::Ekf,
             paper: false,
@@ -198,6 +223,8 @@ pub struct EstimatorNodeReport {
     pub frames_before_first_estimate: Option<u64>,
     /// Without a camera file or crop: the geometry the node learnt from its first frames.
     pub self_calibration: Option<crate::perception::calibration::TrackFit>,
+    /// Unless cropped or `flatten_wall` is false: the wall the node learnt behind the cart.
+    pub wall: Option<crate::perception::wall::WallFit>,
 }
 
 const NODE: &str = "estimator";
@@ -308,7 +335,7 @@ pub async fn run(
     let departures = ros.departures();
     let mut image_follower = cfg.guard.follower(&cfg.image_topic, &departures);
     let mut action_follower = cfg.guard.follower(&cfg.applied_action_topic, &departures);
-    let mut front = CameraFront::new(cfg.crop, window, cfg.self_calibrate);
+    let mut front = CameraFront::new(cfg.crop, window, cfg.self_calibrate, cfg.flatten_wall);
     let mut frame = [0u8; FRAME_BYTES];
     let mut publisher = EstimatePublisher {
         state_pub: &state_pub,
@@ -438,6 +465,7 @@ pub async fn run(
                     .value("filter NIS, mean over the period (4 when consistent)", publisher.stream.perception.take_filter_consistency().map_or("-".into(), |c| format!("{:.2} over {} estimates", c.mean_nis, c.count)))
                     .value("model", cfg.model.as_ref().map_or("shipped".into(), |m| m.display().to_string()))
                     .value("self-calibration", self_calibration_status(&front))
+                    .value("wall", wall_status(&front))
                     .value("followed camera", format!("{:?}", image_follower.followed()))
                     .value("followed actuator", format!("{:?}", action_follower.followed()))
                     .rejections(&publisher.rejections.counts())
@@ -468,6 +496,7 @@ pub async fn run(
         .learner()
         .and_then(|l| l.calibration())
         .map(|c| c.track);
+    report.wall = front.wall();
     drop(matched);
     drop(images);
     drop(actions);
