@@ -5,14 +5,18 @@ Draws N cameras from issue 24's ranges (docs/cameras/randomize.toml's defaults) 
 as a calibration leaves them: light, balance, blur, noise, JPEG in half, and a random solid,
 gradient or checker wall in 80 % (every colour at least 60 from the cart and the pole, as
 `CameraRanges::sample`). It writes each as OUT/cam_K.toml, runs `cartpole evaluate-estimator
---episodes 10 --seed 1 --camera` on it, and prints the camera and its RMSE % (both kinds of
+--episodes EPISODES --seed 1 --camera` on it, and prints the camera and its RMSE % (both kinds of
 start pooled by steps). OUT/rows.json gets every row. "pole contrast" is the RGB distance of
 the wall from the pole after the light, the smaller one for two colours.
 
-Usage: CARGO_TARGET_DIR=... python3 scripts/camera_error_breakdown.py MODEL_DIR N OUT_DIR
+Usage: CARGO_TARGET_DIR=... python3 scripts/camera_error_breakdown.py MODEL_DIR N OUT_DIR [FLAGS]
+EPISODES (environment, default 10) sets `--episodes`: the wall is learnt from the first 300
+frames, and 10 episodes of each start make only about 320, so give 60 when it is measured.
+FLAGS go to `evaluate-estimator` as they are, e.g. `--flatten-wall false` for the frames as the
+camera gives them (by default the estimator learns the wall and flattens it, as the node does).
 """
 import json, random, subprocess, sys, math, os
-model, n, out = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+model, n, out, flags = sys.argv[1], int(sys.argv[2]), sys.argv[3], sys.argv[4:]
 B = os.path.join(os.environ.get("CARGO_TARGET_DIR", os.path.join(os.path.dirname(__file__), "..", "target")), "release", "cartpole")
 rng = random.Random(11)
 POLE, CART = (202, 152, 101), (0, 0, 0)
@@ -47,7 +51,7 @@ for k in range(n):
     path = f"{out}/cam_{k}.toml"
     open(path, "w").write("\n".join(toml) + "\n")
     j = f"{out}/cam_{k}.json"
-    r = subprocess.run([B, "--log", "error", "evaluate-estimator", "--model", model, "--episodes", "10", "--seed", "1", "--camera", path, "--json", j], capture_output=True)
+    r = subprocess.run([B, "--log", "error", "evaluate-estimator", "--model", model, "--episodes", os.environ.get("EPISODES", "10"), "--seed", "1", "--camera", path, "--json", j] + flags, capture_output=True)
     if r.returncode != 0:
         print("cam", k, "failed", r.stderr.decode()[-300:]); continue
     ra = json.load(open(j))["random_action"]

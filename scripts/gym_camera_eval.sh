@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # An estimator on gymnasium-rendered episodes through drawn cameras (scripts/gym_camera_bags.py):
 # for each camera, RMSE % on its evaluation bag as it is (no camera file: the estimator
-# calibrates itself from the bag's first frames), raw (`--self-calibrate false`), through a
+# calibrates itself and learns the wall from the bag's first frames), raw (`--self-calibrate
+# false --flatten-wall false`: the frames as the camera gives them), through a
 # calibration from the frames alone of its 10 s calibration bag (no states: roll, row, scale,
 # and x = 0 where the episodes start), and through a calibration with its measured states.
 # Prints a markdown table (docs/cameras.md).
@@ -27,7 +28,7 @@ for cam in "$bags"/cam_*; do
   "$bin" --log error estimate --bag "$cam/evaluation" --state-topic /rig/encoders --model "$model" \
     --json "$work/self.json" > /dev/null 2>> "$work/log"
   "$bin" --log error estimate --bag "$cam/evaluation" --state-topic /rig/encoders --model "$model" \
-    --self-calibrate false --json "$work/raw.json" > /dev/null 2>> "$work/log"
+    --self-calibrate false --flatten-wall false --json "$work/raw.json" > /dev/null 2>> "$work/log"
   "$bin" --log error estimate --bag "$cam/evaluation" --state-topic /rig/encoders --model "$model" \
     --camera "$work/$name.frames.toml" --json "$work/frames.json" > /dev/null 2>> "$work/log"
   "$bin" --log error estimate --bag "$cam/evaluation" --state-topic /rig/encoders --model "$model" \

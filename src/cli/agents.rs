@@ -239,6 +239,11 @@ pub struct EvaluateArgs {
     /// a `[calibration]` (`cartpole calibrate`) the estimator cuts them through its window.
     #[arg(long)]
     pub camera: Option<PathBuf>,
+    /// With `--camera`: the wall behind the cart is learnt from the first 10 s of frames and
+    /// replaced by the white wall the estimator reads best, as the estimator node does
+    /// (docs/cameras.md); false keeps it as the camera sees it.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub flatten_wall: bool,
 }
 
 /// The estimated-state observer with the asked filter, camera and camera corruption.
@@ -255,7 +260,7 @@ fn estimated_observer(
     Ok(Observer::estimated(est)
         .with_filter(filter)
         .with_corruption(c)
-        .with_camera(camera, window.flatten(), seed))
+        .with_camera(camera, window.flatten(), args.flatten_wall, seed))
 }
 
 pub fn evaluate(args: &EvaluateArgs) -> Result<EvaluationReport> {

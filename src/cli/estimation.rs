@@ -274,6 +274,11 @@ pub struct EvaluateEstimatorArgs {
     /// JPEG. Frames are rendered at 600x400 through it and area-resized.
     #[arg(long)]
     pub camera: Option<PathBuf>,
+    /// With `--camera`: the wall behind the cart is learnt from the first 10 s of frames and
+    /// replaced by the white wall the estimator reads best, as the estimator node does
+    /// (docs/cameras.md); false keeps it as the camera sees it.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub flatten_wall: bool,
 }
 
 pub fn evaluate_estimator(args: &EvaluateEstimatorArgs) -> Result<()> {
@@ -304,7 +309,7 @@ pub fn evaluate_estimator(args: &EvaluateEstimatorArgs) -> Result<()> {
     }
     let mut observer = Observer::estimated(est)
         .with_corruption(corruption)
-        .with_camera(camera.clone(), window, args.seed);
+        .with_camera(camera.clone(), window, args.flatten_wall, args.seed);
     if !args.corruption.is_clean() {
         println!(
             "camera: {:.0} % of frames dropped, pixel noise sigma {} levels",

@@ -50,6 +50,11 @@ pub struct FitFilterArgs {
     /// where it has one): the noise of the estimator as that camera makes it.
     #[arg(long)]
     pub camera: Option<PathBuf>,
+    /// With `--camera`: the wall behind the cart is learnt from the first 10 s of frames and
+    /// replaced by the white wall the estimator reads best, as the estimator node does
+    /// (docs/cameras.md); false keeps it as the camera sees it.
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    pub flatten_wall: bool,
 }
 
 fn unit_interval(s: &str) -> Result<f64, String> {
@@ -86,7 +91,12 @@ pub fn fit_filter(args: &FitFilterArgs) -> Result<()> {
     let est = crate::perception::load_estimator(&model)?;
     let (camera, window) =
         crate::perception::calibration::simulated_camera(args.camera.as_deref())?.unzip();
-    let observer = Observer::estimated(est).with_camera(camera, window.flatten(), args.seed);
+    let observer = Observer::estimated(est).with_camera(
+        camera,
+        window.flatten(),
+        args.flatten_wall,
+        args.seed,
+    );
     let (_, mut ts, observer) =
         random_action_episodes(observer, StartKind::Default, args.seed, args.episodes);
     let (_, targeted, observer) =

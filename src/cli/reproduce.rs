@@ -112,6 +112,7 @@ pub fn run(args: &ReproduceArgs) -> Result<()> {
         no_filtered_agent: true,
         corruption: Default::default(),
         camera: None,
+        flatten_wall: true,
     })?;
     Ok(())
 }

@@ -9,6 +9,7 @@
 //! degraded camera drops is reported lost, and the filter predicts through it.
 
 use super::core::{Estimate, Perception, StepKey};
+use super::self_calibration::CameraFront;
 use crate::estimator::model::EstimateTarget;
 use crate::estimator::stream::StreamingEstimator;
 use crate::filter::Ekf;
@@ -71,15 +72,21 @@ impl Observer {
     }
 
     /// Looks through another camera than gymnasium's, cutting its frames through a
-    /// calibrated window when given one (no effect on `TrueState`).
+    /// calibrated window when given one and, with `flatten_wall`, flattening the wall behind
+    /// the cart as the estimator node does (no effect on `TrueState`).
     pub fn with_camera(
         mut self,
         camera: Option<crate::sim::CameraModel>,
         window: Option<crate::vision::Window>,
+        flatten_wall: bool,
         seed: u64,
     ) -> Self {
         if let Observer::Estimated(c) = &mut self {
-            c.frames.set_camera_through(camera, window, seed);
+            c.frames.set_camera_through(camera.clone(), window, seed);
+            if flatten_wall {
+                let front = CameraFront::new(None, window, false, true);
+                c.frames.set_camera_front(camera, Box::new(front), seed);
+            }
         }
         self
     }

@@ -114,6 +114,12 @@ pub struct CameraFront {
     window: Option<Window>,
 }
 
+impl crate::vision::FrameFront for CameraFront {
+    fn to_frame64_into(&mut self, img: &RgbImage, out: &mut Frame64) -> Result<(), ImageError> {
+        CameraFront::to_frame64_into(self, img, out)
+    }
+}
+
 impl CameraFront {
     /// Through `window` (a camera file's), else `crop`, else, with `self_calibrate`, the
     /// window it learns; else the whole frame. With `flatten_wall` and no crop, frames of

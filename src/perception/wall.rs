@@ -15,16 +15,37 @@ use super::frame_geometry::FrameGeometry;
 use crate::sim::render::{SCREEN_HEIGHT, SCREEN_WIDTH};
 use crate::vision::{RgbImage, Window};
 
-/// Frames it learns from (10 s at 30 Hz, as the self-calibration), then holds.
+/// Frames it learns from (10 s at 30 Hz, as the self-calibration), then holds, unless some
+/// pixels were never seen bare: it then goes on for those, up to `LONGEST_LEARNING` frames.
 pub const LEARNING_FRAMES: usize = 300;
+/// A cart that stays near the track's middle (a balancing loop) hides the same columns for a
+/// long time; until they are seen their wall is their row's, which is right for plain and
+/// vertical-gradient walls only. 100 s at 30 Hz.
+const LONGEST_LEARNING: usize = 3000;
+/// While it goes on past `LEARNING_FRAMES`, it fits again every this many frames.
+const LATE_FIT_EVERY: usize = 100;
+/// Colours kept per pixel from the frames in which it lay in the pole's wedge, and how many
+/// make a median.
+const LEAN_SAMPLES: usize = 15;
+const MIN_LEAN_SAMPLES: usize = 7;
 /// The first fit: enough samples per pixel for a mean and a noise figure.
 const FIRST_FIT: usize = 16;
 /// A pixel needs this many samples of the wall to be known; others take their row's
 /// neighbours' colour.
 const MIN_SAMPLES: u16 = 3;
-/// How far from the cart's centre the cart and the pole can reach, in pixels of gymnasium's
-/// 600-wide canvas: half the cart (25), the pole's 125 px at 0.3 rad (37), and blur.
-const REACH_CANVAS_PX: f64 = 25.0 + 37.0 + 10.0;
+/// Where the cart and the pole can be, about the cart's measured column and the track line's
+/// row there, in pixels of gymnasium's canvas (y down): the cart's box reaches 14 rows above
+/// the line and 16 below, 25 columns each side; the pole rises from the axle, 6.5 rows above
+/// the line, 125 long and 5 wide each side, leaning up to `MAX_LEAN` either way (episodes end
+/// at 0.21 rad). `HIDDEN_MARGIN` more all round for blur and a roll of 2 degrees.
+const CART_HALF_WIDTH: f64 = 25.0;
+const CART_ABOVE_LINE: f64 = 14.0;
+const CART_BELOW_LINE: f64 = 16.0;
+const AXLE_ABOVE_LINE: f64 = 6.5;
+const POLE_LENGTH: f64 = 125.0;
+const POLE_HALF_WIDTH: f64 = 5.0;
+const MAX_LEAN: f64 = 0.3;
+const HIDDEN_MARGIN: f64 = 8.0;
 /// The track line's rows on the reference canvas (gymnasium's `hline` at y = 100, flipped).
 const LINE_TOP_CANVAS: f64 = SCREEN_HEIGHT - 100.0 - 1.0;
 /// A neighbour this much further (RGB distance) from the wall than a pixel may be the colour
@@ -68,6 +89,10 @@ pub struct WallFit {
 pub struct WallFlattener {
     size: (usize, usize),
     sums: Vec<u32>,
+    /// Per pixel, up to `LEAN_SAMPLES` colours seen while it lay in the pole's wedge: the pole
+    /// covers a pixel there only at one lean, so their median is the wall.
+    lean_samples: Vec<u8>,
+    lean_counts: Vec<u8>,
     squares: Vec<u32>,
     counts: Vec<u16>,
     frames: usize,
@@ -91,7 +116,7 @@ struct Wall {
 impl WallFlattener {
     /// Frames it still learns from: while this is true, give it each frame's geometry.
     pub fn learning(&self, img: &RgbImage) -> bool {
-        self.size != (img.width, img.height) || self.frames < LEARNING_FRAMES
+        self.size != (img.width, img.height) || !self.counts.is_empty()
     }
 
     /// Learns from `img`, in which the cart was measured as `seen` (nothing is learnt from a
@@ -108,27 +133,37 @@ impl WallFlattener {
                 size: (w, h),
                 sums: vec![0; w * h * 3],
                 squares: vec![0; w * h * 3],
+                lean_samples: vec![0; w * h * 3 * LEAN_SAMPLES],
+                lean_counts: vec![0; w * h],
                 counts: vec![0; w * h],
                 next_fit: FIRST_FIT,
                 ..Self::default()
             };
         }
         let Some(seen) = seen else { return };
-        if self.frames >= LEARNING_FRAMES {
+        if self.counts.is_empty() {
             return;
         }
-        // Source pixels per pixel of the reference image: the window's zoom.
-        let zoom = window.map_or(1.0, |win| win.width / w as f64);
-        let reach = REACH_CANVAS_PX * w as f64 / SCREEN_WIDTH * zoom;
-        let centre = seen.cart.centre();
+        let hidden = HiddenRegion::of(seen, w, window);
+        // Past the first 10 s only the pixels still unknown learn.
+        let late = self.frames >= LEARNING_FRAMES;
         for y in 0..h {
-            // The cart's column at this row: along the track's tilt (a rolled camera leans the
-            // pole's column with it, which `reach` covers).
+            let (left, right, pole_only) = hidden.columns(y as f64 + 0.5);
             for x in 0..w {
-                if (x as f64 + 0.5 - centre).abs() < reach {
+                let i = y * w + x;
+                let xc = x as f64 + 0.5;
+                if late && self.counts[i] >= MIN_SAMPLES {
                     continue;
                 }
-                let i = y * w + x;
+                if xc > left && xc < right {
+                    let n = self.lean_counts[i] as usize;
+                    if pole_only && n < LEAN_SAMPLES {
+                        self.lean_samples[(i * LEAN_SAMPLES + n) * 3..][..3]
+                            .copy_from_slice(&img.data[i * 3..][..3]);
+                        self.lean_counts[i] += 1;
+                    }
+                    continue;
+                }
                 self.counts[i] = self.counts[i].saturating_add(1);
                 for c in 0..3 {
                     let v = img.data[i * 3 + c] as u32;
@@ -138,19 +173,27 @@ impl WallFlattener {
             }
         }
         self.frames += 1;
-        if self.frames >= self.next_fit {
+        let due = if late {
+            self.frames % LATE_FIT_EVERY == 0
+        } else {
+            self.frames >= self.next_fit
+        };
+        if due {
             self.next_fit = (self.next_fit * 2).min(LEARNING_FRAMES);
-            self.fit();
-            if self.frames >= LEARNING_FRAMES {
+            self.fit(window);
+            let all_known = self.counts.iter().all(|&n| n >= MIN_SAMPLES);
+            if self.frames >= LONGEST_LEARNING || (self.frames >= LEARNING_FRAMES && all_known) {
                 // Held from now on: the sums are not needed any more.
                 self.sums = Vec::new();
                 self.squares = Vec::new();
                 self.counts = Vec::new();
+                self.lean_samples = Vec::new();
+                self.lean_counts = Vec::new();
             }
         }
     }
 
-    fn fit(&mut self) {
+    fn fit(&mut self, window: Option<&Window>) {
         let (w, h) = self.size;
         let mut rgb: Vec<Option<[f32; 3]>> = vec![None; w * h];
         let mut variances = Vec::new();
@@ -176,12 +219,23 @@ impl WallFlattener {
         }
         variances.sort_by(f64::total_cmp);
         let noise = variances[known / 2].sqrt();
+        for (i, px) in rgb.iter_mut().enumerate() {
+            let n = self.lean_counts[i] as usize;
+            if px.is_none() && n >= MIN_LEAN_SAMPLES {
+                let samples = &self.lean_samples[i * LEAN_SAMPLES * 3..][..n * 3];
+                *px = Some(std::array::from_fn(|c| {
+                    let mut v: Vec<u8> = samples.iter().skip(c).step_by(3).copied().collect();
+                    v.sort_unstable();
+                    v[n / 2] as f32
+                }));
+            }
+        }
         // A pixel the cart never left takes its row's wall: the nearer known neighbour's
         // colour, interpolated between the two (exact for solid and vertical-gradient walls).
         for row in rgb.chunks_exact_mut(w) {
             fill_row(row);
         }
-        self.wall = Some(Wall {
+        let mut wall = Wall {
             rgb,
             noise: noise as f32,
             fit: WallFit {
@@ -192,7 +246,9 @@ impl WallFlattener {
             },
             target: Vec::new(),
             target_window: None,
-        });
+        };
+        wall.look_through(w, h, window);
+        self.wall = Some(wall);
     }
 
     /// `img` with its wall replaced by the reference's (as seen through `window`), or `img` itself
@@ -205,11 +261,7 @@ impl WallFlattener {
         else {
             return FlatFrame::Seen(img);
         };
-        if wall.target_window != Some(window.copied()) {
-            wall.target = reference_wall(img.width, img.height, window);
-            wall.target_window = Some(window.copied());
-            wall.fit.flattening = !same_as_reference(&wall.rgb, &wall.target, wall.noise);
-        }
+        wall.look_through(img.width, img.height, window);
         if !wall.fit.flattening {
             return FlatFrame::Seen(img);
         }
@@ -301,6 +353,61 @@ impl WallFlattener {
     }
 }
 
+/// The part of a frame where the cart and the pole may hide the wall: a box around the cart
+/// and a wedge above its axle, wide enough for any lean.
+struct HiddenRegion {
+    centre: f64,
+    line_row: f64,
+    /// Image pixels per canvas pixel.
+    scale: f64,
+}
+
+impl HiddenRegion {
+    fn of(seen: &FrameGeometry, w: usize, window: Option<&Window>) -> Self {
+        let centre = seen.cart.centre();
+        // Image pixels per pixel of the reference image (the window's zoom), times the
+        // reference's pixels per canvas pixel.
+        let zoom = window.map_or(1.0, |win| win.width / w as f64);
+        Self {
+            centre,
+            line_row: seen.line.row_at(centre, w),
+            scale: zoom * w as f64 / SCREEN_WIDTH,
+        }
+    }
+
+    /// The columns of row `y` (a pixel centre) it spans, open ((0, 0) where it spans none),
+    /// and whether only the pole can be there.
+    fn columns(&self, y: f64) -> (f64, f64, bool) {
+        let up = (self.line_row - y) / self.scale;
+        let m = HIDDEN_MARGIN;
+        let mut half: f64 = 0.0;
+        let cart_rows = up <= CART_ABOVE_LINE + m && up >= -(CART_BELOW_LINE + m);
+        if cart_rows {
+            half = CART_HALF_WIDTH + m;
+        }
+        let above_axle = up - AXLE_ABOVE_LINE;
+        if above_axle >= -m && above_axle <= POLE_LENGTH + m {
+            half = half.max(POLE_HALF_WIDTH + m + above_axle.max(0.0) * MAX_LEAN.tan());
+        }
+        if half == 0.0 {
+            return (0.0, 0.0, false);
+        }
+        let half = half * self.scale;
+        (self.centre - half, self.centre + half, !cart_rows)
+    }
+}
+
+impl Wall {
+    /// What the reference shows through `window`, and whether this wall differs from it.
+    fn look_through(&mut self, w: usize, h: usize, window: Option<&Window>) {
+        if self.target_window != Some(window.copied()) {
+            self.target = reference_wall(w, h, window);
+            self.target_window = Some(window.copied());
+            self.fit.flattening = !same_as_reference(&self.rgb, &self.target, self.noise);
+        }
+    }
+}
+
 /// A frame as the estimator gets it: as seen, or with its wall flattened.
 pub enum FlatFrame<'a> {
     Seen(&'a RgbImage),
@@ -387,4 +494,188 @@ fn same_as_reference(rgb: &[Option<[f32; 3]>], target: &[u8], noise: f32) -> boo
         }
     }
     known > 0 && (off as f64) < SAME_SHARE * known as f64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::perception::frame_geometry;
+    use crate::sim::camera_model::Background;
+    use crate::sim::{CameraModel, Renderer, State};
+    use crate::vision::{FRAME_BYTES, Preprocessor};
+
+    /// States that take the cart along the track and lean the pole both ways.
+    fn sweep(i: usize) -> State {
+        let t = i as f64 * 0.37;
+        State::new(1.6 * t.sin(), 0.0, 0.15 * (1.7 * t).cos(), 0.0)
+    }
+
+    fn mean_difference(a: &[u8], b: &[u8]) -> f64 {
+        a.iter()
+            .zip(b)
+            .map(|(&x, &y)| (x as f64 - y as f64).abs())
+            .sum::<f64>()
+            / a.len() as f64
+    }
+
+    /// A strong checker wall (the estimator's worst, docs/cameras.md) behind our renderer's
+    /// cart: once learnt, the frames the estimator gets are the white-walled camera's, up to
+    /// the anti-aliased edges.
+    #[test]
+    fn a_checker_wall_is_flattened_to_the_reference_wall() {
+        let cam = CameraModel {
+            background: Background::Texture {
+                a: [230, 40, 40],
+                b: [40, 200, 230],
+                cell_px: 23.0,
+            },
+            ..Default::default()
+        };
+        let mut checker = Renderer::new(600, 400).unwrap();
+        cam.configure(&mut checker);
+        let mut white = Renderer::new(600, 400).unwrap();
+        let mut flattener = WallFlattener::default();
+        for i in 0..LEARNING_FRAMES {
+            let img = checker.render(&sweep(i));
+            assert!(flattener.learning(&img));
+            flattener.observe(&img, frame_geometry::measure(&img).as_ref(), None);
+        }
+        let fit = flattener.fit_report().unwrap();
+        assert_eq!(fit.frames, LEARNING_FRAMES);
+        assert_eq!(fit.known_share, 1.0, "{fit:?}");
+        assert!(fit.noise < 0.5, "{fit:?}");
+        let mut pre = Preprocessor::new(None);
+        for (i, state) in [
+            State::new(0.0, 0.0, 0.0, 0.0),
+            State::new(-0.7, 0.0, -0.1, 0.0),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let seen = checker.render(state);
+            let flat = flattener.flatten(&seen, None);
+            assert!(flat.image() != &seen, "flattened");
+            let want = white.render(state);
+            // At full size only the cart's and the pole's edges differ (their anti-aliasing
+            // mixes in the checker's colour there, and the mix is undone from a neighbour).
+            let full = mean_difference(&flat.image().data, &want.data);
+            let raw = mean_difference(&seen.data, &want.data);
+            assert!(full < 0.5, "state {i}: {full:.3} against {raw:.1} as seen");
+            let mut got = [0u8; FRAME_BYTES];
+            pre.to_frame64_into(flat.image(), &mut got).unwrap();
+            let want64 = pre.to_frame64(&want).unwrap();
+            let worst = got
+                .iter()
+                .zip(&want64)
+                .map(|(&a, &b)| a.abs_diff(b))
+                .max()
+                .unwrap();
+            assert!(worst <= 40, "state {i}: a 64x64 value {worst} off");
+            assert!(mean_difference(&got, &want64) < 0.3);
+            flattener.recycle(flat);
+        }
+    }
+
+    /// Our own camera's wall is the reference's: frames pass as they are.
+    #[test]
+    fn the_reference_wall_is_left_alone() {
+        let mut r = Renderer::new(600, 400).unwrap();
+        let mut flattener = WallFlattener::default();
+        for i in 0..FIRST_FIT {
+            let img = r.render(&sweep(i));
+            flattener.observe(&img, frame_geometry::measure(&img).as_ref(), None);
+        }
+        assert!(!flattener.fit_report().unwrap().flattening);
+        let img = r.render(&sweep(99));
+        let flat = flattener.flatten(&img, None);
+        assert!(matches!(flat, FlatFrame::Seen(_)));
+        assert!(!flattener.fit_report().unwrap().flattening);
+    }
+
+    /// A cart that never leaves the middle leaves its columns unknown: they take their row's
+    /// wall, and the flattener keeps learning them after the first 10 s until they are seen.
+    #[test]
+    fn columns_the_cart_hides_are_filled_then_learnt_late() {
+        let cam = CameraModel {
+            background: Background::Gradient {
+                top: [20, 60, 160],
+                bottom: [160, 220, 90],
+            },
+            ..Default::default()
+        };
+        let mut r = Renderer::new(600, 400).unwrap();
+        cam.configure(&mut r);
+        let mut flattener = WallFlattener::default();
+        let centred = |i: usize| State::new(0.1 * (i as f64).sin(), 0.0, 0.05, 0.0);
+        for i in 0..LEARNING_FRAMES {
+            let img = r.render(&centred(i));
+            flattener.observe(&img, frame_geometry::measure(&img).as_ref(), None);
+        }
+        let fit = flattener.fit_report().unwrap();
+        assert!(fit.known_share < 0.99, "{fit:?}");
+        // The hidden columns' colour came from their row: a vertical gradient is flat already.
+        let img = r.render(&State::new(1.5, 0.0, 0.0, 0.0));
+        let flat = flattener.flatten(&img, None);
+        let white = Renderer::new(600, 400)
+            .unwrap()
+            .render(&State::new(1.5, 0.0, 0.0, 0.0));
+        assert!(mean_difference(&flat.image().data, &white.data) < 0.5);
+        flattener.recycle(flat);
+        assert!(flattener.learning(&img));
+        for i in 0..LATE_FIT_EVERY {
+            let img = r.render(&State::new(
+                if i % 2 == 0 { 1.5 } else { -1.5 },
+                0.0,
+                0.0,
+                0.0,
+            ));
+            flattener.observe(&img, frame_geometry::measure(&img).as_ref(), None);
+        }
+        assert_eq!(flattener.fit_report().unwrap().known_share, 1.0);
+        assert!(!flattener.learning(&img), "held once every pixel is known");
+    }
+
+    #[test]
+    fn a_row_is_filled_between_and_beyond_its_known_pixels() {
+        let mut row = [
+            None,
+            Some([0.0, 10.0, 20.0]),
+            None,
+            None,
+            Some([30.0, 40.0, 50.0]),
+            None,
+        ];
+        fill_row(&mut row);
+        assert_eq!(row[0], Some([0.0, 10.0, 20.0]));
+        assert_eq!(row[2], Some([10.0, 20.0, 30.0]));
+        assert_eq!(row[3], Some([20.0, 30.0, 40.0]));
+        assert_eq!(row[5], Some([30.0, 40.0, 50.0]));
+        let mut empty: [Option<[f32; 3]>; 3] = [None; 3];
+        fill_row(&mut empty);
+        assert_eq!(empty, [None; 3]);
+    }
+
+    /// The reference's wall through the whole frame is our renderer's empty canvas: white and
+    /// the track line's row 299; through a zoomed window the line lands where the window puts
+    /// the reference's row.
+    #[test]
+    fn the_reference_wall_has_the_track_line_where_the_window_puts_it() {
+        let whole = reference_wall(600, 400, None);
+        for (y, row) in whole.chunks_exact(600).enumerate() {
+            let want = if y == 299 { 0 } else { 255 };
+            assert!(row.iter().all(|&v| v == want), "row {y}");
+        }
+        // A camera zoomed out by 2: the reference's view is the middle quarter of the image,
+        // its row 299 half of image row 249.
+        let win = Window {
+            x: 150.0,
+            y: 100.0,
+            width: 300.0,
+            height: 200.0,
+            roll_deg: 0.0,
+        };
+        let zoomed = reference_wall(600, 400, Some(&win));
+        let column: Vec<u8> = (247..=251).map(|y| zoomed[y * 600 + 17]).collect();
+        assert_eq!(column, vec![255, 255, 128, 255, 255], "{column:?}");
+    }
 }

@@ -8,7 +8,7 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::{CameraModel, Renderer, State};
-use crate::vision::{FRAME_BYTES, FRAME_SIDE, Preprocessor, Window};
+use crate::vision::{FRAME_BYTES, FRAME_SIDE, FrameFront, Preprocessor, Window};
 
 /// How 64x64 frames are made.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
@@ -34,6 +34,8 @@ pub struct FrameMaker {
     path: RenderPath,
     renderer: Renderer,
     pre: Preprocessor,
+    /// What a camera model's 600x400 frames go through to 64x64.
+    front: Box<dyn FrameFront>,
     /// A camera other than gymnasium's: frames are rendered at 600x400 through it, developed
     /// (light, blur, noise, JPEG) and area-resized, whatever the path.
     camera: Option<Camera>,
@@ -55,6 +57,7 @@ impl FrameMaker {
             path,
             renderer: Renderer::new(w, h).expect("valid size"),
             pre: Preprocessor::new(None),
+            front: Box::new(Preprocessor::new(None)),
             camera: None,
         }
     }
@@ -74,6 +77,19 @@ impl FrameMaker {
         seed: u64,
     ) {
         self.pre = Preprocessor::new(None).with_window(window);
+        let front = Box::new(Preprocessor::new(None).with_window(window));
+        self.set_camera_front(model, front, seed);
+    }
+
+    /// As [`set_camera`](Self::set_camera), a camera model's frames then going through `front`
+    /// (which may learn from them, as a node's front end does); the plain path keeps its own.
+    pub fn set_camera_front(
+        &mut self,
+        model: Option<CameraModel>,
+        front: Box<dyn FrameFront>,
+        seed: u64,
+    ) {
+        self.front = front;
         self.camera = model.filter(|m| !m.is_gymnasium()).map(|model| {
             let mut renderer = Renderer::new(600, 400).expect("valid size");
             model.configure(&mut renderer);
@@ -92,7 +108,7 @@ impl FrameMaker {
             let mut img = cam.renderer.render(state);
             cam.model
                 .develop(&mut img.data, img.width, img.height, &mut cam.rng);
-            self.pre
+            self.front
                 .to_frame64_into(&img, out)
                 .expect("rendered frames are valid");
             return;

@@ -9,4 +9,4 @@ pub mod preprocess;
 pub use compressed::{Codec, compressed_dimensions, decode_compressed, encode_compressed};
 pub use encoding::{Crop, Encoding, ImageError, ImageView, MAX_SIDE, decode, decode_owned};
 pub use frame::{FRAME_BYTES, FRAME_SIDE, Frame64, RgbImage, to_chw_f32};
-pub use preprocess::{Preprocessor, Window};
+pub use preprocess::{FrameFront, Preprocessor, Window};

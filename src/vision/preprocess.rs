@@ -56,6 +56,18 @@ impl Window {
     }
 }
 
+/// What turns a camera's image into the estimator's 64x64 input: a [`Preprocessor`], or a
+/// front end that also learns from the frames it sees (the perception layer's `CameraFront`).
+pub trait FrameFront: Send {
+    fn to_frame64_into(&mut self, img: &RgbImage, out: &mut Frame64) -> Result<(), ImageError>;
+}
+
+impl FrameFront for Preprocessor {
+    fn to_frame64_into(&mut self, img: &RgbImage, out: &mut Frame64) -> Result<(), ImageError> {
+        Preprocessor::to_frame64_into(self, img, out)
+    }
+}
+
 impl Preprocessor {
     pub fn new(crop: Option<Crop>) -> Self {
         Self {
