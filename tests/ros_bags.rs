@@ -447,6 +447,11 @@ fn a_moved_camera_is_calibrated_from_a_recording() {
         "the node's self-calibration: {learnt}"
     );
     assert!(learnt["frames"].as_u64().unwrap() >= 100, "{learnt}");
+    // And it learnt the wall behind the cart (white here, so whether it flattens is the
+    // tolerance's call; the unit tests pin both cases).
+    let wall = &launch["estimator"]["wall"];
+    assert!(wall["frames"].as_u64().unwrap() >= 16, "{wall}");
+    assert!(wall["known_share"].as_f64().unwrap() > 0.5, "{wall}");
     let out = run_ok(cartpole(&[
         "calibrate",
         "--bag",
@@ -481,7 +486,10 @@ fn a_moved_camera_is_calibrated_from_a_recording() {
             extra,
         )
     };
-    let before = rmse("raw", &["--self-calibrate", "false"]);
+    let before = rmse(
+        "raw",
+        &["--self-calibrate", "false", "--flatten-wall", "false"],
+    );
     let camera = d("cam.toml");
     let after = rmse("states", &["--camera", &camera]);
     eprintln!("RMSE % through the moved camera: {before:?}; calibrated: {after:?}");

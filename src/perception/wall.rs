@@ -25,9 +25,10 @@ const LONGEST_LEARNING: usize = 3000;
 /// While it goes on past `LEARNING_FRAMES`, it fits again every this many frames.
 const LATE_FIT_EVERY: usize = 100;
 /// Colours kept per pixel from the frames in which it lay in the pole's wedge, and how many
-/// make a median.
+/// make a median. Only from the fit after `LEARNING_FRAMES` on: in the first frames of an
+/// episode the pole stands upright over the same pixels, and their median is the pole.
 const LEAN_SAMPLES: usize = 15;
-const MIN_LEAN_SAMPLES: usize = 7;
+const MIN_LEAN_SAMPLES: usize = 15;
 /// The first fit: enough samples per pixel for a mean and a noise figure.
 const FIRST_FIT: usize = 16;
 /// A pixel needs this many samples of the wall to be known; others take their row's
@@ -48,9 +49,11 @@ const MAX_LEAN: f64 = 0.3;
 const HIDDEN_MARGIN: f64 = 8.0;
 /// The track line's rows on the reference canvas (gymnasium's `hline` at y = 100, flipped).
 const LINE_TOP_CANVAS: f64 = SCREEN_HEIGHT - 100.0 - 1.0;
-/// A neighbour this much further (RGB distance) from the wall than a pixel may be the colour
-/// the pixel is a mix of.
+/// A neighbour this much further (RGB distance) from the wall than a pixel, and `MIX_RATIO`
+/// times as far, may be the colour the pixel is a mix of. Less would take a noisy pole's own
+/// pixels for mixes of each other and whiten it.
 const FADE: f32 = 16.0;
+const MIX_RATIO: f32 = 1.3;
 /// Beyond the noise, a pixel this far from its wall colour is wholly foreground where no
 /// stronger neighbour explains it as a mix; from 0 to this it fades in. The contrast floor
 /// between the wall and the cart is 60, 42 under the darkest light.
@@ -221,7 +224,7 @@ impl WallFlattener {
         let noise = variances[known / 2].sqrt();
         for (i, px) in rgb.iter_mut().enumerate() {
             let n = self.lean_counts[i] as usize;
-            if px.is_none() && n >= MIN_LEAN_SAMPLES {
+            if px.is_none() && n >= MIN_LEAN_SAMPLES && self.frames >= LEARNING_FRAMES {
                 let samples = &self.lean_samples[i * LEAN_SAMPLES * 3..][..n * 3];
                 *px = Some(std::array::from_fn(|c| {
                     let mut v: Vec<u8> = samples.iter().skip(c).step_by(3).copied().collect();
@@ -303,7 +306,7 @@ impl WallFlattener {
                     for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
                         for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
                             let j = yy * w + xx;
-                            if self.distance[j] < d + FADE {
+                            if self.distance[j] < (d * MIX_RATIO).max(d + FADE) {
                                 continue;
                             }
                             // The neighbour's colour against this pixel's wall: is this pixel
