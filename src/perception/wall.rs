@@ -24,11 +24,6 @@ pub const LEARNING_FRAMES: usize = 300;
 const LONGEST_LEARNING: usize = 3000;
 /// While it goes on past `LEARNING_FRAMES`, it fits again every this many frames.
 const LATE_FIT_EVERY: usize = 100;
-/// Colours kept per pixel from the frames in which it lay in the pole's wedge, and how many
-/// make a median. Only from the fit after `LEARNING_FRAMES` on: in the first frames of an
-/// episode the pole stands upright over the same pixels, and their median is the pole.
-const LEAN_SAMPLES: usize = 15;
-const MIN_LEAN_SAMPLES: usize = 15;
 /// The first fit: enough samples per pixel for a mean and a noise figure.
 const FIRST_FIT: usize = 16;
 /// A pixel needs this many samples of the wall to be known; others take their row's
@@ -92,10 +87,6 @@ pub struct WallFit {
 pub struct WallFlattener {
     size: (usize, usize),
     sums: Vec<u32>,
-    /// Per pixel, up to `LEAN_SAMPLES` colours seen while it lay in the pole's wedge: the pole
-    /// covers a pixel there only at one lean, so their median is the wall.
-    lean_samples: Vec<u8>,
-    lean_counts: Vec<u8>,
     squares: Vec<u32>,
     counts: Vec<u16>,
     frames: usize,
@@ -136,8 +127,6 @@ impl WallFlattener {
                 size: (w, h),
                 sums: vec![0; w * h * 3],
                 squares: vec![0; w * h * 3],
-                lean_samples: vec![0; w * h * 3 * LEAN_SAMPLES],
-                lean_counts: vec![0; w * h],
                 counts: vec![0; w * h],
                 next_fit: FIRST_FIT,
                 ..Self::default()
@@ -151,7 +140,7 @@ impl WallFlattener {
         // Past the first 10 s only the pixels still unknown learn.
         let late = self.frames >= LEARNING_FRAMES;
         for y in 0..h {
-            let (left, right, pole_only) = hidden.columns(y as f64 + 0.5);
+            let (left, right) = hidden.columns(y as f64 + 0.5);
             for x in 0..w {
                 let i = y * w + x;
                 let xc = x as f64 + 0.5;
@@ -159,12 +148,6 @@ impl WallFlattener {
                     continue;
                 }
                 if xc > left && xc < right {
-                    let n = self.lean_counts[i] as usize;
-                    if pole_only && n < LEAN_SAMPLES {
-                        self.lean_samples[(i * LEAN_SAMPLES + n) * 3..][..3]
-                            .copy_from_slice(&img.data[i * 3..][..3]);
-                        self.lean_counts[i] += 1;
-                    }
                     continue;
                 }
                 self.counts[i] = self.counts[i].saturating_add(1);
@@ -177,7 +160,7 @@ impl WallFlattener {
         }
         self.frames += 1;
         let due = if late {
-            self.frames % LATE_FIT_EVERY == 0
+            self.frames.is_multiple_of(LATE_FIT_EVERY)
         } else {
             self.frames >= self.next_fit
         };
@@ -190,8 +173,6 @@ impl WallFlattener {
                 self.sums = Vec::new();
                 self.squares = Vec::new();
                 self.counts = Vec::new();
-                self.lean_samples = Vec::new();
-                self.lean_counts = Vec::new();
             }
         }
     }
@@ -208,9 +189,9 @@ impl WallFlattener {
             let n = n as f64;
             let mut mean = [0f32; 3];
             let mut var = 0.0;
-            for c in 0..3 {
+            for (c, channel) in mean.iter_mut().enumerate() {
                 let m = self.sums[i * 3 + c] as f64 / n;
-                mean[c] = m as f32;
+                *channel = m as f32;
                 var += (self.squares[i * 3 + c] as f64 / n - m * m).max(0.0);
             }
             variances.push(var);
@@ -222,17 +203,6 @@ impl WallFlattener {
         }
         variances.sort_by(f64::total_cmp);
         let noise = variances[known / 2].sqrt();
-        for (i, px) in rgb.iter_mut().enumerate() {
-            let n = self.lean_counts[i] as usize;
-            if px.is_none() && n >= MIN_LEAN_SAMPLES && self.frames >= LEARNING_FRAMES {
-                let samples = &self.lean_samples[i * LEAN_SAMPLES * 3..][..n * 3];
-                *px = Some(std::array::from_fn(|c| {
-                    let mut v: Vec<u8> = samples.iter().skip(c).step_by(3).copied().collect();
-                    v.sort_unstable();
-                    v[n / 2] as f32
-                }));
-            }
-        }
         // A pixel the cart never left takes its row's wall: the nearer known neighbour's
         // colour, interpolated between the two (exact for solid and vertical-gradient walls).
         for row in rgb.chunks_exact_mut(w) {
@@ -378,14 +348,12 @@ impl HiddenRegion {
         }
     }
 
-    /// The columns of row `y` (a pixel centre) it spans, open ((0, 0) where it spans none),
-    /// and whether only the pole can be there.
-    fn columns(&self, y: f64) -> (f64, f64, bool) {
+    /// The columns of row `y` (a pixel centre) it spans, open; (0, 0) where it spans none.
+    fn columns(&self, y: f64) -> (f64, f64) {
         let up = (self.line_row - y) / self.scale;
         let m = HIDDEN_MARGIN;
         let mut half: f64 = 0.0;
-        let cart_rows = up <= CART_ABOVE_LINE + m && up >= -(CART_BELOW_LINE + m);
-        if cart_rows {
+        if up <= CART_ABOVE_LINE + m && up >= -(CART_BELOW_LINE + m) {
             half = CART_HALF_WIDTH + m;
         }
         let above_axle = up - AXLE_ABOVE_LINE;
@@ -393,10 +361,10 @@ impl HiddenRegion {
             half = half.max(POLE_HALF_WIDTH + m + above_axle.max(0.0) * MAX_LEAN.tan());
         }
         if half == 0.0 {
-            return (0.0, 0.0, false);
+            return (0.0, 0.0);
         }
         let half = half * self.scale;
-        (self.centre - half, self.centre + half, !cart_rows)
+        (self.centre - half, self.centre + half)
     }
 }
 
@@ -433,18 +401,15 @@ fn fill_row(row: &mut [Option<[f32; 3]>]) {
     let (Some(&first), Some(&last)) = (known.first(), known.last()) else {
         return;
     };
-    for i in 0..first {
-        row[i] = row[first];
-    }
-    for i in last + 1..row.len() {
-        row[i] = row[last];
-    }
+    let (head, tail) = (row[first], row[last]);
+    row[..first].fill(head);
+    row[last + 1..].fill(tail);
     for pair in known.windows(2) {
         let (a, b) = (pair[0], pair[1]);
         let (ca, cb) = (row[a].unwrap(), row[b].unwrap());
-        for i in a + 1..b {
-            let t = (i - a) as f32 / (b - a) as f32;
-            row[i] = Some(std::array::from_fn(|c| ca[c] * (1.0 - t) + cb[c] * t));
+        for (k, px) in row[a + 1..b].iter_mut().enumerate() {
+            let t = (k + 1) as f32 / (b - a) as f32;
+            *px = Some(std::array::from_fn(|c| ca[c] * (1.0 - t) + cb[c] * t));
         }
     }
 }
