@@ -6,10 +6,12 @@
 //! medians over 40 drawn cameras: white 1.68, solid 2.25, gradient 2.89, checker 14.18), and an
 //! ablation of the checker's cell size showed the input's resolution is not the cause
 //! (docs/cameras.md). A fixed camera sees a fixed wall, and every pixel shows it whenever the
-//! cart and the pole are away from its column; the cart's column is measured in every frame
-//! ([`frame_geometry::measure`]). So each pixel's wall colour is its mean over the frames in
-//! which the cart stood far enough away, and a pixel of a later frame is foreground by how far
-//! it lies from that colour beyond the sensor's noise.
+//! cart and the pole are away from it; the cart's column and the track line are measured in
+//! every frame ([`frame_geometry::measure`]), and where the pole can reach from there is known
+//! (`HiddenRegion`). So each pixel's wall colour is its mean over the frames in which it lay
+//! outside that region, and a pixel of a later frame is foreground by how far it lies from that
+//! colour beyond the sensor's noise. A blurred edge is a mix of the wall and the colour of its
+//! stronger neighbours, and becomes the same mix with the reference's wall.
 
 use super::frame_geometry::FrameGeometry;
 use crate::sim::render::{SCREEN_HEIGHT, SCREEN_WIDTH};
@@ -18,7 +20,7 @@ use crate::vision::{RgbImage, Window};
 /// Frames it learns from (10 s at 30 Hz, as the self-calibration), then holds, unless some
 /// pixels were never seen bare: it then goes on for those, up to `LONGEST_LEARNING` frames.
 pub const LEARNING_FRAMES: usize = 300;
-/// A cart that stays near the track's middle (a balancing loop) hides the same columns for a
+/// A cart that stays near the track's middle (a balancing loop) hides the same pixels for a
 /// long time; until they are seen their wall is their row's, which is right for plain and
 /// vertical-gradient walls only. 100 s at 30 Hz.
 const LONGEST_LEARNING: usize = 3000;
@@ -168,7 +170,12 @@ impl WallFlattener {
             self.next_fit = (self.next_fit * 2).min(LEARNING_FRAMES);
             self.fit(window);
             let all_known = self.counts.iter().all(|&n| n >= MIN_SAMPLES);
-            if self.frames >= LONGEST_LEARNING || (self.frames >= LEARNING_FRAMES && all_known) {
+            // The reference's own wall (our camera) is not flattened: the pixels a centred
+            // cart hides need no learning either.
+            let own = self.wall.as_ref().is_some_and(|w| !w.fit.flattening);
+            if self.frames >= LONGEST_LEARNING
+                || (self.frames >= LEARNING_FRAMES && (all_known || own))
+            {
                 // Held from now on: the sums are not needed any more.
                 self.sums = Vec::new();
                 self.squares = Vec::new();
@@ -201,8 +208,10 @@ impl WallFlattener {
         if known == 0 {
             return;
         }
-        variances.sort_by(f64::total_cmp);
-        let noise = variances[known / 2].sqrt();
+        let noise = variances
+            .select_nth_unstable_by(known / 2, f64::total_cmp)
+            .1
+            .sqrt();
         // A pixel the cart never left takes its row's wall: the nearer known neighbour's
         // colour, interpolated between the two (exact for solid and vertical-gradient walls).
         for row in rgb.chunks_exact_mut(w) {
@@ -544,20 +553,27 @@ mod tests {
         }
     }
 
-    /// Our own camera's wall is the reference's: frames pass as they are.
+    /// Our own camera's wall is the reference's: frames pass as they are, and after the first
+    /// 10 s it stops learning even though a centred cart hid some pixels all along.
     #[test]
     fn the_reference_wall_is_left_alone() {
         let mut r = Renderer::new(600, 400).unwrap();
         let mut flattener = WallFlattener::default();
-        for i in 0..FIRST_FIT {
-            let img = r.render(&sweep(i));
+        let centred = |i: usize| State::new(0.05 * (i as f64).sin(), 0.0, 0.02, 0.0);
+        for i in 0..LEARNING_FRAMES {
+            let img = r.render(&centred(i));
+            assert!(flattener.learning(&img), "frame {i}");
             flattener.observe(&img, frame_geometry::measure(&img).as_ref(), None);
+            if i + 1 == FIRST_FIT {
+                assert!(!flattener.fit_report().unwrap().flattening);
+            }
         }
-        assert!(!flattener.fit_report().unwrap().flattening);
+        let fit = flattener.fit_report().unwrap();
+        assert!(fit.known_share < 1.0 && !fit.flattening, "{fit:?}");
         let img = r.render(&sweep(99));
+        assert!(!flattener.learning(&img));
         let flat = flattener.flatten(&img, None);
         assert!(matches!(flat, FlatFrame::Seen(_)));
-        assert!(!flattener.fit_report().unwrap().flattening);
     }
 
     /// A cart that never leaves the middle leaves its columns unknown: they take their row's
