@@ -69,6 +69,8 @@ const MIX_TOLERANCE: f32 = 0.2;
 /// pixels is the reference's own: frames then pass untouched, bit for bit.
 const SAME_DISTANCE: f32 = 12.0;
 const SAME_SHARE: f64 = 0.005;
+/// Rows either side of the reference's track line left out of that comparison.
+const LINE_ROWS_IGNORED: usize = 2;
 
 /// What the learnt wall is, for reports and `/diagnostics`.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -383,7 +385,7 @@ impl Wall {
         if self.target_window != Some(window.copied()) {
             self.target = reference_wall(w, h, window);
             self.target_window = Some(window.copied());
-            self.fit.flattening = !same_as_reference(&self.rgb, &self.target, self.noise);
+            self.fit.flattening = !same_as_reference(&self.rgb, &self.target, self.noise, w);
         }
     }
 }
@@ -458,12 +460,23 @@ fn reference_wall(w: usize, h: usize, window: Option<&Window>) -> Vec<u8> {
     out
 }
 
-/// Whether the learnt wall is the reference's own, up to its noise.
-fn same_as_reference(rgb: &[Option<[f32; 3]>], target: &[u8], noise: f32) -> bool {
+/// Whether the learnt wall (`w` pixels a row) is the reference's own, up to its noise. The
+/// track line's pixels and the rows next to them do not count: where a moved camera's line
+/// falls, and how its edges blend, is the calibration's business, not the wall's.
+fn same_as_reference(rgb: &[Option<[f32; 3]>], target: &[u8], noise: f32, w: usize) -> bool {
     let limit = SAME_DISTANCE + NOISE_SIGMAS * noise;
+    let near_line = |i: usize| {
+        (-(LINE_ROWS_IGNORED as isize)..=LINE_ROWS_IGNORED as isize).any(|k| {
+            let j = i as isize + k * w as isize;
+            j >= 0 && (j as usize) < target.len() && target[j as usize] < 255
+        })
+    };
     let (mut known, mut off) = (0usize, 0usize);
-    for (px, &t) in rgb.iter().zip(target) {
+    for (i, (px, &t)) in rgb.iter().zip(target).enumerate() {
         let Some(px) = px else { continue };
+        if t < 255 || near_line(i) {
+            continue;
+        }
         known += 1;
         let d2: f32 = px.iter().map(|v| (v - t as f32).powi(2)).sum();
         if d2.sqrt() > limit {
