@@ -160,8 +160,8 @@ fn both_convolutions_give_the_shipped_estimators_output() {
 }
 
 /// Theta RMSE % (steps-weighted over both kinds of start) of `cartpole evaluate-estimator` with
-/// `model` through `camera` on a few held-out episodes.
-fn theta_rmse_through(model: &str, camera: &str) -> f64 {
+/// `model` through `camera` on a few held-out episodes, the wall flattened or as seen.
+fn theta_rmse_through(model: &str, camera: &str, flatten_wall: bool) -> f64 {
     let root = env!("CARGO_MANIFEST_DIR");
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("r.json");
@@ -179,6 +179,10 @@ fn theta_rmse_through(model: &str, camera: &str) -> f64 {
         .arg(format!("{root}/{model}"))
         .arg("--camera")
         .arg(format!("{root}/{camera}"))
+        .args([
+            "--flatten-wall",
+            if flatten_wall { "true" } else { "false" },
+        ])
         .arg("--plots")
         .arg(dir.path().join("plots"))
         .arg("--json")
@@ -203,15 +207,21 @@ fn theta_rmse_through(model: &str, camera: &str) -> f64 {
 }
 
 /// The any-camera estimator reads theta through a camera the default was never shown (a
-/// checker wall), where the default is about as good as guessing (docs/cameras.md).
+/// checker wall), where the default is about as good as guessing (docs/cameras.md); and with
+/// the wall learnt and flattened, the default reads it far better too.
 #[test]
 fn the_any_camera_estimator_sees_through_a_foreign_wall() {
     let camera = "docs/cameras/textured_background.toml";
-    let default = theta_rmse_through("models/estimator", camera);
-    let any = theta_rmse_through("models/estimator_any_camera", camera);
-    eprintln!("theta RMSE % through {camera}: default {default:.2}, any-camera {any:.2}");
+    let default = theta_rmse_through("models/estimator", camera, false);
+    let any = theta_rmse_through("models/estimator_any_camera", camera, false);
+    let flattened = theta_rmse_through("models/estimator", camera, true);
+    eprintln!(
+        "theta RMSE % through {camera}: default {default:.2}, any-camera {any:.2}, default with \
+         the wall flattened {flattened:.2}"
+    );
     assert!(
         any < 4.0 && any < default / 3.0,
         "any-camera {any}, default {default}"
     );
+    assert!(flattened < 0.6 * default, "{default} -> {flattened}");
 }
