@@ -82,11 +82,9 @@ impl Observer {
         seed: u64,
     ) -> Self {
         if let Observer::Estimated(c) = &mut self {
-            c.frames.set_camera_through(camera.clone(), window, seed);
-            if flatten_wall {
-                let front = CameraFront::new(None, window, false, true);
-                c.frames.set_camera_front(camera, Box::new(front), seed);
-            }
+            let front = CameraFront::new(None, window, false, flatten_wall);
+            c.frames
+                .set_camera_front(camera, window, Box::new(front), seed);
         }
         self
     }

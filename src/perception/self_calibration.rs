@@ -44,7 +44,9 @@ pub struct SelfCalibration {
 
 impl SelfCalibration {
     /// Learns from `img`: the new calibration where this frame brought one. A frame of
-    /// another size is another camera: it starts over.
+    /// another size is another camera: it starts over. (The camera front measures each frame
+    /// once for this and the wall, and calls [`learn`](Self::learn).)
+    #[cfg(test)]
     pub fn observe(&mut self, img: &RgbImage) -> Option<Calibration> {
         let size = (img.width, img.height);
         let seen = self.learning(size).then(|| frame_geometry::measure(img));
@@ -148,7 +150,7 @@ impl CameraFront {
         let size = (img.width, img.height);
         let large = large_enough(size.0, size.1);
         let wants = self.learner.as_ref().is_some_and(|l| l.learning(size))
-            || (large && self.wall.as_ref().is_some_and(|w| w.learning(img)));
+            || (large && self.wall.as_ref().is_some_and(|w| w.learning(size)));
         let seen = wants.then(|| frame_geometry::measure(img)).flatten();
         if let Some(cal) = self.learner.as_mut().and_then(|l| l.learn(size, seen)) {
             let whole = (cal.window.x.abs().max(cal.window.y.abs()) < SAME_AS_FRAME_PX)

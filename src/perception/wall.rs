@@ -104,7 +104,6 @@ pub struct WallFlattener {
 struct Wall {
     /// Per pixel its colour, or None where no sample of it and none in its row.
     rgb: Vec<Option<[f32; 3]>>,
-    noise: f32,
     fit: WallFit,
     /// What the reference shows in each pixel (grey level), for `target_window`.
     target: Vec<u8>,
@@ -112,9 +111,10 @@ struct Wall {
 }
 
 impl WallFlattener {
-    /// Frames it still learns from: while this is true, give it each frame's geometry.
-    pub fn learning(&self, img: &RgbImage) -> bool {
-        self.size != (img.width, img.height) || !self.counts.is_empty()
+    /// Whether it still learns from frames of this size (a new size: yes, it starts over):
+    /// while it does, give it each frame's geometry.
+    pub fn learning(&self, size: (usize, usize)) -> bool {
+        self.size != size || !self.counts.is_empty()
     }
 
     /// Learns from `img`, in which the cart was measured as `seen` (nothing is learnt from a
@@ -148,10 +148,7 @@ impl WallFlattener {
             for x in 0..w {
                 let i = y * w + x;
                 let xc = x as f64 + 0.5;
-                if late && self.counts[i] >= MIN_SAMPLES {
-                    continue;
-                }
-                if xc > left && xc < right {
+                if (late && self.counts[i] >= MIN_SAMPLES) || (xc > left && xc < right) {
                     continue;
                 }
                 self.counts[i] = self.counts[i].saturating_add(1);
@@ -221,7 +218,6 @@ impl WallFlattener {
         }
         let mut wall = Wall {
             rgb,
-            noise: noise as f32,
             fit: WallFit {
                 frames: self.frames,
                 known_share: known as f64 / (w * h) as f64,
@@ -250,7 +246,7 @@ impl WallFlattener {
             return FlatFrame::Seen(img);
         }
         let (w, h) = (img.width, img.height);
-        let lo = (NOISE_SIGMAS * wall.noise).max(MIN_NOISE_FLOOR);
+        let lo = (NOISE_SIGMAS * wall.fit.noise as f32).max(MIN_NOISE_FLOOR);
         // Each pixel's distance from its wall colour (0 where its wall is unknown).
         self.distance.clear();
         self.distance
@@ -277,8 +273,8 @@ impl WallFlattener {
                 };
                 let d = self.distance[i];
                 // How much of the pixel is foreground: a blurred edge is a mix of the wall and
-                // the colour its neighbours show wholly, so its share is its distance against
-                // the strongest one near it.
+                // a colour a neighbour shows wholly, so its share is its projection on the line
+                // from the wall to that neighbour, the smallest such share near it.
                 let alpha = if d <= lo {
                     0.0
                 } else {
@@ -385,7 +381,8 @@ impl Wall {
         if self.target_window != Some(window.copied()) {
             self.target = reference_wall(w, h, window);
             self.target_window = Some(window.copied());
-            self.fit.flattening = !same_as_reference(&self.rgb, &self.target, self.noise, w);
+            self.fit.flattening =
+                !same_as_reference(&self.rgb, &self.target, self.fit.noise as f32, w);
         }
     }
 }
@@ -500,6 +497,24 @@ mod tests {
         State::new(1.6 * t.sin(), 0.0, 0.15 * (1.7 * t).cos(), 0.0)
     }
 
+    const SIZE: (usize, usize) = (600, 400);
+
+    /// Our renderer at 600x400 in front of `background`.
+    fn renderer_with(background: Background) -> Renderer {
+        let mut r = Renderer::new(SIZE.0, SIZE.1).unwrap();
+        CameraModel {
+            background,
+            ..Default::default()
+        }
+        .configure(&mut r);
+        r
+    }
+
+    /// One frame learnt from, measured as the camera front measures it.
+    fn learn(flattener: &mut WallFlattener, img: &RgbImage) {
+        flattener.observe(img, frame_geometry::measure(img).as_ref(), None);
+    }
+
     fn mean_difference(a: &[u8], b: &[u8]) -> f64 {
         a.iter()
             .zip(b)
@@ -513,22 +528,16 @@ mod tests {
     /// the anti-aliased edges.
     #[test]
     fn a_checker_wall_is_flattened_to_the_reference_wall() {
-        let cam = CameraModel {
-            background: Background::Texture {
-                a: [230, 40, 40],
-                b: [40, 200, 230],
-                cell_px: 23.0,
-            },
-            ..Default::default()
-        };
-        let mut checker = Renderer::new(600, 400).unwrap();
-        cam.configure(&mut checker);
-        let mut white = Renderer::new(600, 400).unwrap();
+        let mut checker = renderer_with(Background::Texture {
+            a: [230, 40, 40],
+            b: [40, 200, 230],
+            cell_px: 23.0,
+        });
+        let mut white = Renderer::new(SIZE.0, SIZE.1).unwrap();
         let mut flattener = WallFlattener::default();
         for i in 0..LEARNING_FRAMES {
-            let img = checker.render(&sweep(i));
-            assert!(flattener.learning(&img));
-            flattener.observe(&img, frame_geometry::measure(&img).as_ref(), None);
+            assert!(flattener.learning(SIZE));
+            learn(&mut flattener, &checker.render(&sweep(i)));
         }
         let fit = flattener.fit_report().unwrap();
         assert_eq!(fit.frames, LEARNING_FRAMES);
@@ -570,21 +579,20 @@ mod tests {
     /// 10 s it stops learning even though a centred cart hid some pixels all along.
     #[test]
     fn the_reference_wall_is_left_alone() {
-        let mut r = Renderer::new(600, 400).unwrap();
+        let mut r = Renderer::new(SIZE.0, SIZE.1).unwrap();
         let mut flattener = WallFlattener::default();
         let centred = |i: usize| State::new(0.05 * (i as f64).sin(), 0.0, 0.02, 0.0);
         for i in 0..LEARNING_FRAMES {
-            let img = r.render(&centred(i));
-            assert!(flattener.learning(&img), "frame {i}");
-            flattener.observe(&img, frame_geometry::measure(&img).as_ref(), None);
+            assert!(flattener.learning(SIZE), "frame {i}");
+            learn(&mut flattener, &r.render(&centred(i)));
             if i + 1 == FIRST_FIT {
                 assert!(!flattener.fit_report().unwrap().flattening);
             }
         }
         let fit = flattener.fit_report().unwrap();
         assert!(fit.known_share < 1.0 && !fit.flattening, "{fit:?}");
+        assert!(!flattener.learning(SIZE));
         let img = r.render(&sweep(99));
-        assert!(!flattener.learning(&img));
         let flat = flattener.flatten(&img, None);
         assert!(matches!(flat, FlatFrame::Seen(_)));
     }
@@ -593,43 +601,32 @@ mod tests {
     /// wall, and the flattener keeps learning them after the first 10 s until they are seen.
     #[test]
     fn columns_the_cart_hides_are_filled_then_learnt_late() {
-        let cam = CameraModel {
-            background: Background::Gradient {
-                top: [20, 60, 160],
-                bottom: [160, 220, 90],
-            },
-            ..Default::default()
-        };
-        let mut r = Renderer::new(600, 400).unwrap();
-        cam.configure(&mut r);
+        let mut r = renderer_with(Background::Gradient {
+            top: [20, 60, 160],
+            bottom: [160, 220, 90],
+        });
         let mut flattener = WallFlattener::default();
         let centred = |i: usize| State::new(0.1 * (i as f64).sin(), 0.0, 0.05, 0.0);
         for i in 0..LEARNING_FRAMES {
-            let img = r.render(&centred(i));
-            flattener.observe(&img, frame_geometry::measure(&img).as_ref(), None);
+            learn(&mut flattener, &r.render(&centred(i)));
         }
         let fit = flattener.fit_report().unwrap();
         assert!(fit.known_share < 0.99, "{fit:?}");
         // The hidden columns' colour came from their row: a vertical gradient is flat already.
         let img = r.render(&State::new(1.5, 0.0, 0.0, 0.0));
         let flat = flattener.flatten(&img, None);
-        let white = Renderer::new(600, 400)
+        let white = Renderer::new(SIZE.0, SIZE.1)
             .unwrap()
             .render(&State::new(1.5, 0.0, 0.0, 0.0));
         assert!(mean_difference(&flat.image().data, &white.data) < 0.5);
         flattener.recycle(flat);
-        assert!(flattener.learning(&img));
+        assert!(flattener.learning(SIZE));
         for i in 0..LATE_FIT_EVERY {
-            let img = r.render(&State::new(
-                if i % 2 == 0 { 1.5 } else { -1.5 },
-                0.0,
-                0.0,
-                0.0,
-            ));
-            flattener.observe(&img, frame_geometry::measure(&img).as_ref(), None);
+            let x = if i % 2 == 0 { 1.5 } else { -1.5 };
+            learn(&mut flattener, &r.render(&State::new(x, 0.0, 0.0, 0.0)));
         }
         assert_eq!(flattener.fit_report().unwrap().known_share, 1.0);
-        assert!(!flattener.learning(&img), "held once every pixel is known");
+        assert!(!flattener.learning(SIZE), "held once every pixel is known");
     }
 
     #[test]

@@ -76,19 +76,21 @@ impl FrameMaker {
         window: Option<Window>,
         seed: u64,
     ) {
-        self.pre = Preprocessor::new(None).with_window(window);
         let front = Box::new(Preprocessor::new(None).with_window(window));
-        self.set_camera_front(model, front, seed);
+        self.set_camera_front(model, window, front, seed);
     }
 
-    /// As [`set_camera`](Self::set_camera), a camera model's frames then going through `front`
-    /// (which may learn from them, as a node's front end does); the plain path keeps its own.
+    /// As [`set_camera_through`](Self::set_camera_through), a camera model's frames then going
+    /// through `front` (which may learn from them, as a node's front end does); the plain path
+    /// cuts through `window` alone.
     pub fn set_camera_front(
         &mut self,
         model: Option<CameraModel>,
+        window: Option<Window>,
         front: Box<dyn FrameFront>,
         seed: u64,
     ) {
+        self.pre = Preprocessor::new(None).with_window(window);
         self.front = front;
         self.camera = model.filter(|m| !m.is_gymnasium()).map(|model| {
             let mut renderer = Renderer::new(600, 400).expect("valid size");
