@@ -83,6 +83,28 @@ def wall(bg, h, w):
     return np.where(checker == 0, a, b)
 
 
+# gymnasium's scene colours on its white wall: cart and track line, pole, axle.
+SCENE = np.array([CART, POLE, [129, 132, 203]], np.float32)
+# A pixel farther than this (RGB) from every white-to-colour line is a mix of two colours
+# (the pole over the cart), with no white in it.
+UNMIX_RESIDUAL = 20.0
+
+
+def white_share(img):
+    """Per pixel (H x W x 1), its share of white: the mix with the scene colour it fits best."""
+    lack = 255.0 - img  # distance below white, per channel
+    best_share = np.ones(img.shape[:2] + (1,), np.float32)
+    best_residual = np.full(img.shape[:2] + (1,), np.inf, np.float32)
+    for colour in SCENE:
+        u = 255.0 - colour
+        a = np.clip((lack @ u)[..., None] / float(u @ u), 0.0, 1.0)  # share of the colour
+        residual = np.linalg.norm(lack - a * u, axis=-1, keepdims=True)
+        better = residual < best_residual
+        best_share = np.where(better, 1.0 - a, best_share)
+        best_residual = np.where(better, residual, best_residual)
+    return np.where(best_residual <= UNMIX_RESIDUAL, best_share, 0.0).astype(np.float32)
+
+
 def through(frame, cam, rng, wall_rgb):
     """gymnasium's frame (H x W x 3 u8) as this camera sees it; `wall_rgb` its wall (float32)."""
     h, w, _ = frame.shape
@@ -98,9 +120,12 @@ def through(frame, cam, rng, wall_rgb):
     warp = (m[0, 0], m[0, 1], off[0], m[1, 0], m[1, 1], off[1])
     moved = np.asarray(PILImage.fromarray(frame).transform(
         (w, h), PILImage.AFFINE, warp, PILImage.BILINEAR, fillcolor=(255, 255, 255)), dtype=np.float32)
-    # Key the white wall out, blending the anti-aliased edges by their whiteness.
-    darkest = np.minimum(np.minimum(moved[..., 0], moved[..., 1]), moved[..., 2])[..., None]
-    whiteness = np.clip((darkest - 200.0) / 55.0, 0, 1)
+    # Key the white wall out. An anti-aliased (or warped) edge pixel is a mix of white and one
+    # of the scene's colours: its share of white is taken from the colour it fits best, so the
+    # edge becomes the same mix with the new wall, as a real camera sees it. (Keying by
+    # whiteness alone left half-covered pixels a mix with white, which on a mid-grey wall reads
+    # as wall: the cart came out ~0.8 px narrower, and calibrations from frames 1.6 % short.)
+    whiteness = white_share(moved)
     out = moved * (1 - whiteness) + wall_rgb * whiteness
     out = out * (cam["gain"] * np.array(cam["balance"], np.float32)) + cam["light_offset"]
     img = PILImage.fromarray(np.clip(np.round(out), 0, 255).astype(np.uint8))

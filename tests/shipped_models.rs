@@ -206,22 +206,23 @@ fn theta_rmse_through(model: &str, camera: &str, flatten_wall: bool) -> f64 {
     (sq / n).sqrt()
 }
 
-/// The any-camera estimator reads theta through a camera the default was never shown (a
-/// checker wall), where the default is about as good as guessing (docs/cameras.md); and with
-/// the wall learnt and flattened, the default reads it far better too.
+/// The shipped estimator, trained on randomised cameras, reads theta through a camera the
+/// clean-camera model was never shown (a checker wall), where that one is about as good as
+/// guessing (docs/cameras.md); and with the wall learnt and flattened, the clean-camera model
+/// reads it far better too.
 #[test]
-fn the_any_camera_estimator_sees_through_a_foreign_wall() {
+fn the_shipped_estimator_sees_through_a_foreign_wall() {
     let camera = "docs/cameras/textured_background.toml";
-    let default = theta_rmse_through("models/estimator", camera, false);
-    let any = theta_rmse_through("models/estimator_any_camera", camera, false);
-    let flattened = theta_rmse_through("models/estimator", camera, true);
+    let clean = theta_rmse_through("models/estimator_clean_camera", camera, false);
+    let shipped = theta_rmse_through("models/estimator", camera, false);
+    let flattened = theta_rmse_through("models/estimator_clean_camera", camera, true);
     eprintln!(
-        "theta RMSE % through {camera}: default {default:.2}, any-camera {any:.2}, default with \
-         the wall flattened {flattened:.2}"
+        "theta RMSE % through {camera}: clean-camera model {clean:.2}, shipped {shipped:.2}, \
+         clean-camera model with the wall flattened {flattened:.2}"
     );
     assert!(
-        any < 4.0 && any < default / 3.0,
-        "any-camera {any}, default {default}"
+        shipped < 4.0 && shipped < clean / 3.0,
+        "shipped {shipped}, clean-camera model {clean}"
     );
-    assert!(flattened < 0.6 * default, "{default} -> {flattened}");
+    assert!(flattened < 0.6 * clean, "{clean} -> {flattened}");
 }

@@ -202,6 +202,17 @@ fn estimate_from_bag(args: &EstimateArgs, bag: &std::path::Path) -> Result<()> {
             r[3]
         );
     }
+    if let Some(r) = report.rmse_pct_in_view.filter(|_| report.out_of_view > 0) {
+        eprintln!(
+            "  {} with the cart partly outside the image; the other {}: x {:.2}  x_dot {:.2}  theta {:.2}  theta_dot {:.2}",
+            report.out_of_view,
+            report.scored - report.out_of_view,
+            r[0],
+            r[1],
+            r[2],
+            r[3]
+        );
+    }
     if let Some(path) = &args.json {
         crate::atomic_file::write(path, serde_json::to_string_pretty(&report)? + "\n")?;
     }

@@ -6,7 +6,9 @@
 //! full covariance: see `FilterNoise::measurement_correlation`), Joseph form
 //! for P. Measurements whose normalised innovation is implausible (chi-square, 4 dof, 99.9 %) are
 //! skipped; after `MAX_GATED` skips in a row the filter restarts from the measurement, so a bad
-//! prior cannot lock it out.
+//! prior cannot lock it out. A start no update has confirmed yet is one measurement, as likely
+//! the outlier as the next: a measurement the gate refuses restarts it at once (the first
+//! estimate of an episode, from a ring just filled, is the least reliable one).
 
 use nalgebra::{Matrix4, Vector4};
 
@@ -55,6 +57,8 @@ pub struct Ekf {
     q: Matrix4<f64>,
     r: Matrix4<f64>,
     ready: bool,
+    /// Whether an update has been accepted since the (re)start.
+    confirmed: bool,
     gated_in_row: u32,
     /// Measurements skipped by the gate, in total.
     pub gated: u64,
@@ -81,6 +85,7 @@ impl Ekf {
             q: diag(noise.process_std),
             r: noise.measurement_covariance(),
             ready: false,
+            confirmed: false,
             gated_in_row: 0,
             gated: 0,
             nis: (0.0, 0),
@@ -140,12 +145,13 @@ impl Ekf {
         if nis > GATE_NIS {
             self.gated += 1;
             self.gated_in_row += 1;
-            if self.gated_in_row >= MAX_GATED {
+            if self.gated_in_row >= MAX_GATED || !self.confirmed {
                 self.start_from(z);
             }
             return Some(nis);
         }
         self.gated_in_row = 0;
+        self.confirmed = true;
         let k = self.p * s_inv;
         let i_k = Matrix4::identity() - k;
         self.x += k * y;
@@ -167,6 +173,7 @@ impl Ekf {
         self.x = z;
         self.p = self.r;
         self.ready = true;
+        self.confirmed = false;
         self.gated_in_row = 0;
     }
 
@@ -285,6 +292,10 @@ mod tests {
     fn gating_skips_outliers_and_restarts_when_stuck() {
         let mut ekf = Ekf::new(&noise());
         ekf.update([0.0; 4]);
+        // A second measurement that agrees confirms the start.
+        ekf.predict(Action::PushRight);
+        let agreeing = ekf.state().unwrap();
+        assert!(ekf.update(agreeing).unwrap() < GATE_NIS);
         ekf.predict(Action::PushRight);
         let before = ekf.state().unwrap();
         assert!(ekf.update([1.0, 0.0, 0.0, 0.0]).unwrap() > GATE_NIS);
@@ -297,5 +308,25 @@ mod tests {
         assert_eq!(ekf.state().unwrap()[0], 1.0);
         assert_eq!(ekf.gated, MAX_GATED as u64);
         assert!(ekf.covariance()[0] > 0.0);
+    }
+
+    /// A first measurement far off (3.6 m/s of x_dot, as an episode's first estimate on a
+    /// moved camera gave) would lock the filter out for `MAX_GATED` steps; the next
+    /// measurement the gate refuses restarts it instead, and the one after confirms it.
+    #[test]
+    fn an_outlier_start_is_replaced_by_the_next_measurement() {
+        let mut ekf = Ekf::new(&noise());
+        ekf.update([0.0, 3.6, 0.0, 0.0]);
+        ekf.predict(Action::PushRight);
+        assert!(ekf.update([0.0, 0.2, 0.0, 0.0]).unwrap() > GATE_NIS);
+        assert_eq!(ekf.state().unwrap(), [0.0, 0.2, 0.0, 0.0]);
+        ekf.predict(Action::PushLeft);
+        let agreeing = ekf.state().unwrap();
+        assert!(ekf.update(agreeing).unwrap() < GATE_NIS);
+        // Confirmed: an outlier now is skipped, the state kept.
+        ekf.predict(Action::PushLeft);
+        let before = ekf.state().unwrap();
+        assert!(ekf.update([0.0, 3.6, 0.0, 0.0]).unwrap() > GATE_NIS);
+        assert_eq!(ekf.state().unwrap(), before);
     }
 }

@@ -143,6 +143,32 @@ pub fn reference(width: usize, height: usize) -> TrackFit {
     fit(&samples, width).expect("our renderer shows the cart")
 }
 
+/// How far inside the image a cart's end must lie to count as in view, canvas pixels: the reach
+/// of a blur of sigma 1.5 (four sigmas). Nearer, its blurred end meets the image's edge, and a
+/// window reaching past the image repeats that edge across its margin.
+const IN_VIEW_MARGIN_CANVAS_PX: f64 = 6.0;
+
+/// Whether the cart at `x` metres lies wholly inside a `width` x `height` camera image seen
+/// through `window` (None: the image is the reference's own view): both ends of its base, on
+/// the track line, `IN_VIEW_MARGIN_CANVAS_PX` inside the image. Where they are not, no frame
+/// tells where the cart is: a zoomed-in camera (or one moved sideways) does not see the ends
+/// of the track.
+pub fn cart_in_view(x: f64, window: Option<&Window>, (width, height): (usize, usize)) -> bool {
+    use crate::sim::render::{CART_WIDTH, CART_Y, SCALE, SCREEN_HEIGHT, SCREEN_WIDTH};
+    let (w, h) = (width as f64, height as f64);
+    let (sx, sy) = (w / SCREEN_WIDTH, h / SCREEN_HEIGHT);
+    // In the reference's pixels: the cart's ends and the track line's row.
+    let centre = (SCREEN_WIDTH / 2.0 + x * SCALE) * sx;
+    let half = (CART_WIDTH / 2.0 + IN_VIEW_MARGIN_CANVAS_PX) * sx;
+    let row = (SCREEN_HEIGHT - CART_Y) * sy;
+    [centre - half, centre + half].into_iter().all(|c| {
+        let (u, v) = window.map_or((c, row), |win| {
+            win.point(c * win.width / w, row * win.height / h)
+        });
+        (0.0..=w).contains(&u) && (0.0..=h).contains(&v)
+    })
+}
+
 /// The region of a `width` x `height` camera image that shows what the reference camera's whole
 /// image shows (same track centre, scale, cart row and roll).
 pub fn window(camera: &TrackFit, width: usize, height: usize) -> Window {
@@ -463,6 +489,42 @@ mod tests {
     use super::*;
     use crate::sim::CameraModel;
     use crate::sim::camera_model::Pose;
+
+    /// A camera zoomed in by 10 % does not see the ends of the track: its calibrated window
+    /// reaches past the image, and a cart near an end leaves it. Through the whole frame the
+    /// cart is out of view only past 2.4 - (25 + 6) / 125 = 2.152 m.
+    #[test]
+    fn a_cart_near_the_track_end_is_out_of_a_zoomed_cameras_view() {
+        let cam = CameraModel {
+            pose: Pose {
+                zoom: 1.1,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let mut r = Renderer::new(600, 400).unwrap();
+        cam.configure(&mut r);
+        let samples: Vec<_> = (-8..=8)
+            .map(|i| i as f64 * 0.2)
+            .filter_map(|x| cart_centre(&r.render(&State::new(x, 0.0, 0.0, 0.0))).map(|c| (x, c)))
+            .collect();
+        let window = Calibration::from_samples(&samples, 600, 400)
+            .unwrap()
+            .window;
+        assert!(window.x < 0.0 && window.width > 600.0, "{window:?}");
+        let size = (600, 400);
+        for x in [0.0, -1.5, 1.5, 1.9, -1.9] {
+            assert!(cart_in_view(x, Some(&window), size), "x = {x}");
+        }
+        // 300 + 1.1 (2.0 * 125 + 31) = 609 > 600.
+        for x in [2.0, -2.0, 2.3] {
+            assert!(!cart_in_view(x, Some(&window), size), "x = {x}");
+            assert!(cart_in_view(x.clamp(-2.15, 2.15), None, size), "x = {x}");
+        }
+        assert!(!cart_in_view(2.16, None, size));
+        // Scaled with the image.
+        assert!(cart_in_view(2.1, None, (300, 200)) && !cart_in_view(2.2, None, (300, 200)));
+    }
 
     /// Calibrates a camera at `pose` from frames of the cart along the track and returns the
     /// calibration with the mean |difference| (of 255) between the reference camera's 64x64

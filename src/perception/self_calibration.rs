@@ -170,6 +170,11 @@ impl CameraFront {
         done
     }
 
+    /// The window it looks through now (None: the whole frame, or the crop).
+    pub fn window(&self) -> Option<&Window> {
+        self.window.as_ref()
+    }
+
     /// The self-calibration, where it runs.
     pub fn learner(&self) -> Option<&SelfCalibration> {
         self.learner.as_ref()

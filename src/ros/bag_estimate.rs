@@ -15,6 +15,7 @@ use super::msgs::{CartPoleAction, CartPoleState};
 use super::pairing::PairingCounts;
 use super::types::RosType;
 use crate::metrics::RmseAccumulator;
+use crate::perception::calibration;
 use crate::perception::self_calibration::CameraFront;
 use crate::perception::{Perception, PerceptionCounts};
 use crate::vision::FRAME_BYTES;
@@ -45,6 +46,11 @@ pub struct BagEstimateReport {
     /// RMSE of the published estimate (filtered where a filter runs) against the measured
     /// states, % of the state ranges.
     pub rmse_pct: Option<[f64; 4]>,
+    /// Scored estimates whose measured cart was not wholly inside the camera's image (through
+    /// the window the estimator looked through): no frame tells where it is then.
+    pub out_of_view: usize,
+    /// The RMSE over the other scored estimates, the cart wholly in view.
+    pub rmse_pct_in_view: Option<[f64; 4]>,
     /// Without a camera file: the geometry the estimator learnt from the bag's first frames.
     pub self_calibration: Option<crate::perception::calibration::TrackFit>,
     /// Unless cropped or `--flatten-wall false`: the wall learnt behind the cart.
@@ -156,7 +162,9 @@ pub fn estimate_bag(
     };
     let mut stream = EstimateStream::new(perception);
     let mut frame = [0u8; FRAME_BYTES];
-    let mut rmse = RmseAccumulator::default();
+    let (mut rmse, mut rmse_in_view) = (RmseAccumulator::default(), RmseAccumulator::default());
+    // The size of the newest frame: an estimate is due at its frame (or at the action after it).
+    let mut size = (0, 0);
     let (mut frames, mut actions, mut estimates, mut scored) = (0u64, 0u64, 0u64, 0usize);
     let wanted = [image_topic.clone(), action_topic.clone()];
     for_each_message(bag, &wanted, |m| {
@@ -165,6 +173,7 @@ pub fn estimate_bag(
             match m.image() {
                 Ok((stamp, Ok(rgb))) => match front.to_frame64_into(&rgb, &mut frame) {
                     Ok(()) => {
+                        size = (rgb.width, rgb.height);
                         let features = stream.perception.encode(&frame);
                         stream.frame(stamp, features)
                     }
@@ -217,6 +226,9 @@ pub fn estimate_bag(
             if let Some(t) = measured {
                 rmse.add(&t, &d.estimate.state);
                 scored += 1;
+                if calibration::cart_in_view(t[0], front.window(), size) {
+                    rmse_in_view.add(&t, &d.estimate.state);
+                }
             }
             on_estimate(d, measured)?;
         }
@@ -229,6 +241,8 @@ pub fn estimate_bag(
     report.pairing = stream.pairing_counts();
     report.perception = stream.perception.counts();
     report.rmse_pct = (scored > 0).then(|| rmse.rmse_pct());
+    report.out_of_view = scored - rmse_in_view.count();
+    report.rmse_pct_in_view = (rmse_in_view.count() > 0).then(|| rmse_in_view.rmse_pct());
     report.self_calibration = front
         .learner()
         .and_then(|l| l.calibration())

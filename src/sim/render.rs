@@ -21,11 +21,11 @@ pub const SCREEN_HEIGHT: f64 = 400.0;
 pub const SCALE: f64 = SCREEN_WIDTH / (X_THRESHOLD * 2.0);
 const POLE_WIDTH: f64 = 10.0;
 const POLE_LEN: f64 = SCALE * (2.0 * HALF_POLE_LENGTH);
-const CART_WIDTH: f64 = 50.0;
+pub const CART_WIDTH: f64 = 50.0;
 const CART_HEIGHT: f64 = 30.0;
 const AXLE_OFFSET: f64 = CART_HEIGHT / 4.0;
 /// Height of the cart's top above the canvas bottom.
-const CART_Y: f64 = 100.0;
+pub const CART_Y: f64 = 100.0;
 const AXLE_RADIUS: f64 = POLE_WIDTH / 2.0;
 /// How far gfxdraw's shape reaches beyond the integer polygon through the pixel centres. Its
 /// scanline fill takes every pixel whose centre is within about half a pixel of an edge, and its
