@@ -123,6 +123,9 @@ impl CameraObserver {
     /// The camera's frame of `state` (step `step`) into perception, or its loss.
     fn capture(&mut self, step: u32, state: &State) -> Option<Estimate> {
         self.frames.make_into(state, &mut self.frame);
+        if self.frames.take_view_change() {
+            self.perception.view_changed();
+        }
         let kept = self
             .corruption
             .as_mut()

@@ -77,6 +77,9 @@ pub struct PerceptionCounts {
     pub frames_lost: u64,
     /// Learned estimates refused for a non-finite value.
     pub non_finite: u64,
+    /// Ring restarts because the camera's view changed (a calibration, a new wall), the filter
+    /// predicting until it refills.
+    pub view_restarts: u64,
     pub estimates: u64,
 }
 
@@ -219,6 +222,20 @@ impl Perception {
         self.early_action = None;
         self.actions = [None; 2];
         self.filter_at = None;
+    }
+
+    /// The camera's view changed before the next frame (a new calibration window, a new fit of
+    /// the wall): the frames in the ring were made the old way, and a window of frames from two
+    /// views reads as motion (on a gymnasium camera, 3.6 m/s of x_dot in the estimate whose
+    /// frames straddled the wall's fit at frame 128). With a filter the ring restarts and the
+    /// filter predicts until it refills; without one the ring is kept, as an estimate from
+    /// mixed frames beats none.
+    pub fn view_changed(&mut self) {
+        if self.filter.is_some() && self.ring_at.is_some() {
+            self.estimator.reset();
+            self.ring_at = None;
+            self.counts.view_restarts += 1;
+        }
     }
 
     /// The CNN features of a preprocessed frame (the costly part: run it on arrival).
@@ -517,14 +534,19 @@ mod tests {
         assert_eq!(p.counts().episodes, 2);
     }
 
-    #[test]
-    fn the_filter_predicts_through_a_lost_frame_and_restarts_on_a_lost_action() {
-        let (acts, fs) = (actions(), frames(&actions()));
+    /// The current target with a filter that trusts its predictions (measurements of sigma 10).
+    fn filtered() -> Perception {
         let noise = FilterNoise {
             measurement_std: [10.0; 4],
             ..FilterNoise::default()
         };
-        let mut p = Perception::new(stream(EstimateTarget::Current), Some(Ekf::new(&noise)));
+        Perception::new(stream(EstimateTarget::Current), Some(Ekf::new(&noise)))
+    }
+
+    #[test]
+    fn the_filter_predicts_through_a_lost_frame_and_restarts_on_a_lost_action() {
+        let (acts, fs) = (actions(), frames(&actions()));
+        let mut p = filtered();
         let mut last = None;
         for k in 0..5u64 {
             last = p.frame(StepKey::new(1, k), &fs[k as usize]);
@@ -539,6 +561,35 @@ mod tests {
         // Action 6 never arrives: nothing can predict step 7.
         assert!(p.frame(StepKey::new(1, 7), &fs[7]).is_none());
         assert_eq!(p.counts().frames_lost, 1);
+    }
+
+    #[test]
+    fn a_view_change_restarts_the_ring_and_the_filter_predicts_through_it() {
+        let (acts, fs) = (actions(), frames(&actions()));
+        let mut p = filtered();
+        for k in 0..5u64 {
+            p.frame(StepKey::new(2, k), &fs[k as usize]);
+            p.action(StepKey::new(2, k), acts[k as usize]);
+        }
+        p.view_changed();
+        // Frames 5..7 refill the ring: each state is the filter's prediction, none learned.
+        for k in 5..8u64 {
+            let e = p
+                .frame(StepKey::new(2, k), &fs[k as usize])
+                .expect("predicted");
+            assert!(e.learned.is_none(), "step {k}: the ring is refilling");
+            p.action(StepKey::new(2, k), acts[k as usize]);
+        }
+        assert_eq!((p.counts().view_restarts, p.counts().step_gaps), (1, 0));
+        // Without a filter the ring is kept: an estimate from mixed frames beats none.
+        let mut raw = Perception::new(stream(EstimateTarget::Current), None);
+        for k in 0..5u64 {
+            raw.frame(StepKey::new(0, k), &fs[k as usize]);
+            raw.action(StepKey::new(0, k), acts[k as usize]);
+        }
+        raw.view_changed();
+        assert!(raw.frame(StepKey::new(0, 5), &fs[5]).is_some());
+        assert_eq!(raw.counts().view_restarts, 0);
     }
 
     #[test]

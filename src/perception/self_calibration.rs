@@ -114,11 +114,17 @@ pub struct CameraFront {
     wall: Option<WallFlattener>,
     /// The window it looks through now (None: the whole frame, or the crop).
     window: Option<Window>,
+    /// Whether the window or the flattened wall changed since `take_view_change`.
+    view_changed: bool,
 }
 
 impl crate::vision::FrameFront for CameraFront {
     fn to_frame64_into(&mut self, img: &RgbImage, out: &mut Frame64) -> Result<(), ImageError> {
         CameraFront::to_frame64_into(self, img, out)
+    }
+
+    fn take_view_change(&mut self) -> bool {
+        CameraFront::take_view_change(self)
     }
 }
 
@@ -138,6 +144,7 @@ impl CameraFront {
             learner: learns.then(SelfCalibration::default),
             wall: (crop.is_none() && flatten_wall).then(WallFlattener::default),
             window,
+            view_changed: false,
         }
     }
 
@@ -157,17 +164,29 @@ impl CameraFront {
                 && (cal.window.width - img.width as f64).abs() < SAME_AS_FRAME_PX
                 && (cal.window.height - img.height as f64).abs() < SAME_AS_FRAME_PX
                 && cal.window.roll_deg.abs() < SAME_AS_FRAME_DEG;
-            self.window = (!whole).then_some(cal.window);
+            let window = (!whole).then_some(cal.window);
+            self.view_changed |= window != self.window;
+            self.window = window;
             self.pre.set_window(self.window);
         }
         let Some(wall) = self.wall.as_mut().filter(|_| large) else {
             return self.pre.to_frame64_into(img, out);
         };
+        let (fits, flattened) = (wall.fits(), wall.fit_report().is_some_and(|f| f.flattening));
         wall.observe(img, seen.as_ref(), self.window.as_ref());
         let frame = wall.flatten(img, self.window.as_ref());
+        // A new wall changes the frames it flattens (or starts or stops flattening them).
+        self.view_changed |=
+            wall.fits() != fits && (flattened || wall.fit_report().is_some_and(|f| f.flattening));
         let done = self.pre.to_frame64_into(frame.image(), out);
         wall.recycle(frame);
         done
+    }
+
+    /// Whether its window or its flattened wall changed since the last call: the frames made
+    /// before were made another way ([`crate::perception::Perception::view_changed`]).
+    pub fn take_view_change(&mut self) -> bool {
+        std::mem::take(&mut self.view_changed)
     }
 
     /// The window it looks through now (None: the whole frame, or the crop).
@@ -213,9 +232,17 @@ mod tests {
             .collect();
         let mut front = CameraFront::self_calibrating();
         let mut out = [0u8; crate::vision::FRAME_BYTES];
-        for f in &frames {
+        // Frames after which the view changed (a window learnt, a wall fitted to flatten).
+        let mut changed = Vec::new();
+        for (i, f) in frames.iter().enumerate() {
             front.to_frame64_into(f, &mut out).unwrap();
+            if front.take_view_change() {
+                changed.push(i + 1);
+            }
         }
+        // The white wall is the reference's own: only the window changes what frames become,
+        // at each of the learner's fits (after 1, 2, 4, ... frames).
+        assert_eq!(changed, [1, 2, 4, 8, 16, 32], "view changes");
         let learnt = *front.learner().unwrap().calibration().unwrap();
         assert_eq!(front.learner().unwrap().frames(), 40);
         // Its fits are the calibration's from frames alone over the frames seen (here no
@@ -240,6 +267,7 @@ mod tests {
             let img = r.render(&State::new(0.3 * (i as f64 * 0.4).sin(), 0.0, 0.05, 0.1));
             front.to_frame64_into(&img, &mut out).unwrap();
             assert_eq!(out, plain.to_frame64(&img).unwrap(), "frame {i}");
+            assert!(!front.take_view_change(), "frame {i}: nothing changed");
         }
         assert!(front.learner().unwrap().calibration().is_some());
     }

@@ -95,6 +95,8 @@ pub struct WallFlattener {
     counts: Vec<u16>,
     frames: usize,
     next_fit: usize,
+    /// Walls fitted so far.
+    fits: u64,
     wall: Option<Wall>,
     flat: Vec<u8>,
     distance: Vec<f32>,
@@ -229,6 +231,12 @@ impl WallFlattener {
         };
         wall.look_through(w, h, window);
         self.wall = Some(wall);
+        self.fits += 1;
+    }
+
+    /// Walls fitted so far (each may change how frames are flattened).
+    pub fn fits(&self) -> u64 {
+        self.fits
     }
 
     /// `img` with its wall replaced by the reference's (as seen through `window`), or `img` itself

@@ -174,6 +174,9 @@ pub fn estimate_bag(
                 Ok((stamp, Ok(rgb))) => match front.to_frame64_into(&rgb, &mut frame) {
                     Ok(()) => {
                         size = (rgb.width, rgb.height);
+                        if front.take_view_change() {
+                            stream.perception.view_changed();
+                        }
                         let features = stream.perception.encode(&frame);
                         stream.frame(stamp, features)
                     }

@@ -410,6 +410,9 @@ pub async fn run(
                     img.into_rgb()
                         .and_then(|rgb| front.to_frame64_into(&rgb, &mut frame))
                         .map(|()| {
+                            if front.take_view_change() {
+                                publisher.stream.perception.view_changed();
+                            }
                             publisher.timeline.mark(stamp, "decoded");
                             let features = publisher.stream.perception.encode(&frame);
                             publisher.timeline.mark(stamp, "cnn");

@@ -103,6 +103,11 @@ impl FrameMaker {
         });
     }
 
+    /// Whether the camera front's view changed since the last call ([`FrameFront`]).
+    pub fn take_view_change(&mut self) -> bool {
+        self.camera.is_some() && self.front.take_view_change()
+    }
+
     /// Writes the 64x64 RGB8 frame of `state` into `out` (64 x 64 x 3 bytes).
     pub fn make_into(&mut self, state: &State, out: &mut [u8]) {
         let out: &mut [u8; FRAME_BYTES] = out.try_into().expect("a 64x64x3 slot");

@@ -60,6 +60,12 @@ impl Window {
 /// front end that also learns from the frames it sees (the perception layer's `CameraFront`).
 pub trait FrameFront: Send {
     fn to_frame64_into(&mut self, img: &RgbImage, out: &mut Frame64) -> Result<(), ImageError>;
+
+    /// Whether what it makes of a camera's frame changed since the last call (a new window, a
+    /// new fit of the wall): the frames before were made another way.
+    fn take_view_change(&mut self) -> bool {
+        false
+    }
 }
 
 impl FrameFront for Preprocessor {
