@@ -403,8 +403,9 @@ fn a_compressed_camera_runs_records_and_replays() {
 }
 
 /// Calibration from a recording: a loop through a moved, zoomed camera is recorded with its
-/// true states; `cartpole calibrate` finds the track's centre and scale from 5 s of it, and
-/// `estimate --bag --camera` through the calibrated window is far better than without.
+/// true states; `cartpole calibrate` finds the track's centre and scale from 5 s of it;
+/// `estimate --bag --camera` through the calibrated window is far better than without for the
+/// clean-camera model, and the shipped estimator meets the calibrated targets through it.
 #[test]
 fn a_moved_camera_is_calibrated_from_a_recording() {
     if rerun_in_netns("a_moved_camera_is_calibrated_from_a_recording") {
@@ -479,11 +480,16 @@ fn a_moved_camera_is_calibrated_from_a_recording() {
     );
     assert!(centre.abs() < 0.5, "centre off by {centre:.2} px");
 
+    // What the calibration gains shows on the clean-camera model, which was never shown a
+    // moved camera (the shipped one, trained on drawn poses, reads this one at theta 1.64 % as
+    // it is); the shipped one is held to the calibrated targets below.
     let rmse = |label: &str, extra: &[&str]| -> Vec<f64> {
+        let mut args = vec!["--model", "models/estimator_clean_camera"];
+        args.extend_from_slice(extra);
         bag_rmse(
             &dir.path().join("moved.mcap"),
             &dir.path().join(format!("est_{label}.json")),
-            extra,
+            &args,
         )
     };
     let before = rmse(
@@ -493,6 +499,16 @@ fn a_moved_camera_is_calibrated_from_a_recording() {
     let camera = d("cam.toml");
     let after = rmse("states", &["--camera", &camera]);
     eprintln!("RMSE % through the moved camera: {before:?}; calibrated: {after:?}");
+    let shipped = bag_rmse(
+        &dir.path().join("moved.mcap"),
+        &dir.path().join("est_shipped.json"),
+        &["--camera", &camera],
+    );
+    eprintln!("RMSE % of the shipped estimator, calibrated: {shipped:?}");
+    assert!(
+        shipped[0] < 0.5 && shipped[2] < 2.5,
+        "shipped, calibrated RMSE % {shipped:?}"
+    );
     assert!(
         after[0] < 0.5 && after[2] < 2.5,
         "calibrated RMSE % {after:?}"
