@@ -1,5 +1,6 @@
 //! `cartpole bench pipeline`: the nodes as three processes over DDS, as users run them. Per image
-//! size, for `--seconds` at 30 Hz: image-to-action latency (p50, p99, max), frames lost, steps
+//! size, for `--seconds` at 30 Hz: image-to-action latency (p50, p99, max after the warm-up, in
+//! which the estimator learns the camera; and the p99 over the whole run), frames lost, steps
 //! without a command, CPU % and RSS of each node (RSS after warm-up and at the end, for the
 //! soak), and where a frame's time goes stage by stage (`bench_stages`); then lockstep steps/s
 //! of the in-process launcher. With `--middleware zenoh` the nodes run over Zenoh, through a
@@ -60,6 +61,8 @@ struct SizeResult {
     frames_received: u64,
     frames_lost: u64,
     commands_missing: u64,
+    /// Image to action over the whole run, the warm-up included (the sim's own figures);
+    /// after the warm-up: `stages.image_to_action`.
     p50_ms: f64,
     p99_ms: f64,
     max_ms: f64,
@@ -420,7 +423,7 @@ pub fn run(args: &BenchPipelineArgs) -> Result<()> {
     }
     let _ = std::fs::remove_dir_all(&dir);
     println!(
-        "{:<9} {:>6} {:>9} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>14} {:>14} {:>14}",
+        "{:<9} {:>6} {:>9} {:>6} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>8} {:>14} {:>14} {:>14}",
         "size",
         "s",
         "frames",
@@ -429,6 +432,7 @@ pub fn run(args: &BenchPipelineArgs) -> Result<()> {
         "p50 ms",
         "p99 ms",
         "max ms",
+        "p99 all",
         "sim CPU",
         "est CPU",
         "ctl CPU",
@@ -438,15 +442,16 @@ pub fn run(args: &BenchPipelineArgs) -> Result<()> {
     );
     for r in &sizes {
         println!(
-            "{:<9} {:>6.0} {:>9} {:>6} {:>8} {:>8.2} {:>8.2} {:>8.2} {:>7.1}% {:>7.1}% {:>7.1}% {:>6.1} -> {:>5.1} {:>6.1} -> {:>5.1} {:>6.1} -> {:>5.1}",
+            "{:<9} {:>6.0} {:>9} {:>6} {:>8} {:>8.2} {:>8.2} {:>8.2} {:>8.2} {:>7.1}% {:>7.1}% {:>7.1}% {:>6.1} -> {:>5.1} {:>6.1} -> {:>5.1} {:>6.1} -> {:>5.1}",
             r.size,
             r.seconds,
             r.frames_published,
             r.frames_lost,
             r.commands_missing,
-            r.p50_ms,
+            r.stages.image_to_action.p50_ms,
+            r.stages.image_to_action.p99_ms,
+            r.stages.image_to_action.max_ms,
             r.p99_ms,
-            r.max_ms,
             r.camera_sim.cpu_pct,
             r.estimator.cpu_pct,
             r.controller.cpu_pct,

@@ -51,6 +51,9 @@ pub struct Breakdown {
     pub stages: Vec<StageFigures>,
     /// The whole path, stamp to command received.
     pub total: StageFigures,
+    /// Image to action: from the render's end (where a camera's frame would be taken) to the
+    /// command received, as the sim's own `image_to_action` measures it, after the warm-up.
+    pub image_to_action: StageFigures,
 }
 
 /// Joins `marks` by stamp; frames stamped before `from_ns` (the warm-up) are left out.
@@ -74,11 +77,13 @@ pub fn breakdown(marks: &[Mark], from_ns: i64) -> Breakdown {
         .filter_map(|marks| {
             let at: Vec<i64> = marks.iter().copied().collect::<Option<_>>()?;
             let mut row: Vec<f64> = at.windows(2).map(|w| ms(w[1] - w[0])).collect();
+            row.push(ms(at[PATH.len() - 1] - at[1]));
             row.push(ms(at[PATH.len() - 1] - at[0]));
             Some(row)
         })
         .collect();
-    let columns = PATH.len();
+    // Stages, then image to action, then the whole path (the slowest are the slowest paths).
+    let columns = PATH.len() + 1;
     rows.sort_by(|a, b| a[columns - 1].total_cmp(&b[columns - 1]));
     let slowest = ((rows.len() as f64 * SLOWEST_SHARE).ceil() as usize).min(rows.len());
     let figures = |col: usize, stage: &str, node: &str| {
@@ -106,6 +111,7 @@ pub fn breakdown(marks: &[Mark], from_ns: i64) -> Breakdown {
             .map(|(col, (stage, node, _))| figures(col, stage, node))
             .collect(),
         total: figures(columns - 1, "stamp to command", "all"),
+        image_to_action: figures(columns - 2, "image to action", "all"),
     }
 }
 
@@ -120,7 +126,7 @@ pub fn print(size: &str, b: &Breakdown) {
         "  {:<20} {:<11} {:>8} {:>8} {:>8} {:>10}",
         "stage", "node", "p50 ms", "p99 ms", "max ms", "tail ms"
     );
-    for s in b.stages.iter().chain([&b.total]) {
+    for s in b.stages.iter().chain([&b.total, &b.image_to_action]) {
         println!(
             "  {:<20} {:<11} {:>8.3} {:>8.3} {:>8.3} {:>10.3}",
             s.stage, s.node, s.p50_ms, s.p99_ms, s.max_ms, s.slowest_mean_ms
@@ -172,6 +178,9 @@ mod tests {
         assert!((cnn.slowest_mean_ms - 5.0).abs() < 1e-9);
         assert!((b.total.p50_ms - 1.2).abs() < 1e-9);
         assert!((b.total.max_ms - 6.1).abs() < 1e-9);
+        // From the render's end: the whole path less the render's 0.1 ms.
+        assert!((b.image_to_action.p50_ms - 1.1).abs() < 1e-9);
+        assert!((b.image_to_action.max_ms - 6.0).abs() < 1e-9);
         let render = &b.stages[0];
         assert_eq!(render.stage, "render");
         assert!((render.slowest_mean_ms - 0.1).abs() < 1e-9);

@@ -147,17 +147,38 @@ impl WallFlattener {
         let late = self.frames >= LEARNING_FRAMES;
         for y in 0..h {
             let (left, right) = hidden.columns(y as f64 + 0.5);
-            for x in 0..w {
-                let i = y * w + x;
-                let xc = x as f64 + 0.5;
-                if (late && self.counts[i] >= MIN_SAMPLES) || (xc > left && xc < right) {
+            // The columns left and right of the hidden span (pixel centres outside the open
+            // interval), each learnt as one run: branch-free, so the adds vectorise.
+            let first_hidden = ((left - 0.5).floor() + 1.0).clamp(0.0, w as f64) as usize;
+            let past_hidden = ((right - 0.5).ceil()).clamp(first_hidden as f64, w as f64) as usize;
+            let (first_hidden, past_hidden) = if right > left {
+                (first_hidden, past_hidden)
+            } else {
+                (w, w)
+            };
+            for (from, to) in [(0, first_hidden), (past_hidden, w)] {
+                let (a, b) = (y * w + from, y * w + to);
+                if late {
+                    // Only the pixels still unknown learn, one at a time.
+                    for i in a..b {
+                        if self.counts[i] < MIN_SAMPLES {
+                            self.learn_pixel(img, i);
+                        }
+                    }
                     continue;
                 }
-                self.counts[i] = self.counts[i].saturating_add(1);
-                for c in 0..3 {
-                    let v = img.data[i * 3 + c] as u32;
-                    self.sums[i * 3 + c] += v;
-                    self.squares[i * 3 + c] += v * v;
+                for n in &mut self.counts[a..b] {
+                    *n = n.saturating_add(1);
+                }
+                let px = &img.data[a * 3..b * 3];
+                for ((sum, square), &v) in self.sums[a * 3..b * 3]
+                    .iter_mut()
+                    .zip(&mut self.squares[a * 3..b * 3])
+                    .zip(px)
+                {
+                    let v = v as u32;
+                    *sum += v;
+                    *square += v * v;
                 }
             }
         }
@@ -182,6 +203,15 @@ impl WallFlattener {
                 self.squares = Vec::new();
                 self.counts = Vec::new();
             }
+        }
+    }
+
+    fn learn_pixel(&mut self, img: &RgbImage, i: usize) {
+        self.counts[i] = self.counts[i].saturating_add(1);
+        for c in 0..3 {
+            let v = img.data[i * 3 + c] as u32;
+            self.sums[i * 3 + c] += v;
+            self.squares[i * 3 + c] += v * v;
         }
     }
 
