@@ -345,9 +345,7 @@ impl WallFlattener {
                 // reference's wall.
                 let t = wall.target[i] as f32;
                 for c in 0..3 {
-                    out[c] = (px[c] as f32 + (1.0 - alpha) * (t - known[c]))
-                        .round()
-                        .clamp(0.0, 255.0) as u8;
+                    out[c] = to_level(px[c] as f32 + (1.0 - alpha) * (t - known[c]));
                 }
             }
         }
@@ -438,6 +436,23 @@ impl FlatFrame<'_> {
             FlatFrame::Flat(img) => img,
         }
     }
+}
+
+/// `v.round().clamp(0.0, 255.0) as u8`, bit for bit, without `f32::round`: on baseline x86-64
+/// that is a libm call, three per pixel, 12 % of a foreign camera's front end (`perf`). The
+/// truncation is an instruction, and `v - trunc` is exact for |v| < 2^23; a NaN gives 0, as
+/// the cast does.
+fn to_level(v: f32) -> u8 {
+    let t = v as i32;
+    let frac = v - t as f32;
+    let rounded = if frac >= 0.5 {
+        t.saturating_add(1)
+    } else if frac <= -0.5 {
+        t.saturating_sub(1)
+    } else {
+        t
+    };
+    rounded.clamp(0, 255) as u8
 }
 
 /// Fills a row's unknown pixels from its known ones: between two, interpolated; beyond the
@@ -551,6 +566,38 @@ mod tests {
     /// One frame learnt from, measured as the camera front measures it.
     fn learn(flattener: &mut WallFlattener, img: &RgbImage) {
         flattener.observe(img, frame_geometry::measure(img).as_ref(), None);
+    }
+
+    /// The fast rounding is `round`, `clamp` and the cast, on every value a flattened level
+    /// can take and on the edges between them.
+    #[test]
+    fn levels_round_as_f32_round_does() {
+        let reference = |v: f32| v.round().clamp(0.0, 255.0) as u8;
+        let mut v = -300.0f32;
+        while v < 600.0 {
+            for x in [
+                v,
+                v.next_up(),
+                v.next_down(),
+                v + 0.5,
+                (v + 0.5).next_down(),
+            ] {
+                assert_eq!(to_level(x), reference(x), "{x}");
+            }
+            v += 0.25;
+        }
+        for x in [
+            f32::NAN,
+            0.49999997,
+            -0.5,
+            -0.49999997,
+            254.5,
+            255.49998,
+            1e9,
+            -1e9,
+        ] {
+            assert_eq!(to_level(x), reference(x), "{x}");
+        }
     }
 
     fn mean_difference(a: &[u8], b: &[u8]) -> f64 {
