@@ -288,18 +288,28 @@ mod tests {
         assert_eq!(ekf.take_nis(), None, "taken: it starts over");
     }
 
+    /// A step whose measurement is the filter's own prediction: accepted, so it confirms.
+    fn confirm(ekf: &mut Ekf, a: Action) {
+        ekf.predict(a);
+        let agreeing = ekf.state().unwrap();
+        assert!(ekf.update(agreeing).unwrap() < GATE_NIS);
+    }
+
+    /// A step whose measurement `z` the gate refuses, the state kept.
+    fn assert_gated(ekf: &mut Ekf, a: Action, z: [f64; 4]) {
+        ekf.predict(a);
+        let before = ekf.state().unwrap();
+        assert!(ekf.update(z).unwrap() > GATE_NIS);
+        assert_eq!(ekf.state().unwrap(), before);
+    }
+
     #[test]
     fn gating_skips_outliers_and_restarts_when_stuck() {
         let mut ekf = Ekf::new(&noise());
         ekf.update([0.0; 4]);
         // A second measurement that agrees confirms the start.
-        ekf.predict(Action::PushRight);
-        let agreeing = ekf.state().unwrap();
-        assert!(ekf.update(agreeing).unwrap() < GATE_NIS);
-        ekf.predict(Action::PushRight);
-        let before = ekf.state().unwrap();
-        assert!(ekf.update([1.0, 0.0, 0.0, 0.0]).unwrap() > GATE_NIS);
-        assert_eq!(ekf.state().unwrap(), before);
+        confirm(&mut ekf, Action::PushRight);
+        assert_gated(&mut ekf, Action::PushRight, [1.0, 0.0, 0.0, 0.0]);
         // The first was gated above; the MAX_GATED-th in a row restarts from the measurement.
         for _ in 1..MAX_GATED {
             ekf.predict(Action::PushRight);
@@ -320,13 +330,8 @@ mod tests {
         ekf.predict(Action::PushRight);
         assert!(ekf.update([0.0, 0.2, 0.0, 0.0]).unwrap() > GATE_NIS);
         assert_eq!(ekf.state().unwrap(), [0.0, 0.2, 0.0, 0.0]);
-        ekf.predict(Action::PushLeft);
-        let agreeing = ekf.state().unwrap();
-        assert!(ekf.update(agreeing).unwrap() < GATE_NIS);
+        confirm(&mut ekf, Action::PushLeft);
         // Confirmed: an outlier now is skipped, the state kept.
-        ekf.predict(Action::PushLeft);
-        let before = ekf.state().unwrap();
-        assert!(ekf.update([0.0, 3.6, 0.0, 0.0]).unwrap() > GATE_NIS);
-        assert_eq!(ekf.state().unwrap(), before);
+        assert_gated(&mut ekf, Action::PushLeft, [0.0, 3.6, 0.0, 0.0]);
     }
 }

@@ -495,22 +495,11 @@ mod tests {
     /// cart is out of view only past 2.4 - (25 + 6) / 125 = 2.152 m.
     #[test]
     fn a_cart_near_the_track_end_is_out_of_a_zoomed_cameras_view() {
-        let cam = CameraModel {
-            pose: Pose {
-                zoom: 1.1,
-                ..Default::default()
-            },
+        let (cal, _, _) = calibrate_and_compare(Pose {
+            zoom: 1.1,
             ..Default::default()
-        };
-        let mut r = Renderer::new(600, 400).unwrap();
-        cam.configure(&mut r);
-        let samples: Vec<_> = (-8..=8)
-            .map(|i| i as f64 * 0.2)
-            .filter_map(|x| cart_centre(&r.render(&State::new(x, 0.0, 0.0, 0.0))).map(|c| (x, c)))
-            .collect();
-        let window = Calibration::from_samples(&samples, 600, 400)
-            .unwrap()
-            .window;
+        });
+        let window = cal.window;
         assert!(window.x < 0.0 && window.width > 600.0, "{window:?}");
         let size = (600, 400);
         for x in [0.0, -1.5, 1.5, 1.9, -1.9] {

@@ -172,12 +172,14 @@ impl CameraFront {
         let Some(wall) = self.wall.as_mut().filter(|_| large) else {
             return self.pre.to_frame64_into(img, out);
         };
-        let (fits, flattened) = (wall.fits(), wall.fit_report().is_some_and(|f| f.flattening));
+        let before = wall.fit_report();
         wall.observe(img, seen.as_ref(), self.window.as_ref());
         let frame = wall.flatten(img, self.window.as_ref());
-        // A new wall changes the frames it flattens (or starts or stops flattening them).
-        self.view_changed |=
-            wall.fits() != fits && (flattened || wall.fit_report().is_some_and(|f| f.flattening));
+        // A new fit (each is made at a later frame count, so its report differs) changes the
+        // frames it flattens, or starts or stops flattening them.
+        let after = wall.fit_report();
+        let flattens = |f: Option<WallFit>| f.is_some_and(|f| f.flattening);
+        self.view_changed |= after != before && (flattens(before) || flattens(after));
         let done = self.pre.to_frame64_into(frame.image(), out);
         wall.recycle(frame);
         done

@@ -14,7 +14,7 @@
 //! stronger neighbours, and becomes the same mix with the reference's wall.
 
 use super::frame_geometry::FrameGeometry;
-use crate::sim::render::{SCREEN_HEIGHT, SCREEN_WIDTH};
+use crate::sim::render::{CART_WIDTH, CART_Y, SCREEN_HEIGHT, SCREEN_WIDTH};
 use crate::vision::{RgbImage, Window};
 
 /// Frames it learns from (10 s at 30 Hz, as the self-calibration), then holds, unless some
@@ -36,7 +36,7 @@ const MIN_SAMPLES: u16 = 3;
 /// the line and 16 below, 25 columns each side; the pole rises from the axle, 6.5 rows above
 /// the line, 125 long and 5 wide each side, leaning up to `MAX_LEAN` either way (episodes end
 /// at 0.21 rad). `HIDDEN_MARGIN` more all round for blur and a roll of 2 degrees.
-const CART_HALF_WIDTH: f64 = 25.0;
+const CART_HALF_WIDTH: f64 = CART_WIDTH / 2.0;
 const CART_ABOVE_LINE: f64 = 14.0;
 const CART_BELOW_LINE: f64 = 16.0;
 const AXLE_ABOVE_LINE: f64 = 6.5;
@@ -44,8 +44,9 @@ const POLE_LENGTH: f64 = 125.0;
 const POLE_HALF_WIDTH: f64 = 5.0;
 const MAX_LEAN: f64 = 0.3;
 const HIDDEN_MARGIN: f64 = 8.0;
-/// The track line's rows on the reference canvas (gymnasium's `hline` at y = 100, flipped).
-const LINE_TOP_CANVAS: f64 = SCREEN_HEIGHT - 100.0 - 1.0;
+/// The track line's rows on the reference canvas (gymnasium's `hline` at the cart's y, 100,
+/// flipped).
+const LINE_TOP_CANVAS: f64 = SCREEN_HEIGHT - CART_Y - 1.0;
 /// A neighbour this much further (RGB distance) from the wall than a pixel, and `MIX_RATIO`
 /// times as far, may be the colour the pixel is a mix of. Less would take a noisy pole's own
 /// pixels for mixes of each other and whiten it.
@@ -95,8 +96,6 @@ pub struct WallFlattener {
     counts: Vec<u16>,
     frames: usize,
     next_fit: usize,
-    /// Walls fitted so far.
-    fits: u64,
     wall: Option<Wall>,
     flat: Vec<u8>,
     distance: Vec<f32>,
@@ -261,12 +260,6 @@ impl WallFlattener {
         };
         wall.look_through(w, h, window);
         self.wall = Some(wall);
-        self.fits += 1;
-    }
-
-    /// Walls fitted so far (each may change how frames are flattened).
-    pub fn fits(&self) -> u64 {
-        self.fits
     }
 
     /// `img` with its wall replaced by the reference's (as seen through `window`), or `img` itself
