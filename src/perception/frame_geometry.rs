@@ -44,14 +44,21 @@ struct Luminance {
 
 impl Luminance {
     fn of(img: &RgbImage) -> Self {
+        // The sums first, the division in a pass of its own: over a plain slice it vectorises,
+        // and it was a fifth of a learning frame's time done pixel by pixel (`perf`). The sums
+        // of three levels are exact in f32, so the values are the same bit for bit.
+        let mut values: Vec<f32> = img
+            .data
+            .chunks_exact(3)
+            .map(|p| (p[0] as u16 + p[1] as u16 + p[2] as u16) as f32)
+            .collect();
+        for v in &mut values {
+            *v /= 3.0;
+        }
         Self {
             width: img.width,
             height: img.height,
-            values: img
-                .data
-                .chunks_exact(3)
-                .map(|p| (p[0] as f32 + p[1] as f32 + p[2] as f32) / 3.0)
-                .collect(),
+            values,
         }
     }
 }

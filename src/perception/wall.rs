@@ -98,13 +98,24 @@ pub struct WallFlattener {
     next_fit: usize,
     wall: Option<Wall>,
     flat: Vec<u8>,
+    /// Per channel: squared differences from the wall, then how much of it is wall.
+    scratch: Vec<f32>,
     distance: Vec<f32>,
+    /// Each pixel's largest neighbour distance within the mix radius (`neighbourhood_max`).
+    reach: Vec<f32>,
+    /// The row pass of `reach`.
+    row_reach: Vec<f32>,
 }
 
 #[derive(Debug, Clone)]
 struct Wall {
-    /// Per pixel its colour, or None where no sample of it and none in its row.
-    rgb: Vec<Option<[f32; 3]>>,
+    /// Per pixel its colour, three channels; 0 where `has_colour` is false (no sample of it and
+    /// none in its row).
+    colour: Vec<f32>,
+    has_colour: Vec<bool>,
+    /// Per channel, what the reference shows there less this wall's colour (0 where it has
+    /// none): a bare wall pixel flattens to its level plus this.
+    offset: Vec<f32>,
     fit: WallFit,
     /// What the reference shows in each pixel (grey level), for `target_window`.
     target: Vec<u8>,
@@ -247,8 +258,16 @@ impl WallFlattener {
         for row in rgb.chunks_exact_mut(w) {
             fill_row(row);
         }
+        let mut colour = vec![0f32; 3 * w * h];
+        for (dst, px) in colour.chunks_exact_mut(3).zip(&rgb) {
+            if let Some(px) = px {
+                dst.copy_from_slice(px);
+            }
+        }
         let mut wall = Wall {
-            rgb,
+            has_colour: rgb.iter().map(Option::is_some).collect(),
+            colour,
+            offset: Vec::new(),
             fit: WallFit {
                 frames: self.frames,
                 known_share: known as f64 / (w * h) as f64,
@@ -258,7 +277,16 @@ impl WallFlattener {
             target: Vec::new(),
             target_window: None,
         };
-        wall.look_through(w, h, window);
+        // The reference through the same window is the same: a refit keeps it (drawing it is
+        // a large share of a fit).
+        match self.wall.take() {
+            Some(old) if old.target_window == Some(window.copied()) => {
+                wall.target = old.target;
+                wall.target_window = old.target_window;
+                wall.compare(w);
+            }
+            _ => wall.look_through(w, h, window),
+        }
         self.wall = Some(wall);
     }
 
@@ -276,72 +304,98 @@ impl WallFlattener {
         if !wall.fit.flattening {
             return FlatFrame::Seen(img);
         }
+        // In passes over whole buffers where it can (they vectorise); only the pixels that
+        // stand out from the wall take the per-pixel path.
         let (w, h) = (img.width, img.height);
         let lo = (NOISE_SIGMAS * wall.fit.noise as f32).max(MIN_NOISE_FLOOR);
-        // Each pixel's distance from its wall colour (0 where its wall is unknown).
+        // Each pixel's distance from its wall colour (0 where its wall is unknown), from the
+        // squared differences of its channels.
+        self.scratch.clear();
+        self.scratch.extend(
+            img.data
+                .iter()
+                .zip(&wall.colour)
+                .map(|(&v, &k)| (v as f32 - k).powi(2)),
+        );
         self.distance.clear();
         self.distance
-            .extend(img.data.chunks_exact(3).zip(&wall.rgb).map(|(px, known)| {
-                known.map_or(0.0, |k| {
-                    (0..3)
-                        .map(|c| (px[c] as f32 - k[c]).powi(2))
-                        .sum::<f32>()
-                        .sqrt()
-                })
-            }));
+            .extend(
+                self.scratch
+                    .chunks_exact(3)
+                    .zip(&wall.has_colour)
+                    .map(|(sq, &has)| {
+                        if has {
+                            (sq[0] + sq[1] + sq[2]).sqrt()
+                        } else {
+                            0.0
+                        }
+                    }),
+            );
         let r = (MIX_RADIUS_CANVAS_PX * w as f64 / SCREEN_WIDTH)
             .ceil()
             .max(1.0) as usize;
-        self.flat.resize(img.data.len(), 0);
+        neighbourhood_max(&self.distance, w, r, &mut self.row_reach, &mut self.reach);
+        // How much of each channel is wall: 1 on the bare wall (and where the wall is unknown,
+        // whose offset is 0).
+        let keep = &mut self.scratch;
+        keep.clear();
+        keep.resize(img.data.len(), 1.0);
         for y in 0..h {
             for x in 0..w {
                 let i = y * w + x;
-                let px = &img.data[i * 3..][..3];
-                let out = &mut self.flat[i * 3..][..3];
-                let Some(known) = wall.rgb[i] else {
-                    out.copy_from_slice(px);
-                    continue;
-                };
                 let d = self.distance[i];
+                if d <= lo {
+                    continue;
+                }
+                let px = &img.data[i * 3..][..3];
+                let known = &wall.colour[i * 3..][..3];
                 // How much of the pixel is foreground: a blurred edge is a mix of the wall and
                 // a colour a neighbour shows wholly, so its share is its projection on the line
                 // from the wall to that neighbour, the smallest such share near it.
-                let alpha = if d <= lo {
-                    0.0
+                let v: [f32; 3] = std::array::from_fn(|c| px[c] as f32 - known[c]);
+                let mut share = ((d - lo) / FADE_ALONE).min(1.0);
+                let stronger = (d * MIX_RATIO).max(d + FADE);
+                // No neighbour that far out: nothing to search (most candidates on a noisy
+                // wall).
+                let rows = if self.reach[i] < stronger {
+                    0..0
                 } else {
-                    let v: [f32; 3] = std::array::from_fn(|c| px[c] as f32 - known[c]);
-                    let mut share = ((d - lo) / FADE_ALONE).min(1.0);
-                    for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
-                        for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
-                            let j = yy * w + xx;
-                            if self.distance[j] < (d * MIX_RATIO).max(d + FADE) {
-                                continue;
-                            }
-                            // The neighbour's colour against this pixel's wall: is this pixel
-                            // on the line from the wall to it?
-                            let n = &img.data[j * 3..][..3];
-                            let u: [f32; 3] = std::array::from_fn(|c| n[c] as f32 - known[c]);
-                            let uu: f32 = u.iter().map(|a| a * a).sum();
-                            let a = (0..3).map(|c| v[c] * u[c]).sum::<f32>() / uu;
-                            let off: f32 = (0..3)
-                                .map(|c| (v[c] - a * u[c]).powi(2))
-                                .sum::<f32>()
-                                .sqrt();
-                            if a > 0.0 && off <= lo + MIX_TOLERANCE * d {
-                                share = share.min(a);
-                            }
+                    y.saturating_sub(r)..(y + r + 1).min(h)
+                };
+                for yy in rows {
+                    for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
+                        let j = yy * w + xx;
+                        if self.distance[j] < stronger {
+                            continue;
+                        }
+                        // The neighbour's colour against this pixel's wall: is this pixel on
+                        // the line from the wall to it?
+                        let n = &img.data[j * 3..][..3];
+                        let u: [f32; 3] = std::array::from_fn(|c| n[c] as f32 - known[c]);
+                        let uu: f32 = u.iter().map(|a| a * a).sum();
+                        let a = (0..3).map(|c| v[c] * u[c]).sum::<f32>() / uu;
+                        let off: f32 = (0..3)
+                            .map(|c| (v[c] - a * u[c]).powi(2))
+                            .sum::<f32>()
+                            .sqrt();
+                        if a > 0.0 && off <= lo + MIX_TOLERANCE * d {
+                            share = share.min(a);
                         }
                     }
-                    share.clamp(0.0, 1.0)
-                };
-                // The mix of foreground and wall becomes the same mix of foreground and the
-                // reference's wall.
-                let t = wall.target[i] as f32;
-                for c in 0..3 {
-                    out[c] = to_level(px[c] as f32 + (1.0 - alpha) * (t - known[c]));
                 }
+                keep[i * 3..][..3].fill(1.0 - share.clamp(0.0, 1.0));
             }
         }
+        // The mix of foreground and wall becomes the same mix of foreground and the reference's
+        // wall.
+        self.flat.clear();
+        self.flat.extend(
+            img.data
+                .iter()
+                .zip(keep.iter())
+                .zip(&wall.offset)
+                .map(|((&v, &keep), &offset)| to_level(v as f32 + keep * offset)),
+        );
         FlatFrame::Flat(RgbImage {
             width: img.width,
             height: img.height,
@@ -410,8 +464,28 @@ impl Wall {
         if self.target_window != Some(window.copied()) {
             self.target = reference_wall(w, h, window);
             self.target_window = Some(window.copied());
-            self.fit.flattening =
-                !same_as_reference(&self.rgb, &self.target, self.fit.noise as f32, w);
+            self.compare(w);
+        }
+    }
+
+    /// Whether this wall (`w` pixels a row) differs from the reference's `target`, and if so,
+    /// by how much in each channel.
+    fn compare(&mut self, w: usize) {
+        let noise = self.fit.noise as f32;
+        self.fit.flattening =
+            !same_as_reference(&self.colour, &self.has_colour, &self.target, noise, w);
+        self.offset.clear();
+        if self.fit.flattening {
+            self.offset.extend(
+                self.colour
+                    .chunks_exact(3)
+                    .zip(&self.has_colour)
+                    .zip(&self.target)
+                    .flat_map(|((k, &has), &t)| {
+                        let t = t as f32;
+                        std::array::from_fn::<f32, 3, _>(|c| if has { t - k[c] } else { 0.0 })
+                    }),
+            );
         }
     }
 }
@@ -434,18 +508,47 @@ impl FlatFrame<'_> {
 /// `v.round().clamp(0.0, 255.0) as u8`, bit for bit, without `f32::round`: on baseline x86-64
 /// that is a libm call, three per pixel, 12 % of a foreign camera's front end (`perf`). The
 /// truncation is an instruction, and `v - trunc` is exact for |v| < 2^23; a NaN gives 0, as
-/// the cast does.
+/// the cast does. The rounding's direction is added as comparisons, not taken as branches: a
+/// noisy frame's fractions are random, and mispredicted branches were most of the flattening's
+/// time (`perf annotate`).
 fn to_level(v: f32) -> u8 {
+    // Every level below -1 or above 256 ends as 0 or 255 anyway, and inside that range the
+    // sums below cannot overflow, so the pass over a frame vectorises. A NaN stays a NaN.
+    let v = v.clamp(-1.0, 256.0);
     let t = v as i32;
     let frac = v - t as f32;
-    let rounded = if frac >= 0.5 {
-        t.saturating_add(1)
-    } else if frac <= -0.5 {
-        t.saturating_sub(1)
-    } else {
-        t
-    };
+    let rounded = t + (frac >= 0.5) as i32 - (frac <= -0.5) as i32;
     rounded.clamp(0, 255) as u8
+}
+
+/// `out[i]`: the largest of `values` (rows of `w`) within `r` rows and `r` columns of pixel `i`,
+/// the image's edges cut off; `rows` holds the row pass. Both passes are maxima of whole
+/// shifted slices, which vectorise.
+fn neighbourhood_max(values: &[f32], w: usize, r: usize, rows: &mut Vec<f32>, out: &mut Vec<f32>) {
+    rows.clear();
+    rows.extend_from_slice(values);
+    for (row, from) in rows.chunks_exact_mut(w).zip(values.chunks_exact(w)) {
+        for k in 1..=r.min(w - 1) {
+            for (m, &v) in row[..w - k].iter_mut().zip(&from[k..]) {
+                *m = m.max(v);
+            }
+            for (m, &v) in row[k..].iter_mut().zip(&from[..w - k]) {
+                *m = m.max(v);
+            }
+        }
+    }
+    out.clear();
+    out.extend_from_slice(rows);
+    let h = values.len() / w;
+    for y in 0..h {
+        let near = y.saturating_sub(r)..(y + r + 1).min(h);
+        for yy in near.filter(|&yy| yy != y) {
+            let (src, dst) = (&rows[yy * w..][..w], &mut out[y * w..][..w]);
+            for (m, &v) in dst.iter_mut().zip(src) {
+                *m = m.max(v);
+            }
+        }
+    }
 }
 
 /// Fills a row's unknown pixels from its known ones: between two, interpolated; beyond the
@@ -506,18 +609,32 @@ fn reference_wall(w: usize, h: usize, window: Option<&Window>) -> Vec<u8> {
 /// Whether the learnt wall (`w` pixels a row) is the reference's own, up to its noise. The
 /// track line's pixels and the rows next to them do not count: where a moved camera's line
 /// falls, and how its edges blend, is the calibration's business, not the wall's.
-fn same_as_reference(rgb: &[Option<[f32; 3]>], target: &[u8], noise: f32, w: usize) -> bool {
+fn same_as_reference(
+    colour: &[f32],
+    has_colour: &[bool],
+    target: &[u8],
+    noise: f32,
+    w: usize,
+) -> bool {
     let limit = SAME_DISTANCE + NOISE_SIGMAS * noise;
-    let near_line = |i: usize| {
-        (-(LINE_ROWS_IGNORED as isize)..=LINE_ROWS_IGNORED as isize).any(|k| {
-            let j = i as isize + k * w as isize;
-            j >= 0 && (j as usize) < target.len() && target[j as usize] < 255
-        })
-    };
+    // The pixels within `LINE_ROWS_IGNORED` rows of a line pixel in their column, marked from
+    // the line's few pixels (asking each pixel about its column was most of a refit's time).
+    let mut near_line = vec![false; target.len()];
+    for j in (0..target.len()).filter(|&j| target[j] < 255) {
+        let (row, column) = (j / w, j % w);
+        let rows = row.saturating_sub(LINE_ROWS_IGNORED)..=row + LINE_ROWS_IGNORED;
+        for i in rows.map(|r| r * w + column).filter(|&i| i < target.len()) {
+            near_line[i] = true;
+        }
+    }
     let (mut known, mut off) = (0usize, 0usize);
-    for (i, (px, &t)) in rgb.iter().zip(target).enumerate() {
-        let Some(px) = px else { continue };
-        if t < 255 || near_line(i) {
+    for (i, ((px, &has), &t)) in colour
+        .chunks_exact(3)
+        .zip(has_colour)
+        .zip(target)
+        .enumerate()
+    {
+        if !has || t < 255 || near_line[i] {
             continue;
         }
         known += 1;
@@ -590,6 +707,28 @@ mod tests {
             -1e9,
         ] {
             assert_eq!(to_level(x), reference(x), "{x}");
+        }
+    }
+
+    /// The two-pass maximum is the maximum over each pixel's clipped square, at the edges and
+    /// on images narrower or shorter than the square.
+    #[test]
+    fn the_neighbourhood_maximum_is_the_squares() {
+        for (w, h, r) in [(7usize, 5usize, 2usize), (3, 9, 4), (1, 4, 1), (12, 1, 3)] {
+            let values: Vec<f32> = (0..w * h).map(|i| ((i * 7919) % 31) as f32 * 0.5).collect();
+            let (mut rows, mut out) = (Vec::new(), Vec::new());
+            neighbourhood_max(&values, w, r, &mut rows, &mut out);
+            for y in 0..h {
+                for x in 0..w {
+                    let mut m = f32::MIN;
+                    for yy in y.saturating_sub(r)..(y + r + 1).min(h) {
+                        for xx in x.saturating_sub(r)..(x + r + 1).min(w) {
+                            m = m.max(values[yy * w + xx]);
+                        }
+                    }
+                    assert_eq!(out[y * w + x], m, "{w}x{h} r {r} at ({x}, {y})");
+                }
+            }
         }
     }
 
