@@ -97,6 +97,12 @@ pub struct WallFlattener {
     frames: usize,
     next_fit: usize,
     wall: Option<Wall>,
+    buffers: Flattening,
+}
+
+/// The buffers a frame is flattened in, kept from frame to frame.
+#[derive(Debug, Clone, Default)]
+struct Flattening {
     flat: Vec<u8>,
     /// Per channel: squared differences from the wall, then how much of it is wall.
     scratch: Vec<f32>,
@@ -304,6 +310,49 @@ impl WallFlattener {
         if !wall.fit.flattening {
             return FlatFrame::Seen(img);
         }
+        self.buffers.run(img, wall);
+        FlatFrame::Flat(RgbImage {
+            width: img.width,
+            height: img.height,
+            data: std::mem::take(&mut self.buffers.flat),
+        })
+    }
+
+    /// Hands the buffer of a flattened frame back for the next one.
+    pub fn recycle(&mut self, frame: FlatFrame<'_>) {
+        if let FlatFrame::Flat(img) = frame {
+            self.buffers.flat = img.data;
+        }
+    }
+
+    /// The latest fit, once one is made.
+    pub fn fit_report(&self) -> Option<WallFit> {
+        self.wall.as_ref().map(|w| w.fit)
+    }
+}
+
+impl Flattening {
+    /// `img` flattened against `wall` into `flat`. Compiled twice: for AVX2 where the CPU has
+    /// it (8 lanes to baseline x86-64's 4), else for the baseline. Neither fuses a multiply and
+    /// an add, so both give the same bits.
+    fn run(&mut self, img: &RgbImage, wall: &Wall) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has the feature the function is compiled for.
+            return unsafe { self.run_avx2(img, wall) };
+        }
+        self.passes(img, wall)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn run_avx2(&mut self, img: &RgbImage, wall: &Wall) {
+        self.passes(img, wall)
+    }
+
+    /// The flattening itself, inlined into both of the above.
+    #[inline(always)]
+    fn passes(&mut self, img: &RgbImage, wall: &Wall) {
         // In passes over whole buffers where it can (they vectorise); only the pixels that
         // stand out from the wall take the per-pixel path.
         let (w, h) = (img.width, img.height);
@@ -396,23 +445,6 @@ impl WallFlattener {
                 .zip(&wall.offset)
                 .map(|((&v, &keep), &offset)| to_level(v as f32 + keep * offset)),
         );
-        FlatFrame::Flat(RgbImage {
-            width: img.width,
-            height: img.height,
-            data: std::mem::take(&mut self.flat),
-        })
-    }
-
-    /// Hands the buffer of a flattened frame back for the next one.
-    pub fn recycle(&mut self, frame: FlatFrame<'_>) {
-        if let FlatFrame::Flat(img) = frame {
-            self.flat = img.data;
-        }
-    }
-
-    /// The latest fit, once one is made.
-    pub fn fit_report(&self) -> Option<WallFit> {
-        self.wall.as_ref().map(|w| w.fit)
     }
 }
 
@@ -511,6 +543,7 @@ impl FlatFrame<'_> {
 /// the cast does. The rounding's direction is added as comparisons, not taken as branches: a
 /// noisy frame's fractions are random, and mispredicted branches were most of the flattening's
 /// time (`perf annotate`).
+#[inline(always)]
 fn to_level(v: f32) -> u8 {
     // Every level below -1 or above 256 ends as 0 or 255 anyway, and inside that range the
     // sums below cannot overflow, so the pass over a frame vectorises. A NaN stays a NaN.
@@ -524,6 +557,7 @@ fn to_level(v: f32) -> u8 {
 /// `out[i]`: the largest of `values` (rows of `w`) within `r` rows and `r` columns of pixel `i`,
 /// the image's edges cut off; `rows` holds the row pass. Both passes are maxima of whole
 /// shifted slices, which vectorise.
+#[inline(always)]
 fn neighbourhood_max(values: &[f32], w: usize, r: usize, rows: &mut Vec<f32>, out: &mut Vec<f32>) {
     rows.clear();
     rows.extend_from_slice(values);
