@@ -78,7 +78,7 @@ fn three_hosts(env: &[(&str, &str)]) -> Run {
 }
 
 /// The closed loop ran across the hosts: 30 Hz, all but `frames_may_drop` of the frames received
-/// (a fraction), nearly every step commanded in time (all but `steps_may_miss`).
+/// (a fraction), most steps commanded in time (all but `steps_may_miss`, a fraction).
 fn assert_loop_closed(run: &Run, frames_may_drop: f64, steps_may_miss: f64) {
     let (sim, est, ctl, hosts) = (&run.sim, &run.est, &run.ctl, &run.hosts);
     let published = sim["frames_published"].as_u64().unwrap();
@@ -117,8 +117,12 @@ fn assert_loop_closed(run: &Run, frames_may_drop: f64, steps_may_miss: f64) {
         .filter(|k| *k != "step gap")
         .collect();
     assert!(refused.is_empty(), "{est}");
-    // ...and the controller's host commanded nearly every step in time (runs here: 0, 1 and
-    // 12 of 600 late; with the default wait, 182 of 290).
+    // ...and the controller's host commanded most steps in time. The three "hosts" share two
+    // cores, and the sim's RustDDS thread alone spends ~19 ms of every 33 ms frame sending the
+    // image (RustDDS multicasts it to every participant on the LAN: docs/ros.md, "Across
+    // hosts"), so how many commands miss the 30 ms wait follows the machine's load: 10-13 of
+    // 600 in runs on their own, 75 of 600 in CI's full suite (2026-12-23), 100 of 600 beside a
+    // `perf record -a`; with the default wait, 182 of 290.
     let missing = sim["commands_missing"].as_u64().unwrap();
     assert!(
         missing as f64 <= steps_may_miss * published as f64,
@@ -133,7 +137,7 @@ fn the_loop_closes_across_three_hosts_on_a_bridge() {
     if rerun_in_netns("the_loop_closes_across_three_hosts_on_a_bridge") {
         return;
     }
-    assert_loop_closed(&three_hosts(&[]), 0.0, 0.1);
+    assert_loop_closed(&three_hosts(&[]), 0.0, 0.25);
 }
 
 /// The same loop over Zenoh, on a LAN that carries no multicast: a Zenoh router on host 1
