@@ -98,6 +98,8 @@ pub struct WallFlattener {
     next_fit: usize,
     wall: Option<Wall>,
     buffers: Flattening,
+    /// The known pixels' variances, kept from fit to fit.
+    variances: Vec<f64>,
 }
 
 /// The buffers a frame is flattened in, kept from frame to frame.
@@ -233,26 +235,32 @@ impl WallFlattener {
 
     fn fit(&mut self, window: Option<&Window>) {
         let (w, h) = self.size;
-        let mut rgb: Vec<Option<[f32; 3]>> = vec![None; w * h];
-        let mut variances = Vec::new();
-        for (i, px) in rgb.iter_mut().enumerate() {
-            let n = self.counts[i];
-            if n < MIN_SAMPLES {
-                continue;
-            }
-            let n = n as f64;
-            let mut mean = [0f32; 3];
-            let mut var = 0.0;
-            for (c, channel) in mean.iter_mut().enumerate() {
-                let m = self.sums[i * 3 + c] as f64 / n;
-                *channel = m as f32;
-                var += (self.squares[i * 3 + c] as f64 / n - m * m).max(0.0);
-            }
-            variances.push(var);
-            *px = Some(mean);
-        }
+        // The last fit's buffers are filled again: fresh ones would fault in ~8 MB a fit.
+        let mut old = self.wall.take();
+        let (mut colour, mut has_colour, offset) =
+            old.as_mut().map_or_else(Default::default, |o| {
+                (
+                    std::mem::take(&mut o.colour),
+                    std::mem::take(&mut o.has_colour),
+                    std::mem::take(&mut o.offset),
+                )
+            });
+        let variances = &mut self.variances;
+        pixel_means(
+            (&self.counts, &self.sums, &self.squares),
+            &mut colour,
+            &mut has_colour,
+            variances,
+        );
         let known = variances.len();
         if known == 0 {
+            // Nothing to fit yet: the last fit stays.
+            self.wall = old.map(|o| Wall {
+                colour,
+                has_colour,
+                offset,
+                ..o
+            });
             return;
         }
         let noise = variances
@@ -261,19 +269,16 @@ impl WallFlattener {
             .sqrt();
         // A pixel the cart never left takes its row's wall: the nearer known neighbour's
         // colour, interpolated between the two (exact for solid and vertical-gradient walls).
-        for row in rgb.chunks_exact_mut(w) {
-            fill_row(row);
-        }
-        let mut colour = vec![0f32; 3 * w * h];
-        for (dst, px) in colour.chunks_exact_mut(3).zip(&rgb) {
-            if let Some(px) = px {
-                dst.copy_from_slice(px);
-            }
+        for (row, has) in colour
+            .chunks_exact_mut(3 * w)
+            .zip(has_colour.chunks_exact_mut(w))
+        {
+            fill_row(row, has);
         }
         let mut wall = Wall {
-            has_colour: rgb.iter().map(Option::is_some).collect(),
             colour,
-            offset: Vec::new(),
+            has_colour,
+            offset,
             fit: WallFit {
                 frames: self.frames,
                 known_share: known as f64 / (w * h) as f64,
@@ -285,7 +290,7 @@ impl WallFlattener {
         };
         // The reference through the same window is the same: a refit keeps it (drawing it is
         // a large share of a fit).
-        match self.wall.take() {
+        match old {
             Some(old) if old.target_window == Some(window.copied()) => {
                 wall.target = old.target;
                 wall.target_window = old.target_window;
@@ -585,24 +590,98 @@ fn neighbourhood_max(values: &[f32], w: usize, r: usize, rows: &mut Vec<f32>, ou
     }
 }
 
-/// Fills a row's unknown pixels from its known ones: between two, interpolated; beyond the
-/// last, the nearest. A row with none stays unknown.
-fn fill_row(row: &mut [Option<[f32; 3]>]) {
-    let known: Vec<usize> = (0..row.len()).filter(|&i| row[i].is_some()).collect();
+/// Each pixel's mean colour over its samples (`colour`, three channels; 0 and `has_colour` false
+/// where it has fewer than `MIN_SAMPLES`), and the known pixels' variances, summed over the
+/// channels, in pixel order. Worked out in blocks, in passes without branches (but for the
+/// unknown pixels, which are few), so that the divisions vectorise.
+fn pixel_means(
+    (counts, sums, squares): (&[u16], &[u32], &[u32]),
+    colour: &mut Vec<f32>,
+    has_colour: &mut Vec<bool>,
+    variances: &mut Vec<f64>,
+) {
+    const BLOCK: usize = 256;
+    colour.resize(sums.len(), 0.0);
+    has_colour.resize(counts.len(), false);
+    variances.resize(counts.len(), 0.0);
+    let mut known = 0;
+    let (mut samples, mut mean, mut spread) =
+        ([0f64; 3 * BLOCK], [0f64; 3 * BLOCK], [0f64; 3 * BLOCK]);
+    let mut pixel_spread = [0f64; BLOCK];
+    for (b, counts) in counts.chunks(BLOCK).enumerate() {
+        let (first, len) = (b * BLOCK, 3 * counts.len());
+        let channels = 3 * first..3 * first + len;
+        for (n3, &n) in samples[..len].chunks_exact_mut(3).zip(counts) {
+            n3.fill(n as f64);
+        }
+        for (((m, v), (&sum, &square)), &n) in mean[..len]
+            .iter_mut()
+            .zip(&mut spread[..len])
+            .zip(
+                sums[channels.clone()]
+                    .iter()
+                    .zip(&squares[channels.clone()]),
+            )
+            .zip(&samples[..len])
+        {
+            *m = sum as f64 / n;
+            *v = (square as f64 / n - *m * *m).max(0.0);
+        }
+        for (dst, &m) in colour[channels].iter_mut().zip(&mean[..len]) {
+            *dst = m as f32;
+        }
+        for (v, s) in pixel_spread.iter_mut().zip(spread[..len].chunks_exact(3)) {
+            *v = 0.0 + s[0] + s[1] + s[2];
+        }
+        // The known pixels' variances packed to the front.
+        for ((has, &n), &v) in has_colour[first..first + counts.len()]
+            .iter_mut()
+            .zip(counts)
+            .zip(&pixel_spread)
+        {
+            *has = n >= MIN_SAMPLES;
+            variances[known] = v;
+            known += *has as usize;
+        }
+        if counts.iter().any(|&n| n < MIN_SAMPLES) {
+            for (p, _) in counts.iter().enumerate().filter(|(_, n)| **n < MIN_SAMPLES) {
+                colour[3 * (first + p)..3 * (first + p + 1)].fill(0.0);
+            }
+        }
+    }
+    variances.truncate(known);
+}
+
+/// Fills a row's unknown pixels (`colour`, three channels a pixel; `has` whether it is known)
+/// from its known ones: between two, interpolated; beyond the last, the nearest. A row with
+/// none stays unknown.
+fn fill_row(colour: &mut [f32], has: &mut [bool]) {
+    if has.iter().all(|&k| k) {
+        return;
+    }
+    let known: Vec<usize> = (0..has.len()).filter(|&i| has[i]).collect();
     let (Some(&first), Some(&last)) = (known.first(), known.last()) else {
         return;
     };
-    let (head, tail) = (row[first], row[last]);
-    row[..first].fill(head);
-    row[last + 1..].fill(tail);
+    let px = |colour: &[f32], i: usize| -> [f32; 3] { std::array::from_fn(|c| colour[3 * i + c]) };
+    let (head, tail) = (px(colour, first), px(colour, last));
+    for dst in colour[..3 * first].chunks_exact_mut(3) {
+        dst.copy_from_slice(&head);
+    }
+    for dst in colour[3 * (last + 1)..].chunks_exact_mut(3) {
+        dst.copy_from_slice(&tail);
+    }
     for pair in known.windows(2) {
         let (a, b) = (pair[0], pair[1]);
-        let (ca, cb) = (row[a].unwrap(), row[b].unwrap());
-        for (k, px) in row[a + 1..b].iter_mut().enumerate() {
+        let (ca, cb) = (px(colour, a), px(colour, b));
+        for (k, dst) in colour[3 * (a + 1)..3 * b].chunks_exact_mut(3).enumerate() {
             let t = (k + 1) as f32 / (b - a) as f32;
-            *px = Some(std::array::from_fn(|c| ca[c] * (1.0 - t) + cb[c] * t));
+            for (c, v) in dst.iter_mut().enumerate() {
+                *v = ca[c] * (1.0 - t) + cb[c] * t;
+            }
         }
     }
+    has.fill(true);
 }
 
 /// What the reference camera shows behind the cart, in each pixel of a `w` x `h` image seen
@@ -661,21 +740,18 @@ fn same_as_reference(
             near_line[i] = true;
         }
     }
+    // Counted without branches: most pixels count, and the far ones are few.
     let (mut known, mut off) = (0usize, 0usize);
-    for (i, ((px, &has), &t)) in colour
+    for (((px, &has), &t), &near) in colour
         .chunks_exact(3)
         .zip(has_colour)
         .zip(target)
-        .enumerate()
+        .zip(&near_line)
     {
-        if !has || t < 255 || near_line[i] {
-            continue;
-        }
-        known += 1;
+        let counts = has & (t == 255) & !near;
         let d2: f32 = px.iter().map(|v| (v - t as f32).powi(2)).sum();
-        if d2.sqrt() > limit {
-            off += 1;
-        }
+        known += counts as usize;
+        off += (counts & (d2.sqrt() > limit)) as usize;
     }
     known > 0 && (off as f64) < SAME_SHARE * known as f64
 }
@@ -882,22 +958,63 @@ mod tests {
 
     #[test]
     fn a_row_is_filled_between_and_beyond_its_known_pixels() {
-        let mut row = [
-            None,
-            Some([0.0, 10.0, 20.0]),
-            None,
-            None,
-            Some([30.0, 40.0, 50.0]),
-            None,
-        ];
-        fill_row(&mut row);
-        assert_eq!(row[0], Some([0.0, 10.0, 20.0]));
-        assert_eq!(row[2], Some([10.0, 20.0, 30.0]));
-        assert_eq!(row[3], Some([20.0, 30.0, 40.0]));
-        assert_eq!(row[5], Some([30.0, 40.0, 50.0]));
-        let mut empty: [Option<[f32; 3]>; 3] = [None; 3];
-        fill_row(&mut empty);
-        assert_eq!(empty, [None; 3]);
+        let mut colour = [0.0; 18];
+        colour[3..6].copy_from_slice(&[0.0, 10.0, 20.0]);
+        colour[12..15].copy_from_slice(&[30.0, 40.0, 50.0]);
+        let mut has = [false, true, false, false, true, false];
+        fill_row(&mut colour, &mut has);
+        assert_eq!(has, [true; 6]);
+        assert_eq!(colour[..3], [0.0, 10.0, 20.0]);
+        assert_eq!(colour[6..9], [10.0, 20.0, 30.0]);
+        assert_eq!(colour[9..12], [20.0, 30.0, 40.0]);
+        assert_eq!(colour[15..], [30.0, 40.0, 50.0]);
+        let (mut empty, mut none) = ([0.0; 9], [false; 3]);
+        fill_row(&mut empty, &mut none);
+        assert_eq!((empty, none), ([0.0; 9], [false; 3]));
+    }
+
+    /// Means and variances per pixel, with the pixels short of samples left unknown.
+    #[test]
+    fn pixel_means_are_each_known_pixels_samples() {
+        // Pixel 0: samples (10, 20, 30) and (14, 20, 34); pixel 1: one sample only (unknown);
+        // pixel 2: three samples of (255, 0, 7). 300 pixels, so that a second block is used.
+        let mut counts = vec![0u16; 300];
+        let (mut sums, mut squares) = (vec![0u32; 900], vec![0u32; 900]);
+        let mut add = |i: usize, px: [u32; 3]| {
+            counts[i] += 1;
+            for c in 0..3 {
+                sums[3 * i + c] += px[c];
+                squares[3 * i + c] += px[c] * px[c];
+            }
+        };
+        for i in [0, 299] {
+            add(i, [10, 20, 30]);
+            add(i, [14, 20, 34]);
+            add(i, [12, 20, 32]);
+        }
+        add(1, [1, 2, 3]);
+        for _ in 0..3 {
+            add(2, [255, 0, 7]);
+        }
+        let (mut colour, mut has, mut variances) = (Vec::new(), Vec::new(), Vec::new());
+        pixel_means(
+            (&counts, &sums, &squares),
+            &mut colour,
+            &mut has,
+            &mut variances,
+        );
+        assert_eq!(
+            colour[..9],
+            [12.0, 20.0, 32.0, 0.0, 0.0, 0.0, 255.0, 0.0, 7.0]
+        );
+        assert_eq!(colour[897..], [12.0, 20.0, 32.0]);
+        assert_eq!(&has[..3], &[true, false, true]);
+        assert!(has[299] && has[3..299].iter().all(|&k| !k));
+        // Each channel's variance 8/3 for x and z, 0 for y: 16/3 in all.
+        assert_eq!(variances.len(), 3);
+        for (v, want) in variances.iter().zip([16.0 / 3.0, 0.0, 16.0 / 3.0]) {
+            assert!((v - want).abs() < 1e-9, "{variances:?}");
+        }
     }
 
     /// The reference's wall through the whole frame is our renderer's empty canvas: white and
