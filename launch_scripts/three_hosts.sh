@@ -9,6 +9,7 @@
 # Usage: launch_scripts/three_hosts.sh CARTPOLE_BIN OUT_DIR SECONDS [camera-sim flags...]
 # EST_FLAGS adds estimator flags (e.g. EST_FLAGS="--image-transport compressed" with the sim's
 # `--image-transport compressed`).
+# MTU sets the LAN's MTU (default 1500, Ethernet's; 9000 is a jumbo-frame camera LAN).
 # MIDDLEWARE=zenoh runs the loop over Zenoh instead, on a LAN without multicast: a Zenoh router
 # on host 1 (10.77.0.1:7447; ZENOH_PYTHON is a Python with eclipse-zenoh, running
 # tests/interop/zenoh_peer.py), the nodes its clients (RMW_IMPLEMENTATION=rmw_zenoh_cpp), and,
@@ -18,6 +19,7 @@
 set -euo pipefail
 here="$(cd "$(dirname "$0")" && pwd)"
 middleware="${MIDDLEWARE:-dds}"
+mtu="${MTU:-1500}"
 bin="$1"
 out="$2"
 seconds="$3"
@@ -50,14 +52,14 @@ for i in 1 2 3; do
     sleep 0.05
   done
   ip link add "lan$i" type veth peer name eth0 netns "$pid"
-  ip link set "lan$i" master br-lan up
+  ip link set "lan$i" mtu "$mtu" master br-lan up
   # Over Zenoh no multicast anywhere on this LAN: only the router's address reaches the others.
   multicast=on
   [ "$middleware" = zenoh ] && multicast=off
   nsenter -t "$pid" -n sh -c "
     ip link set lo up
     ip addr add 10.77.0.$i/24 dev eth0
-    ip link set eth0 multicast $multicast up"
+    ip link set eth0 mtu $mtu multicast $multicast up"
   [ "$multicast" = on ] && nsenter -t "$pid" -n ip route add 224.0.0.0/4 dev eth0
   echo "host $i: $(nsenter -t "$pid" -n ip -brief addr show eth0)" >>"$out/hosts.txt"
 done

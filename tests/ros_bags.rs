@@ -559,7 +559,11 @@ fn a_moved_camera_is_calibrated_from_a_recording() {
 /// randomisation ranges (zoomed out 20 %, 40 px right, a textured wall) is recorded while the
 /// controller drives from the true state (a rig's encoders), calibrated, turned into a dataset
 /// by `collect --from-bag`, and a short fine-tune from the shipped model lowers the error on a
-/// second recording it never saw.
+/// second recording it never saw. Both are recorded in lockstep: at a fixed rate the steps
+/// whose command came late, and so both trajectories, followed the machine's load (inside the
+/// full suite one run's mean RMSE fell only to 0.87x, where runs on their own gave 0.67-0.71x).
+/// In lockstep every run gives the same figures: mean 2.00 -> 1.59 % (0.795x), theta 5.04 ->
+/// 2.87 %.
 #[test]
 fn a_short_fine_tune_from_a_recording_lowers_the_error_on_an_unseen_camera() {
     if rerun_in_netns("a_short_fine_tune_from_a_recording_lowers_the_error_on_an_unseen_camera") {
@@ -590,6 +594,7 @@ fn a_short_fine_tune_from_a_recording_lowers_the_error_on_an_unseen_camera() {
             "--camera",
             &d("cam.toml"),
             "--drive-on-true-state",
+            "--lockstep",
             "--record",
             &d(bag),
         ]));
