@@ -177,7 +177,13 @@ fn two_launches_on_one_domain_each_keep_their_own_loop() {
         // Each heard the other (both were running) and took nothing from it.
         assert!(refused(r, "estimator") > 0, "{}", r["estimator"]);
         assert_eq!(r["tracking_mae_pct"], alone["tracking_mae_pct"]);
-        assert_eq!(r["estimate_rmse_pct"], alone["estimate_rmse_pct"]);
+        // Once (2026-12-24, inside the full suite) a launch's estimate RMSE differed here with
+        // the tracking equal: the steps the monitor paired say whether it missed samples.
+        assert_eq!(
+            r["estimate_rmse_pct"], alone["estimate_rmse_pct"],
+            "steps paired: {} here, {} alone",
+            r["estimate_steps"], alone["estimate_steps"]
+        );
     }
 }
 
