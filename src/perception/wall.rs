@@ -643,10 +643,8 @@ fn pixel_means(
             variances[known] = v;
             known += *has as usize;
         }
-        if counts.iter().any(|&n| n < MIN_SAMPLES) {
-            for (p, _) in counts.iter().enumerate().filter(|(_, n)| **n < MIN_SAMPLES) {
-                colour[3 * (first + p)..3 * (first + p + 1)].fill(0.0);
-            }
+        for (p, _) in counts.iter().enumerate().filter(|(_, n)| **n < MIN_SAMPLES) {
+            colour[3 * (first + p)..3 * (first + p + 1)].fill(0.0);
         }
     }
     variances.truncate(known);
