@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use cartpole::ros::context::{RosNode, until_matched};
 use cartpole::ros::msgs::{CartPoleAction, CartPoleState, Header, Image, Time, type_names};
-use cartpole::ros::qos;
+use cartpole::ros::{estimator_node, qos};
 use cartpole::sim::{Action, CartPoleEnv, Renderer};
 use common::{NodeProcess, rerun_in_netns};
 use futures::StreamExt;
@@ -380,8 +380,9 @@ fn a_flood_from_a_second_camera_changes_nothing() {
     let ctl_report = ctl.stop();
     let sim_report = sim.stop();
     let refused = count(&est_report, "a second publisher");
+    let unread = count(&est_report, estimator_node::OVERRUN);
     eprintln!(
-        "flooded {flooded} frames and commands; estimator refused {refused}, sim {}, RSS {rss_before:.1} -> {rss_mid:.1} (7 s in) -> {rss_after:.1} MB; \
+        "flooded {flooded} frames and commands; estimator refused {refused}, dropped unread {unread}, sim {}, RSS {rss_before:.1} -> {rss_mid:.1} (7 s in) -> {rss_after:.1} MB; \
          sim: {} frames, {} commands missing; controller published {}",
         count(&sim_report, "a second publisher"),
         sim_report["frames_published"],
@@ -389,7 +390,9 @@ fn a_flood_from_a_second_camera_changes_nothing() {
         ctl_report["actions_published"]
     );
     assert!(flooded > 2000, "the flood was too thin: {flooded}");
-    // Refused by GID before decoding (DDS may drop some of a flood on the way: keep-last 4).
+    // Refused by GID before decoding. All of them were, with and without the estimator's inbox
+    // (2026-12-24: 4,202 of 4,202 and 4,201 of 4,201); the bound leaves room for what DDS drops
+    // on the way on a busy machine, where a drop by the inbox is counted (`unread`).
     assert!(
         refused > flooded / 2,
         "{refused} of {flooded} refused: {est_report}"

@@ -176,14 +176,15 @@ fn two_launches_on_one_domain_each_keep_their_own_loop() {
         assert_eq!(r["episodes_balanced_to_500"], 2, "{r}");
         // Each heard the other (both were running) and took nothing from it.
         assert!(refused(r, "estimator") > 0, "{}", r["estimator"]);
+        // Every frame of its own camera reached its estimator: the other launch's frames share
+        // the participant's image cache, and before the estimator drained it on a thread of its
+        // own (`ros::inbox`) they pushed one out now and then on a busy machine.
+        assert_eq!(r["frames_lost"], 0, "{}", r["estimator"]);
         assert_eq!(r["tracking_mae_pct"], alone["tracking_mae_pct"]);
-        // Once (2026-12-24, inside the full suite) a launch's estimate RMSE differed here with
-        // the tracking equal: the steps the monitor paired say whether it missed samples.
-        assert_eq!(
-            r["estimate_rmse_pct"], alone["estimate_rmse_pct"],
-            "steps paired: {} here, {} alone",
-            r["estimate_steps"], alone["estimate_steps"]
-        );
+        // The monitor paired every step (in CI once it missed some, with the tracking equal,
+        // before it read through deep caches).
+        assert_eq!(r["estimate_steps"], alone["estimate_steps"]);
+        assert_eq!(r["estimate_rmse_pct"], alone["estimate_rmse_pct"]);
     }
 }
 

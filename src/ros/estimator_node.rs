@@ -16,11 +16,11 @@
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use super::middleware::Publisher;
 use anyhow::Result;
-use futures::StreamExt;
 use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 
@@ -31,6 +31,7 @@ use super::context::{
 use super::diagnostics::{self, DiagnosticArray, Health, InputRate, RateWindow};
 use super::estimate_stream::{Due, EstimateStream};
 use super::guard::{FUTURE_STAMP, WireGuard};
+use super::inbox::Inbox;
 use super::msgs::{
     CartPoleAction, CartPoleState, CompressedImage, Header, Image, Time, type_names,
 };
@@ -208,6 +209,8 @@ impl EstimatorNodeConfig {
 
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct EstimatorNodeReport {
+    /// Frames and applied actions taken from the followed camera; whatever was refused is in
+    /// `rejected`, by reason.
     pub frames_received: u64,
     pub actions_received: u64,
     pub states_published: u64,
@@ -228,6 +231,15 @@ pub struct EstimatorNodeReport {
 }
 
 const NODE: &str = "estimator";
+/// Each publisher's samples the inboxes keep for the node: what the participant's cache held
+/// for all of them before. A camera sends a burst at each episode's start (lockstep: the last
+/// frame of one episode, then the next one's first four, none waiting for a command), which a
+/// queue of the image reader's depth of 4 did not hold on a busy machine.
+const IMAGE_DEPTH: usize = qos::IMAGE_CACHE_SAMPLES as usize;
+const ACTION_DEPTH: usize = qos::DEFAULT_CACHE_SAMPLES as usize;
+/// Why an inbox dropped a sample.
+pub const OVERRUN: &str =
+    "not taken in time (a publisher's queue overran while the estimator was busy)";
 
 pub async fn run(
     mut cfg: EstimatorNodeConfig,
@@ -268,54 +280,53 @@ pub async fn run(
     let image_qos = qos::image_subscription(cfg.image_reliability);
     let (raw_sub, compressed_sub) = match cfg.image_transport {
         ImageTransport::Raw => (
-            Some(ros.subscription_capped::<Image>(
+            Some(Arc::new(ros.subscription_capped::<Image>(
                 &cfg.image_topic,
                 type_names::IMAGE,
                 image_qos,
                 qos::IMAGE_CACHE_SAMPLES,
-            )?),
+            )?)),
             None,
         ),
         ImageTransport::Compressed => (
             None,
-            Some(ros.subscription_capped::<CompressedImage>(
+            Some(Arc::new(ros.subscription_capped::<CompressedImage>(
                 &compressed_topic(&cfg.image_topic),
                 type_names::COMPRESSED_IMAGE,
                 image_qos,
                 qos::IMAGE_CACHE_SAMPLES,
-            )?),
+            )?)),
         ),
     };
-    let action_sub = ros.subscription::<CartPoleAction>(
+    let action_sub = Arc::new(ros.subscription::<CartPoleAction>(
         &cfg.applied_action_topic,
         type_names::ACTION,
         qos::state_and_action(),
-    )?;
+    )?);
     let state_pub = ros.publisher::<CartPoleState>(
         &cfg.estimated_state_topic,
         type_names::STATE,
         qos::state_and_action(),
     )?;
-    // One stream of images whichever transport: raw ones as they are, compressed ones as their
-    // bytes, decoded below.
-    let raw_images = raw_sub.as_ref().map(|s| {
-        s.async_stream()
-            .map(|m| {
-                m.map(|(img, info)| (Incoming::Raw(img), info))
-                    .map_err(|e| format!("{e:?}"))
-            })
-            .boxed()
-    });
-    let compressed_images = compressed_sub.as_ref().map(|s| {
-        s.async_stream()
-            .map(|m| {
-                m.map(|(img, info)| (Incoming::Compressed(img), info))
-                    .map_err(|e| format!("{e:?}"))
-            })
-            .boxed()
-    });
-    let mut images = raw_images.or(compressed_images).expect("one transport");
-    let mut actions = Box::pin(action_sub.async_stream());
+    // One inbox of images whichever transport: raw ones as they are, compressed ones as their
+    // bytes, decoded below. Each drained on its own thread (`inbox`: another camera on the
+    // topic cannot push this one's frames out of the participant's cache).
+    let images = match (&raw_sub, &compressed_sub) {
+        (Some(s), _) => Inbox::spawn(&cfg.image_topic, s.clone(), IMAGE_DEPTH, Incoming::Raw)?,
+        (_, Some(s)) => Inbox::spawn(
+            &cfg.image_topic,
+            s.clone(),
+            IMAGE_DEPTH,
+            Incoming::Compressed,
+        )?,
+        (None, None) => unreachable!("one transport"),
+    };
+    let actions = Inbox::spawn(
+        &cfg.applied_action_topic,
+        action_sub.clone(),
+        ACTION_DEPTH,
+        std::convert::identity,
+    )?;
     let mut ready = ready;
 
     let diag_pub = ros.publisher::<DiagnosticArray>(
@@ -371,10 +382,10 @@ pub async fn run(
 
     loop {
         tokio::select! {
-            Some(msg) = images.next() => {
+            msg = images.next() => {
                 let received = Instant::now();
                 let received_ns = wall_ns();
-                publisher.report.frames_received += 1;
+                publisher.count_overrun(images.take_overrun(), "images");
                 let (img, info) = match msg {
                     Ok(m) => m,
                     Err(e) => {
@@ -388,6 +399,7 @@ pub async fn run(
                     publisher.rejections.reject(NODE, reason, &format_args!("an image from {gid:?}"));
                     continue;
                 }
+                publisher.report.frames_received += 1;
                 frames_in.add(received);
                 silence_flagged = false;
                 let stamp = img.stamp();
@@ -427,9 +439,9 @@ pub async fn run(
                     Err(e) => publisher.rejections.reject(NODE, e.reason(), &e),
                 }
             }
-            Some(msg) = actions.next() => {
+            msg = actions.next() => {
                 let received = Instant::now();
-                publisher.report.actions_received += 1;
+                publisher.count_overrun(actions.take_overrun(), "applied actions");
                 let (a, info) = match msg {
                     Ok(m) => m,
                     Err(e) => {
@@ -442,6 +454,7 @@ pub async fn run(
                     publisher.rejections.reject(NODE, reason, &format_args!("an applied action from {gid:?}"));
                     continue;
                 }
+                publisher.report.actions_received += 1;
                 if cfg.guard.from_the_future(a.header.stamp, clock.now()) {
                     publisher.rejections.reject(NODE, FUTURE_STAMP, &format_args!("an applied action stamped {:?}", a.header.stamp));
                     continue;
@@ -501,8 +514,8 @@ pub async fn run(
         .map(|c| c.track);
     report.wall = front.wall();
     drop(matched);
-    drop(images);
-    drop(actions);
+    images.close().await;
+    actions.close().await;
     release_paced(vec![
         Box::new(raw_sub),
         Box::new(compressed_sub),
@@ -612,6 +625,12 @@ impl EstimatePublisher<'_> {
             self.latencies.add(received.elapsed());
             self.window_latencies.add(received.elapsed());
         }
+    }
+
+    /// Counts the samples an inbox dropped unread.
+    fn count_overrun(&mut self, n: u64, what: &str) {
+        let detail = format_args!("{n} {what} dropped unread");
+        self.rejections.reject_n(NODE, OVERRUN, n, &detail);
     }
 
     /// The report, with the rejection counts, perception's counts and latencies filled in.

@@ -17,6 +17,7 @@ pub mod estimator_node;
 pub mod follow;
 pub mod foxglove_bridge;
 pub mod guard;
+pub mod inbox;
 pub mod keystore;
 pub mod launch;
 pub mod middleware;

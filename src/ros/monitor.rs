@@ -42,7 +42,10 @@ pub async fn run(
         rig.as_ref().is_none_or(|r| r.admits(info.publisher_gid()))
     };
     let mut ros = RosNode::open("monitor")?;
-    let q = qos::state_and_action();
+    // Deep: the monitor paces nothing, and in lockstep (hundreds of steps a second, a second
+    // launch's samples in the same caches) a busy runtime left it 64 samples behind, the
+    // default cache, and 24 of 994 steps went unpaired.
+    let q = qos::small_input();
     let truth_sub =
         ros.subscription::<CartPoleState>(topics::TRUE_STATE, type_names::STATE, q.clone())?;
     let est_sub =

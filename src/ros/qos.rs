@@ -44,6 +44,10 @@ pub fn image_publisher() -> QosProfile {
 /// still being handed over while new ones arrive.
 pub const IMAGE_CACHE_SAMPLES: i32 = 8;
 
+/// How many samples RustDDS caches per topic and participant when the QoS sets no resource
+/// limit.
+pub const DEFAULT_CACHE_SAMPLES: i32 = 64;
+
 pub fn image_subscription(kind: ReliabilityKind) -> QosProfile {
     let q = QosProfile::subscription_default().history(History::KeepLast { depth: 4 });
     match kind {
@@ -68,12 +72,15 @@ pub fn per_frame_deep_history() -> QosProfile {
 /// the topic can push the followed publisher's sample out before the node takes it (with depth
 /// 10, one of three lockstep runs under the rclpy rogue's 17-commands-per-step flood missed a
 /// command; with 1000, none in the 15 runs checked since). The node takes and refuses a flood within
-/// microseconds per sample. For the camera sim's commands and the controller's states.
+/// microseconds per sample. For the camera sim's commands, the controller's states and the
+/// launch's monitor.
 ///
 /// Not for the estimator's applied actions: its participant also reads the images, and there
 /// the reader's depth showed in memory under an image flood (RSS after 40 s of a second
 /// camera at 300 Hz, `ros_bad_input`'s flood test: depth 10 ~57 MB, 100 ~64 MB, 1000
-/// ~72 MB, still creeping). That reader keeps the writers' depth of 10.
+/// ~72 MB, still creeping). That reader keeps the writers' depth of 10, and a thread of its
+/// own takes each sample as it arrives into a queue per publisher (`inbox`), so a flood cannot
+/// push its camera's applied action out either.
 pub fn small_input() -> QosProfile {
     state_and_action().history(History::KeepLast { depth: 1000 })
 }

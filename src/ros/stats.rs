@@ -86,16 +86,30 @@ impl Rejections {
 
     /// Counts one rejection and logs it unless this reason was logged less than `every` ago.
     pub fn reject(&mut self, node: &str, reason: &'static str, detail: &dyn std::fmt::Display) {
+        self.reject_n(node, reason, 1, detail);
+    }
+
+    /// Counts `n` rejections for one reason at once, logged as [`Rejections::reject`] does.
+    pub fn reject_n(
+        &mut self,
+        node: &str,
+        reason: &'static str,
+        n: u64,
+        detail: &dyn std::fmt::Display,
+    ) {
+        if n == 0 {
+            return;
+        }
         let now = Instant::now();
         let (total, last, since) = self.by_reason.entry(reason).or_insert((0, None, 0));
-        *total += 1;
-        *since += 1;
+        *total += n;
+        *since += n;
         if last.is_none_or(|t| now.duration_since(t) >= self.every) {
             tracing::warn!(
                 node,
                 reason,
                 count = *total,
-                suppressed = *since - 1,
+                suppressed = *since - n,
                 "rejected: {detail}"
             );
             *last = Some(now);
