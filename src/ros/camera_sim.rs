@@ -633,9 +633,9 @@ pub async fn run(
         // The stamp is the wall clock here (the timeline writes nothing under sim time).
         desk.timeline.mark_at(stamp, "stamped", stamp_ns(stamp));
         let state = ep.env.state();
-        // Rendered straight into the message's buffer: no per-frame copy.
-        let mut frame = vec![0u8; cfg.width * cfg.height * 3];
-        renderer.render_into(&state, &mut frame);
+        // The message's buffer: a copy of the renderer's frame (from gymnasium's view only the
+        // box the cart and pole moved in is drawn again), with no zero-fill before it.
+        let mut frame = renderer.render(&state).data;
         lens.develop(&mut frame, cfg.width, cfg.height);
         desk.timeline.mark(stamp, "rendered");
         desk.sent(stamp);

@@ -48,6 +48,60 @@ pub struct Renderer {
     view: Transform,
     /// What is behind the cart (gymnasium's white by default).
     background: Backdrop,
+    /// The last frame, kept for the next one from gymnasium's view (see [`Still`]).
+    still: Option<Still>,
+}
+
+/// From gymnasium's view only the cart and pole move over a still backdrop, so a frame is the
+/// last one with the box its shapes covered, and this frame's box, painted again: the backdrop
+/// copied back, the shapes and the track drawn as a whole frame draws them. 600x400 is 960 kB
+/// of canvas filled and 240,000 pixels converted a frame; the boxes are a fraction of that.
+struct Still {
+    /// The canvas with only the backdrop on it.
+    backdrop: Pixmap,
+    /// The last frame as RGB8.
+    rgb: Vec<u8>,
+    /// The pixels the last frame's shapes and track may have touched.
+    drawn: PixelBox,
+}
+
+/// A half-open box of pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct PixelBox {
+    x0: usize,
+    y0: usize,
+    x1: usize,
+    y1: usize,
+}
+
+impl PixelBox {
+    const EMPTY: Self = Self {
+        x0: usize::MAX,
+        y0: usize::MAX,
+        x1: 0,
+        y1: 0,
+    };
+
+    /// The pixels a shape within `r` may touch: anti-aliasing reaches into the pixel beyond
+    /// each edge; one more is margin.
+    fn around(r: Rect, width: usize, height: usize) -> Self {
+        let clamp = |v: f32, max: usize| (v.max(0.0) as usize).min(max);
+        Self {
+            x0: clamp(r.left().floor() - 2.0, width),
+            y0: clamp(r.top().floor() - 2.0, height),
+            x1: clamp(r.right().ceil() + 2.0, width),
+            y1: clamp(r.bottom().ceil() + 2.0, height),
+        }
+    }
+
+    fn union(self, o: Self) -> Self {
+        Self {
+            x0: self.x0.min(o.x0),
+            y0: self.y0.min(o.y0),
+            x1: self.x1.max(o.x1),
+            y1: self.y1.max(o.y1),
+        }
+    }
 }
 
 /// What the renderer paints before the scene, in 600x400 canvas units.
@@ -79,6 +133,7 @@ impl Renderer {
             sy: (height as f64 / SCREEN_HEIGHT) as f32,
             view: Transform::identity(),
             background: Backdrop::Solid([255, 255, 255]),
+            still: None,
         })
     }
 
@@ -92,10 +147,12 @@ impl Renderer {
                 .pre_rotate(-roll_deg as f32)
                 .pre_scale(zoom as f32, zoom as f32)
                 .pre_translate(-w / 2.0, -h / 2.0);
+        self.still = None;
     }
 
     pub fn set_backdrop(&mut self, backdrop: Backdrop) {
         self.background = backdrop;
+        self.still = None;
     }
 
     pub fn width(&self) -> usize {
@@ -120,8 +177,14 @@ impl Renderer {
     }
 
     pub fn render(&mut self, state: &State) -> RgbImage {
-        let mut data = vec![0; self.width() * self.height() * 3];
-        self.render_into(state, &mut data);
+        let data = if self.view.is_identity() {
+            // Copied from the kept frame: no zero-filled buffer first.
+            self.draw_over_last(state).to_vec()
+        } else {
+            let mut data = vec![0; self.width() * self.height() * 3];
+            self.render_into(state, &mut data);
+            data
+        };
         RgbImage::new(self.width(), self.height(), data)
     }
 
@@ -132,13 +195,57 @@ impl Renderer {
             self.width() * self.height() * 3,
             "output buffer size"
         );
-        self.draw(state);
-        // Every colour is opaque, so the premultiplied RGBA is plain RGB.
-        for (dst, src) in out
-            .chunks_exact_mut(3)
-            .zip(self.pixmap.data().chunks_exact(4))
-        {
-            dst.copy_from_slice(&src[..3]);
+        if self.view.is_identity() {
+            out.copy_from_slice(self.draw_over_last(state));
+            return;
+        }
+        self.paint_backdrop();
+        for (path, rgb) in self.scene(state) {
+            self.fill(&path, rgb);
+        }
+        self.fill_track();
+        to_rgb(&self.pixmap, self.whole(), out);
+    }
+
+    /// This frame from gymnasium's view, drawn over the last one ([`Still`]); its RGB8.
+    fn draw_over_last(&mut self, state: &State) -> &[u8] {
+        let scene = self.scene(state);
+        let (w, h) = (self.width(), self.height());
+        let drawn = scene
+            .iter()
+            .map(|(path, _)| PixelBox::around(path.bounds(), w, h))
+            .fold(PixelBox::EMPTY, PixelBox::union);
+        let (paint, mut still) = match self.still.take() {
+            Some(still) => (still.drawn.union(drawn), still),
+            None => {
+                self.paint_backdrop();
+                let still = Still {
+                    backdrop: self.pixmap.clone(),
+                    rgb: vec![0; w * h * 3],
+                    drawn,
+                };
+                (self.whole(), still)
+            }
+        };
+        // Inside the box the canvas is what a fresh frame's would be; outside it, where the
+        // track gets a second coat, it is never read (only the box goes to RGB, and the box is
+        // copied back from the backdrop before anything is drawn on it).
+        copy_box(&still.backdrop, &mut self.pixmap, paint);
+        for (path, rgb) in &scene {
+            self.fill(path, *rgb);
+        }
+        self.fill_track();
+        to_rgb(&self.pixmap, paint, &mut still.rgb);
+        still.drawn = drawn;
+        &self.still.insert(still).rgb
+    }
+
+    fn whole(&self) -> PixelBox {
+        PixelBox {
+            x0: 0,
+            y0: 0,
+            x1: self.width(),
+            y1: self.height(),
         }
     }
 
@@ -170,8 +277,9 @@ impl Renderer {
         }
     }
 
-    fn draw(&mut self, state: &State) {
-        self.paint_backdrop();
+    /// The cart, the pole and the axle, in drawing order, with their colours.
+    fn scene(&self, state: &State) -> Vec<(tiny_skia::Path, [u8; 3])> {
+        let mut scene = Vec::with_capacity(3);
         let cart_x = state.x * SCALE + SCREEN_WIDTH / 2.0;
 
         let (l, r, t, b) = (
@@ -181,7 +289,7 @@ impl Renderer {
             -CART_HEIGHT / 2.0,
         );
         let cart = [(l, b), (l, t), (r, t), (r, b)].map(|(px, py)| (px + cart_x, py + CART_Y));
-        self.fill_gfxdraw_polygon(&cart, CART_RGB);
+        scene.extend(self.gfxdraw_polygon(&cart).map(|p| (p, CART_RGB)));
 
         let (l, r, t, b) = (
             -POLE_WIDTH / 2.0,
@@ -197,7 +305,7 @@ impl Renderer {
                 px * sin + py * cos + CART_Y + AXLE_OFFSET,
             )
         });
-        self.fill_gfxdraw_polygon(&pole, POLE_RGB);
+        scene.extend(self.gfxdraw_polygon(&pole).map(|p| (p, POLE_RGB)));
 
         // gfxdraw's filled_circle + aacircle at integer centre: a disc of radius r + 1/2 around
         // the centre pixel's middle.
@@ -211,13 +319,14 @@ impl Renderer {
         ) {
             let mut pb = PathBuilder::new();
             pb.push_oval(oval);
-            if let Some(path) = pb.finish() {
-                self.fill(&path, AXLE_RGB);
-            }
+            scene.extend(pb.finish().map(|p| (p, AXLE_RGB)));
         }
+        scene
+    }
 
-        // gfxdraw.hline(0, 600, 100): one pixel row, which the flip puts at row 299. A moved
-        // camera sees the track go on past gymnasium's canvas.
+    /// gfxdraw.hline(0, 600, 100): one pixel row, which the flip puts at row 299, drawn over
+    /// the shapes. A moved camera sees the track go on past gymnasium's canvas.
+    fn fill_track(&mut self) {
         let row = SCREEN_HEIGHT - CART_Y - 1.0;
         let (left, right) = if self.view.is_identity() {
             (0.0, SCREEN_WIDTH)
@@ -236,7 +345,7 @@ impl Renderer {
 
     /// gfxdraw's filled + anti-aliased polygon: vertices truncated to pixels, taken at pixel
     /// centres, and the convex polygon grown by half a pixel.
-    fn fill_gfxdraw_polygon(&mut self, pts: &[(f64, f64); 4], rgb: [u8; 3]) {
+    fn gfxdraw_polygon(&self, pts: &[(f64, f64); 4]) -> Option<tiny_skia::Path> {
         let centres = pts.map(|(x, y)| to_canvas(trunc(x), trunc(y)));
         let grown = grow_convex(&centres, POLYGON_GROW);
         let mut pb = PathBuilder::new();
@@ -249,9 +358,7 @@ impl Renderer {
             }
         }
         pb.close();
-        if let Some(path) = pb.finish() {
-            self.fill(&path, rgb);
-        }
+        pb.finish()
     }
 
     fn fill(&mut self, path: &tiny_skia::Path, rgb: [u8; 3]) {
@@ -260,6 +367,29 @@ impl Renderer {
         paint.anti_alias = true;
         self.pixmap
             .fill_path(path, &paint, FillRule::Winding, self.view, None);
+    }
+}
+
+/// Copies the pixels in `b` from one canvas to another of the same size.
+fn copy_box(from: &Pixmap, to: &mut Pixmap, b: PixelBox) {
+    let w = from.width() as usize * 4;
+    let (src, dst) = (from.data(), to.data_mut());
+    for y in b.y0..b.y1 {
+        let (x0, x1) = (y * w + b.x0 * 4, y * w + b.x1 * 4);
+        dst[x0..x1].copy_from_slice(&src[x0..x1]);
+    }
+}
+
+/// The canvas's pixels in `b` as RGB8 into `out` (the whole frame's layout). Every colour is
+/// opaque, so the premultiplied RGBA is plain RGB.
+fn to_rgb(canvas: &Pixmap, b: PixelBox, out: &mut [u8]) {
+    let w = canvas.width() as usize;
+    for y in b.y0..b.y1 {
+        let src = &canvas.data()[(y * w + b.x0) * 4..(y * w + b.x1) * 4];
+        let dst = &mut out[(y * w + b.x0) * 3..(y * w + b.x1) * 3];
+        for (d, s) in dst.chunks_exact_mut(3).zip(src.chunks_exact(4)) {
+            d.copy_from_slice(&s[..3]);
+        }
     }
 }
 
@@ -352,6 +482,36 @@ mod tests {
         assert_eq!(img.pixel(0, 0), [255, 255, 255]);
         assert_eq!(img.pixel(300, 310), [0, 0, 0]);
         assert_eq!(img.pixel(300, 200), POLE_RGB);
+    }
+
+    /// Every frame drawn over the last one, box by box, is the frame a fresh renderer draws,
+    /// byte for byte: at sizes whose track row and canvas edge fall between pixels, over each
+    /// backdrop, with the cart running off either edge and the pole past the episode's limit.
+    #[test]
+    fn a_frame_drawn_over_the_last_is_the_frame_drawn_afresh() {
+        let backdrops = [
+            Backdrop::Solid([255, 255, 255]),
+            Backdrop::Gradient([20, 40, 200], [250, 240, 10]),
+            Backdrop::Checker([0, 0, 0], [255, 255, 255], 32.0),
+        ];
+        for (w, h) in [(600, 400), (128, 128), (64, 64), (97, 61)] {
+            for backdrop in &backdrops {
+                let mut kept = Renderer::new(w, h).unwrap();
+                kept.set_backdrop(backdrop.clone());
+                for i in 0..120 {
+                    // A walk over the whole track and beyond, with jumps.
+                    let f = (i as f64 * 0.618_034).fract();
+                    let g = (i as f64 * 0.377_11).fract();
+                    let state = State::new(-2.8 + 5.6 * f, 0.0, -0.4 + 0.8 * g, 0.0);
+                    let mut fresh = Renderer::new(w, h).unwrap();
+                    fresh.set_backdrop(backdrop.clone());
+                    assert!(
+                        kept.render(&state).data == fresh.render(&state).data,
+                        "{w}x{h} {backdrop:?}, frame {i}: {state:?}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]
