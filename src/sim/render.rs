@@ -61,7 +61,7 @@ struct Still {
     backdrop: Pixmap,
     /// The last frame as RGB8.
     rgb: Vec<u8>,
-    /// The pixels the last frame's shapes and track may have touched.
+    /// The pixels the last frame's shapes may have touched.
     drawn: PixelBox,
 }
 
