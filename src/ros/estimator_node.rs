@@ -385,7 +385,6 @@ pub async fn run(
             msg = images.next() => {
                 let received = Instant::now();
                 let received_ns = wall_ns();
-                publisher.count_overrun(images.take_overrun(), "images");
                 let (img, info) = match msg {
                     Ok(m) => m,
                     Err(e) => {
@@ -441,7 +440,6 @@ pub async fn run(
             }
             msg = actions.next() => {
                 let received = Instant::now();
-                publisher.count_overrun(actions.take_overrun(), "applied actions");
                 let (a, info) = match msg {
                     Ok(m) => m,
                     Err(e) => {
@@ -472,6 +470,7 @@ pub async fn run(
                 }
             }
             _ = diag_tick.tick() => {
+                publisher.count_overruns(&images, &actions);
                 let now = Instant::now();
                 let status = Health::new(&ros.fully_qualified_name())
                     .input("frames", frames_in.take_hz(now), frames_in.silent_for(now), cfg.input_rate.expected_rate_hz)
@@ -507,6 +506,7 @@ pub async fn run(
             _ = shutdown.changed() => break,
         }
     }
+    publisher.count_overruns(&images, &actions);
     let mut report = publisher.finish();
     report.self_calibration = front
         .learner()
@@ -627,10 +627,16 @@ impl EstimatePublisher<'_> {
         }
     }
 
-    /// Counts the samples an inbox dropped unread.
-    fn count_overrun(&mut self, n: u64, what: &str) {
-        let detail = format_args!("{n} {what} dropped unread");
-        self.rejections.reject_n(NODE, OVERRUN, n, &detail);
+    /// Counts the samples the inboxes dropped unread since the last call: once a diagnostics
+    /// period (they show there) and at the end, off the per-frame path.
+    fn count_overruns(&mut self, images: &Inbox<Incoming>, actions: &Inbox<CartPoleAction>) {
+        for (n, what) in [
+            (images.take_overrun(), "images"),
+            (actions.take_overrun(), "applied actions"),
+        ] {
+            let detail = format_args!("{n} {what} dropped unread");
+            self.rejections.reject_n(NODE, OVERRUN, n, &detail);
+        }
     }
 
     /// The report, with the rejection counts, perception's counts and latencies filled in.
