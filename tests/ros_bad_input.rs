@@ -268,7 +268,8 @@ fn bad_input_is_rejected_counted_and_never_published_from() {
         assert_eq!(count(&est_report, reason), n, "estimator: {reason}");
         assert!(est_log.contains(reason), "estimator log names {reason}");
     }
-    assert_eq!(est_report["pairing"]["frames_stale"], 2);
+    assert_eq!(est_report["pairing"]["frames_repeated"], 1);
+    assert_eq!(est_report["pairing"]["frames_stale"], 1);
     // 52 rejections of one kind, one log line (the next allowed only after 5 s).
     assert_eq!(
         est_log.matches("reason=\"unsupported encoding\"").count(),
@@ -402,12 +403,15 @@ fn a_flood_from_a_second_camera_changes_nothing() {
         rss_after - rss_mid < 2.0,
         "RSS {rss_before:.1} -> {rss_mid:.1} (7 s in) -> {rss_after:.1} MB"
     );
-    // The loop stayed closed through the flood: nearly every step of the sim got its command.
+    // The loop stayed closed through the flood: nearly every step of the sim got its command
+    // (within half a frame period). The flood takes CPU on a 2-core machine: measured
+    // 2026-12-24, 8-24 of ~580 steps without a command in time (the binaries before and after
+    // the lockstep resend alike; 14 in the full suite), against 0 of 540 without the flood.
     let frames = sim_report["frames_published"].as_u64().unwrap();
     let missing = sim_report["commands_missing"].as_u64().unwrap();
     assert!(frames > 400, "{sim_report}");
     assert!(
-        missing * 50 < frames,
+        missing * 12 < frames,
         "{missing} of {frames} steps without a command"
     );
     assert_eq!(est_report["perception"]["step_gaps"], 0, "{est_report}");

@@ -13,9 +13,16 @@ use cartpole::filter::FilterKind;
 use cartpole::model_io::Shipped;
 use cartpole::perception::closed_loop::Observer;
 use cartpole::perception::{load, shipped_agent_for};
+use cartpole::ros::context::{RosNode, topics};
+use cartpole::ros::msgs::{CartPoleAction, CartPoleState, Image, Time, type_names};
+use cartpole::ros::qos::{self, ReliabilityKind};
 use cartpole::sim::camera::RenderPath;
+use cartpole::sim::episode::WARMUP_STEPS;
 use cartpole::sim::episode::episode_seed;
-use common::{cartpole_bin, in_netns, run_ok};
+use common::{NodeProcess, cartpole_bin, in_netns, rerun_in_netns, run_ok};
+use futures::StreamExt;
+use std::collections::HashMap;
+use std::time::Duration;
 
 use std::path::Path;
 
@@ -153,4 +160,127 @@ fn lockstep_reproduces_the_evaluation_loop_for_the_other_target() {
         let states = report["estimator"]["states_published"].as_u64().unwrap();
         assert!(states > 0, "{report:#}");
     }
+}
+
+/// A lockstep sim sends a step's frame again, byte for byte, while the step's command has not
+/// come, so a frame lost on the way (a cache evicting it, a best-effort datagram) costs a resend
+/// period instead of the lockstep timeout and a different episode. The commander here is this
+/// test: it answers every step from the true state, except one, which it answers only once it
+/// has seen that step's frame a second time.
+#[test]
+fn a_lockstep_frame_whose_command_is_late_is_sent_again() {
+    if rerun_in_netns("a_lockstep_frame_whose_command_is_late_is_sent_again") {
+        return;
+    }
+    const LATE_STEP: u64 = 10;
+    const LAST_STEP: u64 = 30;
+    let dir = tempfile::tempdir().unwrap();
+    let sim = NodeProcess::start(
+        dir.path(),
+        "camera_sim",
+        &[
+            "node",
+            "camera-sim",
+            "--lockstep",
+            "--width",
+            "64",
+            "--height",
+            "64",
+            "--lockstep-timeout-ms",
+            "20000",
+            "--lockstep-resend-ms",
+            "100",
+            // A camera with noise: the copy is developed with the noise of the first.
+            "--camera",
+            "docs/cameras/rig_like.toml",
+        ],
+    );
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let (late_copies, repeated_elsewhere) = rt.block_on(async {
+        let mut ros = RosNode::open("late_commander").unwrap();
+        let images = ros
+            .subscription::<Image>(
+                topics::IMAGE,
+                type_names::IMAGE,
+                qos::image_subscription(ReliabilityKind::Reliable),
+            )
+            .unwrap();
+        let truth = ros
+            .subscription::<CartPoleState>(
+                topics::TRUE_STATE,
+                type_names::STATE,
+                qos::small_input(),
+            )
+            .unwrap();
+        let commands = ros
+            .publisher::<CartPoleAction>(
+                topics::ACTION,
+                type_names::ACTION,
+                qos::state_and_action(),
+            )
+            .unwrap();
+        let (mut images, mut truth) = (images.async_stream(), truth.async_stream());
+        let mut frames: HashMap<Time, Vec<Vec<u8>>> = HashMap::new();
+        let mut late_stamp = None;
+        let mut late: Option<CartPoleAction> = None;
+        let answer = |s: &CartPoleState| CartPoleAction {
+            header: s.header.clone(),
+            step: s.step,
+            episode: s.episode,
+            // Push towards the side the pole falls to: it stays up for these few steps.
+            action: u8::from(s.theta + 0.5 * s.theta_dot > 0.0),
+        };
+        let run = async {
+            loop {
+                tokio::select! {
+                    Some(Ok((img, _))) = images.next() => {
+                        frames.entry(img.header.stamp).or_default().push(img.data);
+                    }
+                    Some(Ok((s, _))) = truth.next() => {
+                        assert_eq!(s.episode, 0, "the episode ended early");
+                        if s.step == LATE_STEP {
+                            late_stamp = Some(s.header.stamp);
+                            late = Some(answer(&s));
+                        } else if s.step >= WARMUP_STEPS as u64 {
+                            commands.async_publish(answer(&s)).await.unwrap();
+                            if s.step == LAST_STEP {
+                                break;
+                            }
+                        }
+                    }
+                }
+                if let Some(stamp) = late_stamp
+                    && late.is_some()
+                    && frames.get(&stamp).is_some_and(|c| c.len() >= 2)
+                {
+                    commands.async_publish(late.take().unwrap()).await.unwrap();
+                }
+            }
+        };
+        tokio::time::timeout(Duration::from_secs(60), run)
+            .await
+            .expect("the sim did not get to the last step");
+        let late_stamp = late_stamp.expect("the late step was played");
+        let late_copies = frames.remove(&late_stamp).unwrap();
+        let repeated_elsewhere = frames.values().filter(|c| c.len() > 1).count();
+        (late_copies, repeated_elsewhere)
+    });
+    let report = sim.stop();
+    eprintln!(
+        "late frame: {} copies; other frames sent more than once: {repeated_elsewhere}; sim: \
+         {} published, {} resent, {} commands missing",
+        late_copies.len(),
+        report["frames_published"],
+        report["frames_resent"],
+        report["commands_missing"]
+    );
+    assert!(late_copies.len() >= 2);
+    assert!(
+        late_copies.iter().all(|c| *c == late_copies[0]),
+        "a resent frame differs from the first"
+    );
+    // Sent again only while its command was missing, and no step fell back to a held action.
+    assert!(report["frames_resent"].as_u64().unwrap() >= late_copies.len() as u64 - 1);
+    assert_eq!(report["commands_missing"], 0, "{report}");
+    assert!(report["frames_published"].as_u64().unwrap() > LAST_STEP);
 }

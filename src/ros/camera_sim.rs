@@ -79,6 +79,12 @@ pub struct CameraSimConfig {
     /// With `--lockstep`: how long to wait for a command before applying the fallback.
     #[arg(long, default_value_t = 1000)]
     pub lockstep_timeout_ms: u64,
+    /// With `--lockstep`: while a step's command has not come, send its frame again this often
+    /// (0: never), so that a frame lost on the way costs this long instead of the timeout and a
+    /// different episode. The estimator takes a frame it already has for nothing.
+    #[arg(long, default_value_t = 200)]
+    #[serde(default = "default_lockstep_resend_ms")]
+    pub lockstep_resend_ms: u64,
     /// Ticking at `--rate`: how long after publishing a frame to wait for its step's command
     /// before applying the fallback (default: half the frame period). An estimator of the
     /// frame's own state answers it within a few ms; one of the paper's next-step target has
@@ -139,6 +145,10 @@ pub struct CameraSimConfig {
 /// that runs for days must not grow with them); the counts cover every episode.
 const EPISODE_RECORDS_KEPT: usize = 100;
 
+fn default_lockstep_resend_ms() -> u64 {
+    200
+}
+
 /// The flags' defaults (a test checks they agree).
 impl Default for CameraSimConfig {
     fn default() -> Self {
@@ -152,6 +162,7 @@ impl Default for CameraSimConfig {
             lockstep: false,
             use_sim_time: false,
             lockstep_timeout_ms: 1000,
+            lockstep_resend_ms: default_lockstep_resend_ms(),
             command_wait_ms: None,
             missing_command: MissingCommand::Hold,
             wait_for_peers: 10.0,
@@ -240,9 +251,21 @@ impl Lens {
         );
     }
 
-    fn develop(&mut self, frame: &mut [u8], width: usize, height: usize) {
+    /// Develops a rendered frame; returns the noise it was developed with, for
+    /// [`Lens::develop_again`].
+    fn develop(&mut self, frame: &mut [u8], width: usize, height: usize) -> ChaCha8Rng {
+        let noise = self.rng.clone();
         if let Some(m) = &self.current {
             m.develop(frame, width, height, &mut self.rng);
+        }
+        noise
+    }
+
+    /// Develops the same frame, rendered again, into the same bytes as [`Lens::develop`] did
+    /// with `noise`: a lockstep resend keeps no copy of the frame it sent.
+    fn develop_again(&self, frame: &mut [u8], width: usize, height: usize, noise: &ChaCha8Rng) {
+        if let Some(m) = &self.current {
+            m.develop(frame, width, height, &mut noise.clone());
         }
     }
 
@@ -325,6 +348,8 @@ impl ImagePublisher {
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct CameraSimReport {
     pub frames_published: u64,
+    /// Frames sent again in lockstep because their command was late (not in `frames_published`).
+    pub frames_resent: u64,
     pub commands_applied: u64,
     /// Steps after warm-up with no command in time (the fallback was applied).
     pub commands_missing: u64,
@@ -460,6 +485,8 @@ pub async fn run(
     // How long a tick waits for its step's command after the frame went out. Checked before
     // any DDS traffic, as every bad flag is.
     let mut command_wait = command_wait_for(&cfg)?;
+    let resend_every = (cfg.lockstep && cfg.lockstep_resend_ms > 0)
+        .then(|| Duration::from_millis(cfg.lockstep_resend_ms));
     let mut renderer = Renderer::new(cfg.width, cfg.height)
         .map_err(|e| anyhow!("cannot render {}x{}: {e}", cfg.width, cfg.height))?;
     let mut lens = Lens::from_config(&cfg)?;
@@ -535,10 +562,19 @@ pub async fn run(
     }
     // Publishing before the readers are matched would lose the first frames and commands.
     if cfg.wait_for_peers > 0.0 {
+        let image_topic = match cfg.image_transport {
+            ImageTransport::Raw => cfg.image_topic.clone(),
+            ImageTransport::Compressed => compressed_topic(&cfg.image_topic),
+        };
         let matched = until_matched(|| {
             image_pub.subscription_count(&ros.node) > 0
                 && applied_pub.get_subscription_count(&ros.node) > 0
                 && cmd_sub.get_publisher_count(&ros.node) > 0
+                && ros.rig_discovered(
+                    cfg.guard.rig.as_ref(),
+                    &[&cfg.action_topic],
+                    &[&image_topic, &cfg.applied_action_topic],
+                )
         });
         let wait = Duration::from_secs_f64(cfg.wait_for_peers);
         tokio::select! {
@@ -636,7 +672,7 @@ pub async fn run(
         // The message's buffer: a copy of the renderer's frame (from gymnasium's view only the
         // box the cart and pole moved in is drawn again), with no zero-fill before it.
         let mut frame = renderer.render(&state).data;
-        lens.develop(&mut frame, cfg.width, cfg.height);
+        let noise = lens.develop(&mut frame, cfg.width, cfg.height);
         desk.timeline.mark(stamp, "rendered");
         desk.sent(stamp);
         if let Err(e) = image_pub.publish(stamp, cfg.width, cfg.height, frame).await {
@@ -660,11 +696,23 @@ pub async fn run(
             warmup_action(ep.env.rng())
         } else {
             if !desk.pending.by_step.contains_key(&ep.step) {
-                let deadline = tokio::time::Instant::now() + command_wait;
+                let start = tokio::time::Instant::now();
+                let deadline = start + command_wait;
+                let mut resend_at = resend_every.map(|every| start + every);
                 while !desk.pending.by_step.contains_key(&ep.step) {
                     tokio::select! {
                         Some(c) = commands.next() => desk.receive(c, &ep, clock.now()),
                         _ = tokio::time::sleep_until(deadline) => break,
+                        _ = tokio::time::sleep_until(resend_at.unwrap_or(deadline)), if resend_at.is_some() => {
+                            // The same frame, rendered and developed again: byte for byte.
+                            let mut again = renderer.render(&state).data;
+                            lens.develop_again(&mut again, cfg.width, cfg.height, &noise);
+                            if let Err(e) = image_pub.publish(stamp, cfg.width, cfg.height, again).await {
+                                tracing::warn!(node = "camera_sim", "image not sent again: {e:#}");
+                            }
+                            desk.report.frames_resent += 1;
+                            resend_at = resend_every.map(|every| tokio::time::Instant::now() + every);
+                        }
                         _ = shutdown.changed() => break 'run,
                     }
                 }

@@ -6,10 +6,11 @@ use anyhow::{Result, anyhow, bail};
 use ros2_client::dds::rustdds::policy::ResourceLimits;
 use ros2_client::dds::rustdds::{QosPolicies, QosPolicyBuilder, RTPSEntity, Topic, TopicKind};
 use ros2_client::dds::{Context, ContextOptions};
-use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions, QosProfile};
+use ros2_client::{Gid, MessageTypeName, Name, NodeName, NodeOptions, QosProfile};
 use serde::Serialize;
 use serde::de::DeserializeOwned;
 
+use super::follow::Rig;
 use super::middleware::{AnyNode, Middleware, Publisher, Server, Subscription};
 use super::names::NodeIdentity;
 
@@ -335,6 +336,61 @@ impl RosNode {
         }
     }
 
+    /// Whether this node's participant has discovered, on each topic of `writers_on`, a writer
+    /// of another node of `rig`, and on each of `readers_on` a reader of one. A launch's nodes
+    /// start only then: the counts of matched endpoints cannot tell a second launch's nodes on
+    /// the domain from this launch's, and a sim that started on the strength of the other
+    /// launch's estimator sent its warm-up frames before its own estimator had matched it.
+    /// Always true without a rig, or on Zenoh (there the counts decide).
+    pub fn rig_discovered(
+        &self,
+        rig: Option<&Rig>,
+        writers_on: &[&str],
+        readers_on: &[&str],
+    ) -> bool {
+        let (Some(rig), Backend::Dds { context, .. }) = (rig, &self.backend) else {
+            return true;
+        };
+        let dds_names = |topics: &[&str]| -> Result<Vec<String>> {
+            topics.iter().map(|t| self.dds_topic_name(t)).collect()
+        };
+        let (Ok(writers_on), Ok(readers_on)) = (dds_names(writers_on), dds_names(readers_on))
+        else {
+            return false;
+        };
+        let participant = context.domain_participant();
+        let writers = participant.discovered_writers();
+        let readers = participant.discovered_readers();
+        writers_on.iter().all(|topic| {
+            writers.iter().any(|w| {
+                w.publication_topic_data.topic_name == *topic
+                    && rig.admits(Gid::from(w.writer_proxy.remote_writer_guid))
+            })
+        }) && readers_on.iter().all(|topic| {
+            readers.iter().any(|r| {
+                r.subscription_topic_data.topic_name() == topic
+                    && rig.admits(Gid::from(r.reader_proxy.remote_reader_guid))
+            })
+        })
+    }
+
+    /// The GID of this node's DDS participant, for a node with no publisher to join a
+    /// [`Rig`] with (on Zenoh, where GIDs name publishers, none).
+    pub fn participant_gid(&self) -> Option<Gid> {
+        match &self.backend {
+            Backend::Dds { context, .. } => Some(Gid::from(context.domain_participant().guid())),
+            #[cfg(feature = "zenoh")]
+            Backend::Zenoh(_) => None,
+        }
+    }
+
+    /// The DDS topic `topic` is on for this node (`rt/...`).
+    fn dds_topic_name(&self, topic: &str) -> Result<String> {
+        let node_name = NodeName::new(&self.identity.namespace, &self.identity.name)
+            .map_err(|e| anyhow!("bad node name: {e:?}"))?;
+        Ok(topic_name(&self.resolve(topic)?)?.to_dds_name("rt", &node_name, ""))
+    }
+
     /// The name our code opened the node under (the `node` field of its log events).
     pub fn code_name(&self) -> &str {
         &self.name
@@ -371,8 +427,6 @@ impl RosNode {
                 .map(AnyTopic::Dds)
                 .map_err(|e| format!("{e:?}")),
             (AnyNode::Dds(_), Backend::Dds { context, .. }, Some(max_samples)) => {
-                let node_name = NodeName::new(&self.identity.namespace, &self.identity.name)
-                    .map_err(|e| anyhow!("bad node name: {e:?}"))?;
                 let capped = QosPolicies::from(qos).modify_by(
                     &QosPolicyBuilder::new()
                         .resource_limits(ResourceLimits {
@@ -385,7 +439,7 @@ impl RosNode {
                 context
                     .domain_participant()
                     .create_topic(
-                        name.to_dds_name("rt", &node_name, ""),
+                        self.dds_topic_name(&resolved)?,
                         type_name.dds_msg_type(),
                         &capped,
                         TopicKind::NoKey,

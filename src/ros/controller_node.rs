@@ -190,6 +190,11 @@ pub async fn run(
     let mut matched = Box::pin(until_matched(|| {
         state_sub.get_publisher_count(&ros.node) > 0
             && action_pub.get_subscription_count(&ros.node) > 0
+            && ros.rig_discovered(
+                cfg.guard.rig.as_ref(),
+                &[&cfg.state_topic],
+                &[&cfg.action_topic],
+            )
     }));
     let mut report = ControllerNodeReport::default();
     let mut rejections = Rejections::default();

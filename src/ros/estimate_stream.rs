@@ -5,7 +5,7 @@
 //! --bag` both go through this, so a bag is estimated exactly as the node estimates it live.
 
 use super::msgs::{CartPoleAction, Time};
-use super::pairing::{Pairer, PairingCounts};
+use super::pairing::{OldFrame, Pairer, PairingCounts};
 use crate::perception::{Estimate, EstimateTarget, Features, Perception, StepKey};
 use crate::sim::Action;
 
@@ -36,10 +36,10 @@ impl EstimateStream {
         self.pairer.counts
     }
 
-    /// Whether a frame stamped `stamp` is too old to pair (counted as stale if so): asked before
-    /// the frame is decoded and encoded, so late and duplicate frames cost nothing.
-    pub fn refuse_stale_frame(&mut self, stamp: Time) -> bool {
-        self.pairer.refuse_stale(stamp)
+    /// Whether a frame stamped `stamp` is refused, late or repeated (counted either way): asked
+    /// before the frame is decoded and encoded, so such frames cost nothing.
+    pub fn refuse_old_frame(&mut self, stamp: Time) -> Option<OldFrame> {
+        self.pairer.refuse_old(stamp)
     }
 
     /// A frame (already through the CNN) captured at `stamp`.

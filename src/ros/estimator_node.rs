@@ -35,7 +35,7 @@ use super::inbox::Inbox;
 use super::msgs::{
     CartPoleAction, CartPoleState, CompressedImage, Header, Image, Time, type_names,
 };
-use super::pairing::PairingCounts;
+use super::pairing::{OldFrame, PairingCounts};
 use super::params::{self, ParameterServices, ParameterTable, Range};
 use super::qos::{self, ReliabilityKind};
 use super::ros_args::ParamValue;
@@ -366,10 +366,19 @@ pub async fn run(
                 .as_ref()
                 .map_or(0, |s| s.get_publisher_count(&ros.node))
     };
+    let image_topic = match cfg.image_transport {
+        ImageTransport::Raw => cfg.image_topic.clone(),
+        ImageTransport::Compressed => compressed_topic(&cfg.image_topic),
+    };
     let mut matched = Box::pin(until_matched(|| {
         image_publishers() > 0
             && action_sub.get_publisher_count(&ros.node) > 0
             && state_pub.get_subscription_count(&ros.node) > 0
+            && ros.rig_discovered(
+                cfg.guard.rig.as_ref(),
+                &[&image_topic, &cfg.applied_action_topic],
+                &[&cfg.estimated_state_topic],
+            )
     }));
     tracing::info!(
         node = NODE,
@@ -398,15 +407,21 @@ pub async fn run(
                     publisher.rejections.reject(NODE, reason, &format_args!("an image from {gid:?}"));
                     continue;
                 }
-                publisher.report.frames_received += 1;
                 frames_in.add(received);
                 silence_flagged = false;
                 let stamp = img.stamp();
-                if cfg.guard.from_the_future(stamp, clock.now()) {
-                    publisher.rejections.reject(NODE, FUTURE_STAMP, &format_args!("an image stamped {stamp:?}"));
+                // A frame already here again (a lockstep camera's resend) is not one more
+                // frame received; a late one is.
+                let old = publisher.stream.refuse_old_frame(stamp);
+                if old == Some(OldFrame::Repeated) {
                     continue;
                 }
-                if publisher.stream.refuse_stale_frame(stamp) {
+                publisher.report.frames_received += 1;
+                if old.is_some() {
+                    continue;
+                }
+                if cfg.guard.from_the_future(stamp, clock.now()) {
+                    publisher.rejections.reject(NODE, FUTURE_STAMP, &format_args!("an image stamped {stamp:?}"));
                     continue;
                 }
                 publisher.timeline.mark_at(stamp, "received", received_ns);

@@ -10,8 +10,9 @@
 //! each publisher's samples wait in a queue of their own, as deep as the cache was: a publisher
 //! overruns only its own queue, and every sample the node does not take is counted. What is
 //! left is the thread's own wait for a core: on a machine loaded past its cores, eight samples
-//! of another publisher can still arrive before it runs (docs/ros.md, "One publisher cannot
-//! push out another's samples", has the runs).
+//! of another publisher can still arrive before it runs. In lockstep the sim sends a frame again
+//! while its command is late, which covers that (docs/ros.md, "One publisher cannot push out
+//! another's samples", has the runs).
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};

@@ -51,6 +51,11 @@ pub async fn run(
     let est_sub =
         ros.subscription::<CartPoleState>(topics::ESTIMATED_STATE, type_names::STATE, q.clone())?;
     let cmd_sub = ros.subscription::<CartPoleAction>(topics::ACTION, type_names::ACTION, q)?;
+    // A member of the launch, so that the estimator waits for it as for the controller (with
+    // `--drive-on-true-state` the monitor is the estimate's only reader).
+    if let (Some(rig), Some(gid)) = (&rig, ros.participant_gid()) {
+        rig.join(gid);
+    }
     let mut truths = Box::pin(truth_sub.async_stream());
     let mut estimates = Box::pin(est_sub.async_stream());
     let mut commands = Box::pin(cmd_sub.async_stream());
@@ -59,6 +64,11 @@ pub async fn run(
         truth_sub.get_publisher_count(&ros.node) > 0
             && est_sub.get_publisher_count(&ros.node) > 0
             && cmd_sub.get_publisher_count(&ros.node) > 0
+            && ros.rig_discovered(
+                rig.as_ref(),
+                &[topics::TRUE_STATE, topics::ESTIMATED_STATE, topics::ACTION],
+                &[],
+            )
     }));
     // Whichever of truth and estimate of a step comes first waits here for the other.
     let mut truth_of: HashMap<(u32, u64), [f64; 4]> = HashMap::new();

@@ -24,11 +24,24 @@ pub struct PairingCounts {
     pub frames_unpaired: u64,
     /// Actions whose frame never arrived.
     pub actions_unpaired: u64,
-    /// Frames older than one already paired (late or duplicate stamps).
+    /// Frames older than the newest one paired (late, or the source's clock going back a
+    /// little).
     pub frames_stale: u64,
+    /// Frames stamped as one already here or already paired: a lockstep camera sends a frame
+    /// again while its command is late (the first copy wins).
+    pub frames_repeated: u64,
     /// Times the pairing started over: the clock went back, or a new episode's actions were
     /// older than the newest pair.
     pub restarts: u64,
+}
+
+/// Why a frame is refused before it is decoded.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OldFrame {
+    /// Older than the newest frame paired.
+    Stale,
+    /// One already here, or the newest frame paired, again.
+    Repeated,
 }
 
 pub struct Pairer<F> {
@@ -54,17 +67,12 @@ impl<F> Default for Pairer<F> {
 impl<F> Pairer<F> {
     /// Adds a frame; returns the pairs it completes, oldest first.
     pub fn push_frame(&mut self, stamp: Time, frame: F) -> Vec<(Time, F, CartPoleAction)> {
-        if self.refuse_stale(stamp) {
+        if self.refuse_old(stamp).is_some() {
             return Vec::new();
         }
-        // Keep the queue sorted by stamp; a duplicate stamp replaces nothing (first one wins).
-        match self.frames.binary_search_by_key(&stamp, |(t, _)| *t) {
-            Ok(_) => {
-                self.counts.frames_stale += 1;
-                return Vec::new();
-            }
-            Err(i) => self.frames.insert(i, (stamp, frame)),
-        }
+        // Keep the queue sorted by stamp (refuse_old turned a stamp already here away).
+        let i = self.frames.partition_point(|(t, _)| *t < stamp);
+        self.frames.insert(i, (stamp, frame));
         if self.frames.len() > MAX_PENDING {
             self.frames.pop_front();
             self.counts.frames_unpaired += 1;
@@ -92,11 +100,13 @@ impl<F> Pairer<F> {
         }
     }
 
-    /// Whether a frame stamped `stamp` would be refused as stale (counted if so); a frame from
-    /// far in the past starts the pairing over. Callers may ask before decoding the frame.
-    pub fn refuse_stale(&mut self, stamp: Time) -> bool {
-        match self.last_paired {
-            Some((t, _)) if stamp <= t => {
+    /// Whether a frame stamped `stamp` is refused, and why (counted if so): older than the
+    /// newest pair, or a stamp already here; a frame from far in the past starts the pairing
+    /// over instead. Callers may ask before decoding the frame.
+    pub fn refuse_old(&mut self, stamp: Time) -> Option<OldFrame> {
+        let refused = match self.last_paired {
+            Some((t, _)) if stamp == t => Some(OldFrame::Repeated),
+            Some((t, _)) if stamp < t => {
                 if stamp.seconds_until(t) > CLOCK_JUMP_S {
                     tracing::warn!(
                         "a frame {:.3} s older than the newest paired one: the clock went back; \
@@ -104,14 +114,25 @@ impl<F> Pairer<F> {
                         stamp.seconds_until(t)
                     );
                     self.restart();
-                    false
+                    None
                 } else {
-                    self.counts.frames_stale += 1;
-                    true
+                    Some(OldFrame::Stale)
                 }
             }
-            _ => false,
+            _ => None,
         }
+        .or_else(|| {
+            self.frames
+                .binary_search_by_key(&stamp, |(t, _)| *t)
+                .is_ok()
+                .then_some(OldFrame::Repeated)
+        });
+        match refused {
+            Some(OldFrame::Stale) => self.counts.frames_stale += 1,
+            Some(OldFrame::Repeated) => self.counts.frames_repeated += 1,
+            None => {}
+        }
+        refused
     }
 
     fn restart(&mut self) {
@@ -236,14 +257,19 @@ mod tests {
     }
 
     #[test]
-    fn duplicate_and_late_frames_are_stale() {
+    fn repeated_frames_and_late_ones_are_refused_apart() {
         let mut p = Pairer::default();
         p.push_frame(t(33), 1);
+        assert_eq!(p.refuse_old(t(33)), Some(OldFrame::Repeated)); // waiting for its action
         p.push_frame(t(33), 9);
-        p.push_action(act(33, 1));
-        p.push_frame(t(0), 0);
-        assert_eq!(p.counts.frames_stale, 2);
+        let out = p.push_action(act(33, 1));
+        assert_eq!(out[0].1, 1, "the first copy wins");
+        p.push_frame(t(33), 9); // the newest pair's frame again
+        p.push_frame(t(0), 0); // late
+        assert_eq!(p.counts.frames_repeated, 3);
+        assert_eq!(p.counts.frames_stale, 1);
         assert_eq!(p.counts.pairs, 1);
+        assert_eq!(p.counts.frames_unpaired, 0);
     }
 
     #[test]
