@@ -19,7 +19,7 @@ use tokio::sync::{oneshot, watch};
 
 use super::clock::{self, Clock, RosClock};
 use super::context::{
-    ImageTransport, RosNode, WRITER_LINGER, compressed_topic, release_paced, topics, until_matched,
+    ImageTransport, RosNode, WRITER_LINGER, release_paced, topics, until_matched,
 };
 use super::diagnostics::{self, DiagnosticArray, Health, RateWindow};
 use super::follow::{Departures, Follower};
@@ -514,7 +514,7 @@ pub async fn run(
         )?),
         ImageTransport::Compressed => ImagePublisher::Compressed(
             ros.publisher(
-                &compressed_topic(&cfg.image_topic),
+                &cfg.image_transport.topic_of(&cfg.image_topic),
                 type_names::COMPRESSED_IMAGE,
                 qos::image_publisher(),
             )?,
@@ -562,10 +562,7 @@ pub async fn run(
     }
     // Publishing before the readers are matched would lose the first frames and commands.
     if cfg.wait_for_peers > 0.0 {
-        let image_topic = match cfg.image_transport {
-            ImageTransport::Raw => cfg.image_topic.clone(),
-            ImageTransport::Compressed => compressed_topic(&cfg.image_topic),
-        };
+        let image_topic = cfg.image_transport.topic_of(&cfg.image_topic);
         let matched = until_matched(|| {
             image_pub.subscription_count(&ros.node) > 0
                 && applied_pub.get_subscription_count(&ros.node) > 0

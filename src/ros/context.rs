@@ -93,6 +93,16 @@ pub enum ImageTransport {
     Compressed,
 }
 
+impl ImageTransport {
+    /// The topic this transport carries `image_topic`'s frames on.
+    pub fn topic_of(self, image_topic: &str) -> String {
+        match self {
+            ImageTransport::Raw => image_topic.to_string(),
+            ImageTransport::Compressed => compressed_topic(image_topic),
+        }
+    }
+}
+
 /// image_transport's topic of the compressed stream of an image topic.
 pub fn compressed_topic(image_topic: &str) -> String {
     format!("{}/compressed", image_topic.trim_end_matches('/'))

@@ -25,9 +25,7 @@ use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 
 use super::clock::RosClock;
-use super::context::{
-    ImageTransport, RosNode, compressed_topic, release_paced, topics, until_matched,
-};
+use super::context::{ImageTransport, RosNode, release_paced, topics, until_matched};
 use super::diagnostics::{self, DiagnosticArray, Health, InputRate, RateWindow};
 use super::estimate_stream::{Due, EstimateStream};
 use super::guard::{FUTURE_STAMP, WireGuard};
@@ -291,7 +289,7 @@ pub async fn run(
         ImageTransport::Compressed => (
             None,
             Some(Arc::new(ros.subscription_capped::<CompressedImage>(
-                &compressed_topic(&cfg.image_topic),
+                &cfg.image_transport.topic_of(&cfg.image_topic),
                 type_names::COMPRESSED_IMAGE,
                 image_qos,
                 qos::IMAGE_CACHE_SAMPLES,
@@ -366,10 +364,7 @@ pub async fn run(
                 .as_ref()
                 .map_or(0, |s| s.get_publisher_count(&ros.node))
     };
-    let image_topic = match cfg.image_transport {
-        ImageTransport::Raw => cfg.image_topic.clone(),
-        ImageTransport::Compressed => compressed_topic(&cfg.image_topic),
-    };
+    let image_topic = cfg.image_transport.topic_of(&cfg.image_topic);
     let mut matched = Box::pin(until_matched(|| {
         image_publishers() > 0
             && action_sub.get_publisher_count(&ros.node) > 0
