@@ -13,7 +13,7 @@ use std::collections::{BTreeMap, VecDeque};
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow};
-use futures::StreamExt;
+use futures::{FutureExt, StreamExt};
 use serde::{Deserialize, Serialize};
 use tokio::sync::{oneshot, watch};
 
@@ -33,10 +33,9 @@ use super::qos;
 use super::stats::{Latencies, LatencySummary, Rejections};
 use super::timeline::{Timeline, TimelineArgs, stamp_ns};
 use crate::sim::episode::{EpisodeRecord, WARMUP_STEPS, episode_seed, warmup_action};
-use crate::sim::{Action, CameraModel, CameraRanges, CartPoleEnv, Renderer};
+use crate::sim::shutter::{Exposure, Lens, Shutter};
+use crate::sim::{Action, CartPoleEnv, Renderer};
 use crate::vision::{Codec, encode_compressed};
-use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
 
 /// What the sim applies when no command for the step has arrived.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize, Deserialize)]
@@ -196,8 +195,9 @@ fn default_camera_info_topic() -> String {
 
 /// The renderer's `sensor_msgs/CameraInfo`: an ideal pinhole (see `Renderer::pinhole_k`), no
 /// distortion, identity rectification, P = [K | 0].
-fn camera_info(renderer: &Renderer, lens: &Lens, stamp: Time) -> CameraInfo {
-    let k = lens.k(renderer);
+fn camera_info(shutter: &Shutter, stamp: Time) -> CameraInfo {
+    let renderer = shutter.renderer();
+    let k = shutter.lens().k(renderer);
     CameraInfo {
         header: Header::new(stamp),
         height: renderer.height() as u32,
@@ -212,79 +212,6 @@ fn camera_info(renderer: &Renderer, lens: &Lens, stamp: Time) -> CameraInfo {
         binning_x: 0,
         binning_y: 0,
         roi: Default::default(),
-    }
-}
-
-/// The camera the sim looks through: gymnasium's, a fixed model, or one drawn per episode.
-struct Lens {
-    fixed: Option<CameraModel>,
-    ranges: Option<CameraRanges>,
-    current: Option<CameraModel>,
-    rng: ChaCha8Rng,
-}
-
-impl Lens {
-    fn from_config(cfg: &CameraSimConfig) -> Result<Self> {
-        Ok(Self {
-            fixed: cfg.camera.as_deref().map(CameraModel::load).transpose()?,
-            ranges: cfg
-                .camera_randomize
-                .as_deref()
-                .map(CameraRanges::load)
-                .transpose()?,
-            current: None,
-            rng: ChaCha8Rng::seed_from_u64(cfg.seed),
-        })
-    }
-
-    /// Points the renderer for an episode (a new draw from the ranges, seeded by its seed).
-    fn start_episode(&mut self, renderer: &mut Renderer, episode_seed: u64) {
-        self.rng = ChaCha8Rng::seed_from_u64(episode_seed ^ 0xCA_3E_7A);
-        self.current = match (&self.fixed, &self.ranges) {
-            (Some(m), _) => Some(m.clone()),
-            (None, Some(r)) => Some(r.sample(&mut self.rng)),
-            (None, None) => None,
-        };
-        CameraModel::configure(
-            self.current.as_ref().unwrap_or(&CameraModel::default()),
-            renderer,
-        );
-    }
-
-    /// Develops a rendered frame; returns the noise it was developed with, for
-    /// [`Lens::develop_again`].
-    fn develop(&mut self, frame: &mut [u8], width: usize, height: usize) -> ChaCha8Rng {
-        let noise = self.rng.clone();
-        if let Some(m) = &self.current {
-            m.develop(frame, width, height, &mut self.rng);
-        }
-        noise
-    }
-
-    /// Develops the same frame, rendered again, into the same bytes as [`Lens::develop`] did
-    /// with `noise`: a lockstep resend keeps no copy of the frame it sent.
-    fn develop_again(&self, frame: &mut [u8], width: usize, height: usize, noise: &ChaCha8Rng) {
-        if let Some(m) = &self.current {
-            m.develop(frame, width, height, &mut noise.clone());
-        }
-    }
-
-    /// The renderer's pinhole through this camera's pose: zoom scales the focal lengths, the
-    /// shift moves the principal point (roll is left out of K).
-    fn k(&self, renderer: &Renderer) -> [f64; 9] {
-        let mut k = renderer.pinhole_k();
-        if let Some(m) = &self.current {
-            let p = &m.pose;
-            let (sx, sy) = (
-                renderer.width() as f64 / 600.0,
-                renderer.height() as f64 / 400.0,
-            );
-            k[0] *= p.zoom;
-            k[4] *= p.zoom;
-            k[2] += p.offset_x_px * sx;
-            k[5] += p.offset_y_px * sy;
-        }
-        k
     }
 }
 
@@ -350,6 +277,8 @@ pub struct CameraSimReport {
     pub frames_published: u64,
     /// Frames sent again in lockstep because their command was late (not in `frames_published`).
     pub frames_resent: u64,
+    /// Lockstep frames made while the step before waited for its command (`sim::shutter`).
+    pub frames_made_ahead: u64,
     pub commands_applied: u64,
     /// Steps after warm-up with no command in time (the fallback was applied).
     pub commands_missing: u64,
@@ -487,9 +416,14 @@ pub async fn run(
     let mut command_wait = command_wait_for(&cfg)?;
     let resend_every = (cfg.lockstep && cfg.lockstep_resend_ms > 0)
         .then(|| Duration::from_millis(cfg.lockstep_resend_ms));
-    let mut renderer = Renderer::new(cfg.width, cfg.height)
+    let renderer = Renderer::new(cfg.width, cfg.height)
         .map_err(|e| anyhow!("cannot render {}x{}: {e}", cfg.width, cfg.height))?;
-    let mut lens = Lens::from_config(&cfg)?;
+    let lens = Lens::load(
+        cfg.camera.as_deref(),
+        cfg.camera_randomize.as_deref(),
+        cfg.seed,
+    )?;
+    let mut shutter = Shutter::new(renderer, lens);
     let mut ros = RosNode::open("camera_sim")?;
     // In lockstep the sim owns ROS time (one step = 0.02 s) and publishes it; with
     // use_sim_time it stamps with it too.
@@ -613,7 +547,7 @@ pub async fn run(
     let t0 = Instant::now();
     let mut desk = CommandDesk::new(&cfg, &ros.departures())?;
     let mut ep = Episode::start(cfg.seed, 0);
-    lens.start_episode(&mut renderer, ep.record.seed);
+    shutter.start_episode(ep.record.seed);
     let mut last_action = Action::PushLeft;
     let period = Duration::from_secs_f64(1.0 / cfg.rate);
     let mut ticker = tokio::time::interval(period);
@@ -667,19 +601,15 @@ pub async fn run(
         desk.timeline.mark_at(stamp, "stamped", stamp_ns(stamp));
         let state = ep.env.state();
         // The message's buffer: a copy of the renderer's frame (from gymnasium's view only the
-        // box the cart and pole moved in is drawn again), with no zero-fill before it.
-        let mut frame = renderer.render(&state).data;
-        let noise = lens.develop(&mut frame, cfg.width, cfg.height);
+        // box the cart and pole moved in is drawn again), or in lockstep the frame made ahead.
+        let Exposure { frame, noise } = shutter.expose(&state);
         desk.timeline.mark(stamp, "rendered");
         desk.sent(stamp);
         if let Err(e) = image_pub.publish(stamp, cfg.width, cfg.height, frame).await {
             tracing::warn!(node = "camera_sim", "image not sent: {e:#}");
         }
         desk.timeline.mark(stamp, "image_published");
-        if let Err(e) = info_pub
-            .async_publish(camera_info(&renderer, &lens, stamp))
-            .await
-        {
+        if let Err(e) = info_pub.async_publish(camera_info(&shutter, stamp)).await {
             tracing::warn!(node = "camera_sim", "camera info not sent: {e:?}");
         }
         desk.report.frames_published += 1;
@@ -692,6 +622,20 @@ pub async fn run(
         let action = if (ep.step as usize) < WARMUP_STEPS {
             warmup_action(ep.env.rng())
         } else {
+            if cfg.lockstep {
+                // While the command is on its way, the next frame for either action (the last
+                // one first); stopped as soon as the command is in.
+                let other = Action::ALL.into_iter().find(|&a| a != last_action);
+                for action in std::iter::once(last_action).chain(other) {
+                    while let Some(Some(c)) = commands.next().now_or_never() {
+                        desk.receive(c, &ep, clock.now());
+                    }
+                    if desk.pending.by_step.contains_key(&ep.step) {
+                        break;
+                    }
+                    shutter.expose_ahead(&ep.env, action);
+                }
+            }
             if !desk.pending.by_step.contains_key(&ep.step) {
                 let start = tokio::time::Instant::now();
                 let deadline = start + command_wait;
@@ -702,8 +646,7 @@ pub async fn run(
                         _ = tokio::time::sleep_until(deadline) => break,
                         _ = tokio::time::sleep_until(resend_at.unwrap_or(deadline)), if resend_at.is_some() => {
                             // The same frame, rendered and developed again: byte for byte.
-                            let mut again = renderer.render(&state).data;
-                            lens.develop_again(&mut again, cfg.width, cfg.height, &noise);
+                            let again = shutter.expose_again(&state, &noise);
                             if let Err(e) = image_pub.publish(stamp, cfg.width, cfg.height, again).await {
                                 tracing::warn!(node = "camera_sim", "image not sent again: {e:#}");
                             }
@@ -790,7 +733,7 @@ pub async fn run(
             );
             let next = ep.index + 1;
             let done = std::mem::replace(&mut ep, Episode::start(cfg.seed, next));
-            lens.start_episode(&mut renderer, ep.record.seed);
+            shutter.start_episode(ep.record.seed);
             desk.report.episodes.push(done.record);
             desk.report.episodes_played += 1;
             if cfg.episodes.is_none() && desk.report.episodes.len() > EPISODE_RECORDS_KEPT {
@@ -822,6 +765,7 @@ pub async fn run(
     let mut report = desk.report;
     report.rejected = desk.rejections.counts();
     report.image_to_action = desk.latencies.summary();
+    report.frames_made_ahead = shutter.taken_ahead();
     report.seconds = t0.elapsed().as_secs_f64();
     Ok(report)
 }

@@ -11,6 +11,7 @@ pub mod episode;
 pub mod policy;
 pub mod render;
 pub mod reward;
+pub mod shutter;
 
 pub use camera_model::{CameraModel, CameraRanges};
 pub use dynamics::{Action, State};
