@@ -133,8 +133,8 @@ impl Shutter {
     /// The frame of `state`: the one made ahead if there is one, else rendered and developed
     /// now. Either way the noise moves on as developing it now would have moved it.
     pub fn expose(&mut self, state: &State) -> Exposure {
-        let ahead = std::mem::take(&mut self.ahead);
-        if let Some(a) = ahead.into_iter().find(|a| a.state == *state) {
+        let made_ahead = self.ahead.drain(..).find(|a| a.state == *state);
+        if let Some(a) = made_ahead {
             self.lens.rng = a.after;
             self.taken_ahead += 1;
             return a.exposure;
