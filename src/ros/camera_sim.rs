@@ -197,7 +197,7 @@ fn default_camera_info_topic() -> String {
 /// distortion, identity rectification, P = [K | 0].
 fn camera_info(shutter: &Shutter, stamp: Time) -> CameraInfo {
     let renderer = shutter.renderer();
-    let k = shutter.lens().k(renderer);
+    let k = shutter.k();
     CameraInfo {
         header: Header::new(stamp),
         height: renderer.height() as u32,

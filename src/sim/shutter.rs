@@ -38,7 +38,7 @@ impl Lens {
 
     /// The renderer's pinhole through this camera's pose: zoom scales the focal lengths, the
     /// shift moves the principal point (roll is left out of K).
-    pub fn k(&self, renderer: &Renderer) -> [f64; 9] {
+    fn k(&self, renderer: &Renderer) -> [f64; 9] {
         let mut k = renderer.pinhole_k();
         if let Some(m) = &self.current {
             let p = &m.pose;
@@ -120,8 +120,9 @@ impl Shutter {
         &self.renderer
     }
 
-    pub fn lens(&self) -> &Lens {
-        &self.lens
+    /// The renderer's pinhole through the lens's pose: what `sensor_msgs/CameraInfo` carries.
+    pub fn k(&self) -> [f64; 9] {
+        self.lens.k(&self.renderer)
     }
 
     /// A new episode: the lens's camera and noise for it; frames made ahead are dropped.
@@ -158,7 +159,7 @@ impl Shutter {
     pub fn expose_ahead(&mut self, env: &CartPoleEnv, action: Action) {
         let mut next = env.clone();
         let out = next.step(action);
-        if out.done() || self.ahead.iter().any(|a| a.state == out.state) {
+        if out.done() {
             return;
         }
         let mut frame = self.renderer.render(&out.state).data;
