@@ -120,9 +120,17 @@ fn lockstep_64x64_reproduces_the_evaluation_loop() {
     }
 }
 
+/// Two episodes: the second's warm-up is 4 frames of 720 kB written without waiting, which the
+/// image writer must not trim before it has sent them (`qos::IMAGE_WRITER_DEPTH`: with a depth
+/// of 2, a warm-up frame was lost at some episode starts and its step had no command).
 #[test]
 fn lockstep_600x400_reproduces_the_camera_path() {
-    let report = launch_lockstep(600, 400, 1, 7, &estimator_dir(), FilterKind::Ekf);
+    let report = launch_lockstep(600, 400, 2, 7, &estimator_dir(), FilterKind::Ekf);
+    assert_eq!(report["image_reliability"], "best-effort");
+    assert_eq!(
+        report["camera_sim"]["episodes"].as_array().unwrap().len(),
+        2
+    );
     assert_same_as_evaluate(
         &report,
         RenderPath::Resize600x400,

@@ -35,9 +35,10 @@ pub struct BenchPipelineArgs {
     /// Write the figures as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
-    /// How the estimator reads the images: reliable (what `cartpole launch` uses: a lost
-    /// fragment is repaired) or best effort (the estimator node's default, any camera driver).
-    #[arg(long, value_enum, default_value = "reliable")]
+    /// How the estimator reads the images, in the three processes and the lockstep launch:
+    /// best effort (what `cartpole launch` and the estimator node use by default) or reliable
+    /// (a lost fragment is repaired; the sim keeps every acknowledged frame for 6 s).
+    #[arg(long, value_enum, default_value = "best-effort")]
     pub image_reliability: ReliabilityKind,
     /// Run every node with DDS Security (a new keystore; each node its own enclave), to
     /// measure what authentication, signing and encryption cost.
@@ -215,10 +216,7 @@ fn run_size(
     let (ws, hs) = (w.to_string(), h.to_string());
     let total = args.seconds + args.warmup;
     let dur = total.to_string();
-    let reliability = match args.image_reliability {
-        ReliabilityKind::Reliable => "reliable",
-        ReliabilityKind::BestEffort => "best-effort",
-    };
+    let reliability = reliability_flag(args.image_reliability);
     let timeline = |node: &str| dir.join(format!("{node}.timeline"));
     let (est_tl, ctl_tl, sim_tl) = (
         timeline("estimator"),
@@ -331,10 +329,18 @@ fn run_size(
     })
 }
 
+/// The estimator's and the launcher's `--image-reliability` value.
+fn reliability_flag(kind: ReliabilityKind) -> &'static str {
+    match kind {
+        ReliabilityKind::Reliable => "reliable",
+        ReliabilityKind::BestEffort => "best-effort",
+    }
+}
+
 fn run_lockstep(
     bin: &Path,
     size: &str,
-    episodes: usize,
+    args: &BenchPipelineArgs,
     dir: &Path,
     env: &NodeEnv,
 ) -> Result<LockstepResult> {
@@ -349,8 +355,10 @@ fn run_lockstep(
             "--quiet",
             "--episodes",
         ])
-        .arg(episodes.to_string())
+        .arg(args.lockstep_episodes.to_string())
         .args([
+            "--image-reliability",
+            reliability_flag(args.image_reliability),
             "--width",
             &w.to_string(),
             "--height",
@@ -410,13 +418,7 @@ pub fn run(args: &BenchPipelineArgs) -> Result<()> {
     }
     let mut lockstep = Vec::new();
     for size in &args.sizes {
-        lockstep.push(run_lockstep(
-            &bin,
-            size,
-            args.lockstep_episodes,
-            &dir,
-            &env,
-        )?);
+        lockstep.push(run_lockstep(&bin, size, args, &dir, &env)?);
     }
     if let Some(router) = &mut router {
         router.interrupt_and_wait()?;

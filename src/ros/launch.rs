@@ -98,6 +98,13 @@ pub struct LaunchArgs {
     #[arg(long)]
     #[serde(default)]
     pub camera: Option<PathBuf>,
+    /// How the estimator reads the frames: `best-effort` (the default: the sim keeps only its
+    /// last 8 frames; in lockstep a lost frame is sent again) or `reliable` (a lost fragment is
+    /// repaired, and the sim keeps every acknowledged frame for 6 s: 130 MB at 600x400 and
+    /// 30 Hz, up to 1.5 GB in lockstep; docs/ros.md).
+    #[arg(long, value_enum, default_value = "best-effort")]
+    #[serde(default = "default_image_reliability")]
+    pub image_reliability: ReliabilityKind,
     /// JPEG quality of compressed frames.
     #[arg(long, default_value_t = 90, value_parser = clap::value_parser!(u8).range(1..=100))]
     #[serde(default = "default_quality")]
@@ -125,6 +132,10 @@ fn default_quality() -> u8 {
     90
 }
 
+fn default_image_reliability() -> ReliabilityKind {
+    ReliabilityKind::BestEffort
+}
+
 #[derive(Debug, Serialize)]
 pub struct LaunchReport {
     /// Which loop ran: `ekf` (the default: the agent on the filtered estimate) or `none` (the
@@ -135,6 +146,8 @@ pub struct LaunchReport {
     pub driven_on_true_state: bool,
     /// The nodes ran with DDS Security (`--secure`).
     pub secure: bool,
+    /// How the estimator read the frames (`--image-reliability`).
+    pub image_reliability: ReliabilityKind,
     pub seed: u64,
     pub lockstep: bool,
     pub width: usize,
@@ -259,8 +272,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
     let estimator = tokio::spawn(estimator_node::run(
         EstimatorNodeConfig {
             model: args.estimator.clone(),
-            // Our sim publishes reliably: repair a lost fragment of a large frame.
-            image_reliability: ReliabilityKind::Reliable,
+            image_reliability: args.image_reliability,
             image_transport: args.image_transport,
             camera: args
                 .camera
@@ -395,6 +407,7 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
         agent: args.agent_dir(),
         driven_on_true_state: args.drive_on_true_state,
         secure: args.secure,
+        image_reliability: args.image_reliability,
         seed: args.seed,
         lockstep: args.lockstep,
         width: args.width,

@@ -1,11 +1,10 @@
 //! QoS per topic, chosen deliberately (the README's topic table gives the same reasons).
 //!
-//! - Images: reliable, keep last 2. A reliable writer matches both reliable and best-effort
-//!   readers (rclpy's `qos_profile_sensor_data`, `ros2 topic echo`), and on loopback it repairs
-//!   a lost fragment of a 720 kB frame instead of losing the frame; keep-last 2 means a slow
-//!   reader drops old frames rather than stalling the camera. The estimator reads best effort
-//!   by default (so any camera driver matches) or reliable (`--image-reliability reliable`, what
-//!   `cartpole launch` uses, so no frame is lost on loopback).
+//! - Images: reliable, keep last 8 (`IMAGE_WRITER_DEPTH`). A reliable writer matches both
+//!   reliable and best-effort readers (rclpy's `qos_profile_sensor_data`, `ros2 topic echo`).
+//!   The estimator reads best effort by default, `cartpole launch` included (any camera driver
+//!   matches, and the sim keeps no acknowledged frames: below), or reliable
+//!   (`--image-reliability reliable`, which repairs a lost fragment of a large frame).
 //! - States and actions: reliable, keep last 10, volatile: small, and every one matters (a lost
 //!   applied action breaks the estimator's ring, a lost command is a held action).
 //! - Everything volatile: ros2-client's writers are volatile, and a late joiner must not act on
@@ -32,11 +31,29 @@ fn reliable() -> Reliability {
     }
 }
 
+/// How many frames the image writer keeps while only best-effort readers are matched.
+///
+/// RustDDS 0.15.1 trims such a writer to its depth on every write, frames not yet sent
+/// included, and skips a trimmed frame when its event loop comes to it: a burst of writes
+/// beyond the depth loses frames. Lockstep's warm-up is such a burst (4 frames, no command
+/// awaited), and a replayed bag can be one. With a depth of 2, a lockstep `cartpole launch`
+/// reading best effort (4 episodes at 600x400) went 1, 0 and 4 steps without a command in three
+/// runs, the three processes 2 or 4 in six of seven 14 s runs, each a 1 s stall at an
+/// episode's start; with 8, none in 8 and 3 runs (docs/benchmarks.md, "Images best effort").
+/// 8 frames at 600x400 are 5.8 MB.
+///
+/// With a reliable reader matched, the depth bounds nothing: RustDDS keeps every
+/// acknowledged frame until its writer's cache cleaning, every 6 s (130 MB of 600x400 frames at
+/// 30 Hz, 1.5 GB in lockstep).
+pub const IMAGE_WRITER_DEPTH: usize = 8;
+
 pub fn image_publisher() -> QosProfile {
     QosProfile::subscription_default()
         .reliability(reliable())
         .durability(Durability::Volatile)
-        .history(History::KeepLast { depth: 2 })
+        .history(History::KeepLast {
+            depth: IMAGE_WRITER_DEPTH,
+        })
 }
 
 /// How many images the estimator's participant caches (RustDDS's default is 64: 46 MB of
