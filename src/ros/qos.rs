@@ -3,7 +3,7 @@
 //! - Images: reliable, keep last 8 (`IMAGE_WRITER_DEPTH`). A reliable writer matches both
 //!   reliable and best-effort readers (rclpy's `qos_profile_sensor_data`, `ros2 topic echo`).
 //!   The estimator reads best effort by default, `cartpole launch` included (any camera driver
-//!   matches, and the sim keeps no acknowledged frames: below), or reliable
+//!   matches, and the sim then keeps only its last 8 frames: below), or reliable
 //!   (`--image-reliability reliable`, which repairs a lost fragment of a large frame).
 //! - States and actions: reliable, keep last 10, volatile: small, and every one matters (a lost
 //!   applied action breaks the estimator's ring, a lost command is a held action).
@@ -39,8 +39,8 @@ fn reliable() -> Reliability {
 /// awaited), and a replayed bag can be one. With a depth of 2, a lockstep `cartpole launch`
 /// reading best effort (4 episodes at 600x400) went 1, 0 and 4 steps without a command in three
 /// runs, the three processes 2 or 4 in six of seven 14 s runs, each a 1 s stall at an
-/// episode's start; with 8, none in 8 and 3 runs (docs/benchmarks.md, "Images best effort").
-/// 8 frames at 600x400 are 5.8 MB.
+/// episode's start; with 8, none in 8 launches and 3 runs of the three processes
+/// (docs/benchmarks.md, "Images best effort"). 8 frames at 600x400 are 5.8 MB.
 ///
 /// With a reliable reader matched, the depth bounds nothing: RustDDS keeps every
 /// acknowledged frame until its writer's cache cleaning, every 6 s (130 MB of 600x400 frames at
