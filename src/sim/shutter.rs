@@ -140,18 +140,16 @@ impl Shutter {
             self.taken_ahead += 1;
             return a.exposure;
         }
-        let mut frame = self.renderer.render(state).data;
         let noise = self.lens.rng.clone();
-        self.lens.rng = self.develop(&mut frame, &noise);
+        let (frame, after) = self.make(state, &noise);
+        self.lens.rng = after;
         Exposure { frame, noise }
     }
 
     /// The frame [`Shutter::expose`] gave for `state` with `noise`, made again byte for byte
     /// (a lockstep resend keeps no copy of the frame it sent).
     pub fn expose_again(&mut self, state: &State, noise: &ChaCha8Rng) -> Vec<u8> {
-        let mut frame = self.renderer.render(state).data;
-        self.develop(&mut frame, noise);
-        frame
+        self.make(state, noise).0
     }
 
     /// Makes ahead the frame that `action` would lead to from `env`'s state, unless that step
@@ -162,9 +160,8 @@ impl Shutter {
         if out.done() {
             return;
         }
-        let mut frame = self.renderer.render(&out.state).data;
         let noise = self.lens.rng.clone();
-        let after = self.develop(&mut frame, &noise);
+        let (frame, after) = self.make(&out.state, &noise);
         self.ahead.push(Ahead {
             state: out.state,
             exposure: Exposure { frame, noise },
@@ -177,9 +174,13 @@ impl Shutter {
         self.taken_ahead
     }
 
-    fn develop(&self, frame: &mut [u8], noise: &ChaCha8Rng) -> ChaCha8Rng {
+    /// Renders `state` and develops it with the noise generator in state `noise`; returns the
+    /// frame and the generator's state after it.
+    fn make(&mut self, state: &State, noise: &ChaCha8Rng) -> (Vec<u8>, ChaCha8Rng) {
+        let mut frame = self.renderer.render(state).data;
         let (w, h) = (self.renderer.width(), self.renderer.height());
-        self.lens.develop_from(frame, w, h, noise)
+        let after = self.lens.develop_from(&mut frame, w, h, noise);
+        (frame, after)
     }
 }
 
