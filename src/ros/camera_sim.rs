@@ -289,6 +289,8 @@ pub struct CameraSimReport {
     pub rejected: BTreeMap<String, u64>,
     /// From publishing frame k to receiving the command computed from it.
     pub image_to_action: LatencySummary,
+    /// From the first frame to the end of the last step: the stepping, without the discovery
+    /// before it or the linger and shutdown after it (what a lockstep steps/s divides by).
     pub seconds: f64,
     /// Every episode played (the records below may be only the latest, see
     /// `EPISODE_RECORDS_KEPT`).
@@ -748,6 +750,7 @@ pub async fn run(
             }
         }
     }
+    let stepping = t0.elapsed();
     tokio::time::sleep(WRITER_LINGER).await;
     drop(commands);
     release_paced(vec![
@@ -766,7 +769,7 @@ pub async fn run(
     report.rejected = desk.rejections.counts();
     report.image_to_action = desk.latencies.summary();
     report.frames_made_ahead = shutter.taken_ahead();
-    report.seconds = t0.elapsed().as_secs_f64();
+    report.seconds = stepping.as_secs_f64();
     Ok(report)
 }
 

@@ -378,8 +378,9 @@ pub async fn run(
             break;
         }
     }
-    tokio::time::sleep(WRITER_LINGER).await;
+    // The rate is the replay's own, without the linger for the last samples to leave.
     report.seconds = t0.elapsed().as_secs_f64();
+    tokio::time::sleep(WRITER_LINGER).await;
     report.frames_per_s = report.frames as f64 / report.seconds.max(1e-9);
     drop(estimate_stream);
     drop(estimates);
