@@ -80,6 +80,14 @@ fn the_pipeline_bench_names_where_each_frame_spends_its_time() {
         assert!(s["p50_ms"].as_f64().unwrap() > 0.0, "{s}");
     }
     assert!(stdout.contains("where a frame's time goes"), "{stdout}");
+    // Lockstep in one process and in three plays the same episode step for step (the frames,
+    // the estimator and the agent are deterministic), every step with its command.
+    let lockstep = &r["lockstep"][0];
+    let three = &lockstep["three_processes"];
+    assert!(lockstep["steps"].as_u64().unwrap() > 0, "{lockstep}");
+    assert_eq!(three["steps"], lockstep["steps"], "{lockstep}");
+    assert_eq!(three["commands_missing"], 0, "{lockstep}");
+    assert!(three["steps_per_s"].as_f64().unwrap() > 0.0, "{lockstep}");
     // Every node and the lockstep launcher stopped without an ERROR (RustDDS logs one when
     // endpoints are removed faster than its event loop takes them).
     let errors: Vec<&str> = stderr.lines().filter(|l| l.contains(" ERROR ")).collect();

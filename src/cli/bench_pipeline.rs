@@ -3,7 +3,7 @@
 //! which the estimator learns the camera; and the p99 over the whole run), frames lost, steps
 //! without a command, CPU % and RSS of each node (RSS after warm-up and at the end, for the
 //! soak), and where a frame's time goes stage by stage (`bench_stages`); then lockstep steps/s
-//! of the in-process launcher. With `--middleware zenoh` the nodes run over Zenoh, through a
+//! of the in-process launcher and of the three processes. With `--middleware zenoh` the nodes run over Zenoh, through a
 //! router the bench starts (`node zenoh-router`). Run it where DDS may open sockets
 //! (on an isolated machine: `launch_scripts/netns-run cartpole bench pipeline`).
 
@@ -74,11 +74,21 @@ struct SizeResult {
     stages: Breakdown,
 }
 
+/// Lockstep steps/s of the in-process launcher (`cartpole launch --lockstep`, the top-level
+/// fields), and of the three nodes as three processes, as a rig runs them.
 #[derive(Debug, Serialize)]
 struct LockstepResult {
     size: String,
     steps: usize,
     steps_per_s: f64,
+    three_processes: LockstepRun,
+}
+
+#[derive(Debug, Serialize)]
+struct LockstepRun {
+    steps: u64,
+    steps_per_s: f64,
+    commands_missing: u64,
 }
 
 /// CPU seconds (user + system) and RSS in MB of a process, from /proc.
@@ -377,6 +387,58 @@ fn run_lockstep(
         size: size.to_string(),
         steps,
         steps_per_s: r["steps_per_s"].as_f64().unwrap_or(0.0),
+        three_processes: run_lockstep_processes(bin, size, args, dir, env)?,
+    })
+}
+
+/// The same episodes with `node camera-sim --lockstep` beside an estimator and a controller
+/// process: what the sim's report says it stepped, over the stepping alone.
+fn run_lockstep_processes(
+    bin: &Path,
+    size: &str,
+    args: &BenchPipelineArgs,
+    dir: &Path,
+    env: &NodeEnv,
+) -> Result<LockstepRun> {
+    let (w, h) = parse_size(size)?;
+    let reliability = reliability_flag(args.image_reliability);
+    let mut est = Watched::spawn(
+        bin,
+        &["node", "estimator", "--image-reliability", reliability],
+        &dir.join("lockstep_estimator.json"),
+        env,
+    )?;
+    let mut ctl = Watched::spawn(
+        bin,
+        &["node", "controller"],
+        &dir.join("lockstep_controller.json"),
+        env,
+    )?;
+    let sim_json = dir.join("lockstep_camera_sim.json");
+    let status = command(bin, env)
+        .args([
+            "--log",
+            "warn",
+            "node",
+            "camera-sim",
+            "--lockstep",
+            "--episodes",
+        ])
+        .arg(args.lockstep_episodes.to_string())
+        .args(["--width", &w.to_string(), "--height", &h.to_string()])
+        .stdout(std::fs::File::create(&sim_json)?)
+        .status()?;
+    est.interrupt_and_wait()?;
+    ctl.interrupt_and_wait()?;
+    if !status.success() {
+        bail!("cartpole node camera-sim --lockstep failed ({status})");
+    }
+    let s = read_json(&sim_json)?;
+    let steps = s["commands_applied"].as_u64().unwrap_or(0);
+    Ok(LockstepRun {
+        steps,
+        steps_per_s: steps as f64 / s["seconds"].as_f64().unwrap_or(0.0).max(1e-9),
+        commands_missing: s["commands_missing"].as_u64().unwrap_or(0),
     })
 }
 
@@ -473,6 +535,11 @@ pub fn run(args: &BenchPipelineArgs) -> Result<()> {
         println!(
             "lockstep {:<9} {:>6} steps {:>8.0} steps/s (in-process launcher)",
             l.size, l.steps, l.steps_per_s
+        );
+        let p = &l.three_processes;
+        println!(
+            "lockstep {:<9} {:>6} steps {:>8.0} steps/s (three processes, {} without a command)",
+            l.size, p.steps, p.steps_per_s, p.commands_missing
         );
     }
     if let Some(path) = &args.json {
