@@ -395,7 +395,8 @@ fn a_compressed_camera_runs_records_and_replays() {
         ],
     );
     let paced = finished(paced, Duration::from_secs(60));
-    let took = paced["seconds"].as_f64().unwrap() - 0.3; // its final settling pause
+    // Both reports time the playing alone (no linger or shutdown after it).
+    let took = paced["seconds"].as_f64().unwrap();
     assert!(
         (took - recorded_s / 4.0).abs() < 0.15 * recorded_s / 4.0 + 0.1,
         "a {recorded_s:.2} s recording at rate 4 took {took:.2} s"
