@@ -426,6 +426,8 @@ fn run_lockstep_processes(
         ])
         .arg(args.lockstep_episodes.to_string())
         .args(["--width", &w.to_string(), "--height", &h.to_string()])
+        // Stepping before both peers are matched would time steps that cannot be answered.
+        .args(["--wait-for-peers", "60"])
         .stdout(std::fs::File::create(&sim_json)?)
         .status()?;
     est.interrupt_and_wait()?;
