@@ -3,8 +3,8 @@
 //! which the estimator learns the camera; and the p99 over the whole run), frames lost, steps
 //! without a command, CPU % and RSS of each node (RSS after warm-up and at the end, for the
 //! soak), and where a frame's time goes stage by stage (`bench_stages`); then lockstep steps/s
-//! of the in-process launcher and of the three processes. With `--middleware zenoh` the nodes run over Zenoh, through a
-//! router the bench starts (`node zenoh-router`). Run it where DDS may open sockets
+//! of the in-process launcher and of the three processes. With `--middleware zenoh` the nodes
+//! run over Zenoh, through a router the bench starts (`node zenoh-router`). Run it where DDS may open sockets
 //! (on an isolated machine: `launch_scripts/netns-run cartpole bench pipeline`).
 
 use std::path::{Path, PathBuf};
@@ -84,6 +84,7 @@ struct LockstepResult {
     three_processes: LockstepRun,
 }
 
+/// One lockstep run: steps played with a command, steps/s over the stepping, steps without one.
 #[derive(Debug, Serialize)]
 struct LockstepRun {
     steps: u64,
@@ -402,6 +403,8 @@ fn run_lockstep_processes(
 ) -> Result<LockstepRun> {
     let (w, h) = parse_size(size)?;
     let reliability = reliability_flag(args.image_reliability);
+    let sim_json = dir.join("lockstep_camera_sim.json");
+    let sim_out = std::fs::File::create(&sim_json)?;
     let mut est = Watched::spawn(
         bin,
         &["node", "estimator", "--image-reliability", reliability],
@@ -414,7 +417,6 @@ fn run_lockstep_processes(
         &dir.join("lockstep_controller.json"),
         env,
     )?;
-    let sim_json = dir.join("lockstep_camera_sim.json");
     let status = command(bin, env)
         .args([
             "--log",
@@ -428,10 +430,12 @@ fn run_lockstep_processes(
         .args(["--width", &w.to_string(), "--height", &h.to_string()])
         // Stepping before both peers are matched would time steps that cannot be answered.
         .args(["--wait-for-peers", "60"])
-        .stdout(std::fs::File::create(&sim_json)?)
-        .status()?;
+        .stdout(sim_out)
+        .status();
+    // The estimator and the controller stop whether or not the sim could run.
     est.interrupt_and_wait()?;
     ctl.interrupt_and_wait()?;
+    let status = status.context("cannot start node camera-sim")?;
     if !status.success() {
         bail!("cartpole node camera-sim --lockstep failed ({status})");
     }
