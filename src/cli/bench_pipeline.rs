@@ -84,7 +84,7 @@ struct LockstepResult {
     three_processes: LockstepRun,
 }
 
-/// One lockstep run: steps played with a command, steps/s over the stepping, steps without one.
+/// One lockstep run: steps with their command, steps/s over the stepping, steps without one.
 #[derive(Debug, Serialize)]
 struct LockstepRun {
     steps: u64,
@@ -440,10 +440,11 @@ fn run_lockstep_processes(
         bail!("cartpole node camera-sim --lockstep failed ({status})");
     }
     let s = read_json(&sim_json)?;
-    let steps = s["commands_applied"].as_u64().unwrap_or(0);
+    // Over the steps played, warm-ups included, as `launch` counts its steps/s.
+    let played = s["steps_played"].as_u64().unwrap_or(0);
     Ok(LockstepRun {
-        steps,
-        steps_per_s: steps as f64 / s["seconds"].as_f64().unwrap_or(0.0).max(1e-9),
+        steps: s["commands_applied"].as_u64().unwrap_or(0),
+        steps_per_s: played as f64 / s["seconds"].as_f64().unwrap_or(0.0).max(1e-9),
         commands_missing: s["commands_missing"].as_u64().unwrap_or(0),
     })
 }

@@ -292,6 +292,8 @@ pub struct CameraSimReport {
     /// From the first frame to the end of the last step: the stepping, without the discovery
     /// before it or the linger and shutdown after it (what a lockstep steps/s divides by).
     pub seconds: f64,
+    /// Steps begun, each episode's warm-up included (what a lockstep steps/s counts).
+    pub steps_played: u64,
     /// Every episode played (the records below may be only the latest, see
     /// `EPISODE_RECORDS_KEPT`).
     pub episodes_played: u64,
@@ -770,6 +772,7 @@ pub async fn run(
     report.image_to_action = desk.latencies.summary();
     report.frames_made_ahead = shutter.taken_ahead();
     report.seconds = stepping.as_secs_f64();
+    report.steps_played = steps_played;
     Ok(report)
 }
 

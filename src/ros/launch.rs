@@ -430,7 +430,8 @@ pub async fn launch(args: &LaunchArgs) -> Result<LaunchReport> {
             .saturating_sub(est_report.frames_received),
         commands_missing: sim_report.commands_missing,
         seconds: sim_report.seconds,
-        steps_per_s: steps as f64 / sim_report.seconds.max(1e-9),
+        // Every step played, those of episodes past the records kept and of one cut short too.
+        steps_per_s: sim_report.steps_played as f64 / sim_report.seconds.max(1e-9),
         camera_sim: strip_episodes(&sim_report, args.trajectories),
         estimator: est_report,
         controller: ctl_report,
