@@ -4,8 +4,8 @@
 //! without a command, CPU % and RSS of each node (RSS after warm-up and at the end, for the
 //! soak), and where a frame's time goes stage by stage (`bench_stages`); then lockstep steps/s
 //! of the in-process launcher and of the three processes. With `--middleware zenoh` the nodes
-//! run over Zenoh, through a router the bench starts (`node zenoh-router`). Run it where DDS may open sockets
-//! (on an isolated machine: `launch_scripts/netns-run cartpole bench pipeline`).
+//! run over Zenoh, through a router the bench starts (`node zenoh-router`). Run it where DDS may
+//! open sockets (on an isolated machine: `launch_scripts/netns-run cartpole bench pipeline`).
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
