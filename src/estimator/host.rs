@@ -22,8 +22,10 @@ use super::model::Estimator;
 use crate::vision::{FRAME_BYTES, FRAME_SIDE, Frame64};
 
 pub mod backprop;
+mod huge_pages;
 mod linalg;
 
+use huge_pages::HugePageBuf;
 use linalg::{affine_rows, im2col};
 
 /// One frame as the GRU sees it: its CNN features already through the GRU's input transform
@@ -63,7 +65,7 @@ impl HostEstimator {
         // burn flattens the second map channel-major (c, y, x); this path keeps maps pixel-major
         // (y, x, c), so the rows of the first dense layer are put in that order once.
         let side = FRAME_SIDE / 4;
-        let fc = Dense::new(fc).with_rows_permuted(|row| {
+        let fc = Dense::with_rows_from(fc, |row| {
             let (pixel, c) = (row / conv2.c_out, row % conv2.c_out);
             c * side * side + pixel
         });
@@ -79,51 +81,51 @@ impl HostEstimator {
     }
 
     /// Every weight and bias, in a fixed order (the training gradients share this layout).
-    fn weights(&self) -> impl Iterator<Item = &Vec<f32>> {
+    fn weights(&self) -> impl Iterator<Item = &[f32]> {
         let g = &self.gru;
         [
-            &self.conv1.w,
-            &self.conv1.b,
-            &self.conv2.w,
-            &self.conv2.b,
-            &self.fc.w,
-            &self.fc.b,
-            &g.input.w,
-            &g.input.b,
-            &g.action_row,
-            &g.hidden_zr.w,
-            &g.hidden_zr.b,
-            &g.hidden_n.w,
-            &g.hidden_n.b,
-            &self.head1.w,
-            &self.head1.b,
-            &self.head2.w,
-            &self.head2.b,
+            &self.conv1.w[..],
+            &self.conv1.b[..],
+            &self.conv2.w[..],
+            &self.conv2.b[..],
+            &self.fc.w[..],
+            &self.fc.b[..],
+            &g.input.w[..],
+            &g.input.b[..],
+            &g.action_row[..],
+            &g.hidden_zr.w[..],
+            &g.hidden_zr.b[..],
+            &g.hidden_n.w[..],
+            &g.hidden_n.b[..],
+            &self.head1.w[..],
+            &self.head1.b[..],
+            &self.head2.w[..],
+            &self.head2.b[..],
         ]
         .into_iter()
     }
 
     /// [`Self::weights`], to write.
-    fn weights_mut(&mut self) -> impl Iterator<Item = &mut Vec<f32>> {
+    fn weights_mut(&mut self) -> impl Iterator<Item = &mut [f32]> {
         let g = &mut self.gru;
         [
-            &mut self.conv1.w,
-            &mut self.conv1.b,
-            &mut self.conv2.w,
-            &mut self.conv2.b,
-            &mut self.fc.w,
-            &mut self.fc.b,
-            &mut g.input.w,
-            &mut g.input.b,
-            &mut g.action_row,
-            &mut g.hidden_zr.w,
-            &mut g.hidden_zr.b,
-            &mut g.hidden_n.w,
-            &mut g.hidden_n.b,
-            &mut self.head1.w,
-            &mut self.head1.b,
-            &mut self.head2.w,
-            &mut self.head2.b,
+            &mut self.conv1.w[..],
+            &mut self.conv1.b[..],
+            &mut self.conv2.w[..],
+            &mut self.conv2.b[..],
+            &mut self.fc.w[..],
+            &mut self.fc.b[..],
+            &mut g.input.w[..],
+            &mut g.input.b[..],
+            &mut g.action_row[..],
+            &mut g.hidden_zr.w[..],
+            &mut g.hidden_zr.b[..],
+            &mut g.hidden_n.w[..],
+            &mut g.hidden_n.b[..],
+            &mut self.head1.w[..],
+            &mut self.head1.b[..],
+            &mut self.head2.w[..],
+            &mut self.head2.b[..],
         ]
         .into_iter()
     }
@@ -233,31 +235,27 @@ impl HostConv {
 struct Dense {
     k: usize,
     n: usize,
-    w: Vec<f32>,
+    /// On huge pages when large: the first dense layer's rows are read scattered, cold.
+    w: HugePageBuf,
     b: Vec<f32>,
 }
 
 impl Dense {
     fn new(linear: &Linear) -> Self {
+        Self::with_rows_from(linear, |row| row)
+    }
+
+    /// The layer with its input rows reordered: row r is burn's row `burn_row(r)`.
+    fn with_rows_from(linear: &Linear, burn_row: impl Fn(usize) -> usize) -> Self {
         let weight = linear.weight.val();
         let [k, n] = weight.dims();
+        let w = to_vec(weight);
         Self {
             k,
             n,
-            w: to_vec(weight),
+            w: HugePageBuf::from_rows(k * n, (0..k).map(|r| &w[burn_row(r) * n..][..n])),
             b: bias_of(&linear.bias, n),
         }
-    }
-
-    /// The same layer with its input rows reordered: new row r is old row `old_row(r)`.
-    fn with_rows_permuted(mut self, old_row: impl Fn(usize) -> usize) -> Self {
-        let n = self.n;
-        let mut w = Vec::with_capacity(self.w.len());
-        for r in 0..self.k {
-            w.extend_from_slice(&self.w[old_row(r) * n..][..n]);
-        }
-        self.w = w;
-        self
     }
 
     /// The columns `cols` of this layer as a layer of their own.
@@ -270,7 +268,8 @@ impl Dense {
                 .chunks_exact(self.n)
                 .flat_map(|row| &row[cols.clone()])
                 .copied()
-                .collect(),
+                .collect::<Vec<_>>()
+                .into(),
             b: self.b[cols].to_vec(),
         }
     }
@@ -303,18 +302,54 @@ fn accumulate_rows(x: &[f32], w: &[f32], out: &mut [f32]) {
     }
 }
 
+/// Non-zero inputs whose weight rows are requested ahead of their turn in
+/// [`accumulate_rows_avx2`].
+#[cfg(target_arch = "x86_64")]
+const ROWS_AHEAD: usize = 4;
+
 /// [`accumulate_rows`] compiled for AVX2 with fused multiply-adds (the default x86-64 target
-/// vectorises 4 lanes wide, without FMA).
+/// vectorises 4 lanes wide, without FMA), requesting the weight rows of the next non-zero
+/// inputs from memory while it works on this one. The first dense layer's ~470 non-zero inputs
+/// (of 8,192) read 470 scattered rows of its 4 MB, which other processes push out of the caches
+/// between frames. With the weights on huge pages (`Dense::w`) the requests take ~0.02 ms off
+/// the layer's 0.11 (docs/benchmarks.md, "The first dense layer on huge pages"); the sums are
+/// the same, bit for bit.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 fn accumulate_rows_avx2(x: &[f32], w: &[f32], out: &mut [f32]) {
     let n = out.len();
-    for (&xi, row) in x.iter().zip(w.chunks_exact(n)) {
-        if xi != 0.0 {
-            out.iter_mut()
-                .zip(row)
-                .for_each(|(o, &wv)| *o = xi.mul_add(wv, *o));
+    // x[..scanned] has been looked at for rows to request; `requested` of those rows, all at or
+    // after the current input, are not yet added.
+    let (mut scanned, mut requested) = (0, 0);
+    for (i, &xi) in x.iter().enumerate() {
+        if xi == 0.0 {
+            continue;
         }
+        while requested < ROWS_AHEAD && scanned < x.len() {
+            if x[scanned] != 0.0 {
+                prefetch(&w[scanned * n..][..n]);
+                requested += 1;
+            }
+            scanned += 1;
+        }
+        // Row i was the first of the requested ones.
+        requested -= 1;
+        out.iter_mut()
+            .zip(&w[i * n..][..n])
+            .for_each(|(o, &wv)| *o = xi.mul_add(wv, *o));
+    }
+}
+
+/// Asks for the cache lines of `data` without waiting for them.
+#[cfg(target_arch = "x86_64")]
+fn prefetch(data: &[f32]) {
+    use std::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+    const LINE: usize = 64;
+    let start = data.as_ptr() as usize;
+    let end = start + std::mem::size_of_val(data);
+    for line in (start & !(LINE - 1)..end).step_by(LINE) {
+        // SAFETY: a prefetch is a hint that never faults; every line holds some of `data`.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>(line as *const i8) };
     }
 }
 
@@ -349,7 +384,12 @@ impl HostGru {
                 layers.iter().for_each(|l| w.extend_from_slice(l.row(r)));
             }
             let b = layers.iter().flat_map(|l| l.b.clone()).collect();
-            Dense { k, n, w, b }
+            Dense {
+                k,
+                n,
+                w: w.into(),
+                b,
+            }
         };
         let input = join(|g| &g.input_transform);
         let hidden_all = join(|g| &g.hidden_transform);
@@ -359,7 +399,7 @@ impl HostGru {
         let input = Dense {
             k: features,
             n: input.n,
-            w: input.w[..features * input.n].to_vec(),
+            w: HugePageBuf::copy_of(&input.w[..features * input.n]),
             b: input.b,
         };
         Self {
@@ -432,6 +472,43 @@ mod tests {
                     (got[d] - want[d]).abs() <= 1e-5 * (1.0 + want[d].abs()),
                     "dim {d}: {got:?} vs burn's {want:?}"
                 );
+            }
+        }
+    }
+
+    /// Requesting rows ahead changes no bit: the AVX2 path against the same fused sums in
+    /// order, on inputs from all-zero to dense, zeros at either end, and rows of odd widths.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn rows_requested_ahead_give_the_same_sums() {
+        if !(std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")) {
+            eprintln!("no AVX2/FMA here: nothing to compare");
+            return;
+        }
+        let value = |i: usize| ((i * 7919) % 1009) as f32 / 1009.0 - 0.5;
+        for (k, n) in [(8192, 128), (300, 64), (37, 13), (5, 4)] {
+            let w: Vec<f32> = (0..k * n).map(value).collect();
+            for every in [0, 1, 2, 17, 1000] {
+                let x: Vec<f32> = (0..k)
+                    .map(|i| match every {
+                        0 => 0.0,
+                        _ if i % every == every - 1 => value(i * 3),
+                        _ => 0.0,
+                    })
+                    .collect();
+                let mut want: Vec<f32> = (0..n).map(value).collect();
+                let mut got = want.clone();
+                for (&xi, row) in x.iter().zip(w.chunks_exact(n)) {
+                    if xi != 0.0 {
+                        want.iter_mut()
+                            .zip(row)
+                            .for_each(|(o, &wv)| *o = xi.mul_add(wv, *o));
+                    }
+                }
+                // SAFETY: the CPU has the features (checked above).
+                unsafe { accumulate_rows_avx2(&x, &w, &mut got) };
+                let bits = |v: &[f32]| v.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&got), bits(&want), "k {k}, n {n}, every {every}");
             }
         }
     }

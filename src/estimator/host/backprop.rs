@@ -534,7 +534,7 @@ impl Gradients {
             }
         }
         for (linear, grad) in [(head1, &g.head1), (head2, &g.head2)] {
-            put(linear.weight.id, grad.w.clone(), vec![grad.k, grad.n]);
+            put(linear.weight.id, grad.w.to_vec(), vec![grad.k, grad.n]);
         }
         // The GRU's gates (z | r | n) side by side in the host path's transforms.
         let h = g.gru.hidden;
