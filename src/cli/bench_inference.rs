@@ -1,7 +1,11 @@
 //! `cartpole bench estimator`: per-frame latency of the streaming estimator (median, p99) and of
 //! the greedy policy, one frame at a time as the node runs them (on the calling thread).
+//!
+//! Back to back, frames find the estimator's 4.6 MB of weights in the caches. A node at 30 Hz
+//! does not: between two frames the other processes (RustDDS moving 720 kB frames, the sim)
+//! push them out. `--cold-caches` writes a buffer larger than the caches before each frame, so
+//! the weights come from memory as they do in a node.
 
-use std::path::Path;
 use std::time::Instant;
 
 use anyhow::Result;
@@ -13,7 +17,32 @@ use crate::vision::FRAME_BYTES;
 
 use crate::metrics::percentile;
 
-pub fn run(model: &Path, frames: usize) -> Result<()> {
+/// Bytes written between frames with cold caches: four times this machine's 8 MB L3, enough
+/// for most servers' share of one.
+const EVICT_BYTES: usize = 32 << 20;
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct BenchEstimatorArgs {
+    /// Estimator model directory; default: the shipped one.
+    #[arg(long)]
+    pub model: Option<std::path::PathBuf>,
+    /// Frames measured (after 50 of warm-up).
+    #[arg(long, default_value_t = 2_000)]
+    pub frames: usize,
+    /// Push the caches out before each frame (32 MB written), as a node's other work does
+    /// between frames at 30 Hz.
+    #[arg(long)]
+    pub cold_caches: bool,
+    /// Also write the figures as JSON to this file.
+    #[arg(long)]
+    pub json: Option<std::path::PathBuf>,
+}
+
+pub fn run(args: &BenchEstimatorArgs) -> Result<()> {
+    let model =
+        &crate::model_io::resolve(args.model.as_deref(), crate::model_io::Shipped::Estimator);
+    let frames = args.frames.max(1);
+    let mut evict = vec![0u8; if args.cold_caches { EVICT_BYTES } else { 0 }];
     let mut est = crate::perception::load_estimator(model)?;
     let mut maker = FrameMaker::new(RenderPath::Direct64);
     let mut frame = [0u8; FRAME_BYTES];
@@ -32,6 +61,7 @@ pub fn run(model: &Path, frames: usize) -> Result<()> {
             0.0,
         );
         maker.make_into(&s, &mut frame);
+        push_out_caches(&mut evict, k);
         let t = Instant::now();
         let out = est.push(
             &frame,
@@ -87,5 +117,31 @@ pub fn run(model: &Path, frames: usize) -> Result<()> {
         percentile(&filter_times, 0.99),
         filter_times[filter_times.len() - 1]
     );
+    if let Some(path) = &args.json {
+        let figures = |v: &[f64]| {
+            serde_json::json!({
+                "p50": percentile(v, 0.5),
+                "p99": percentile(v, 0.99),
+                "max": v[v.len() - 1],
+            })
+        };
+        let json = serde_json::json!({
+            "frames": frames,
+            "cold_caches": args.cold_caches,
+            "estimator_push_ms": figures(&times),
+            "greedy_policy_us": figures(&policy_times),
+            "ekf_step_us": figures(&filter_times),
+        });
+        crate::atomic_file::write(path, serde_json::to_string_pretty(&json)? + "\n")?;
+    }
     Ok(())
+}
+
+/// Writes every cache line of `buffer` (nothing when it is empty), a new value each frame so
+/// that no write can be skipped.
+fn push_out_caches(buffer: &mut [u8], frame: usize) {
+    for line in buffer.chunks_mut(64) {
+        line[0] = frame as u8;
+    }
+    std::hint::black_box(&buffer);
 }

@@ -104,13 +104,7 @@ pub enum BenchCommand {
     /// Where an estimator training step spends its time (whole step and per block).
     TrainStep(bench_train::BenchTrainArgs),
     /// Streaming estimator and policy latency per frame (median, p99).
-    Estimator {
-        /// Estimator model directory; default: the shipped one.
-        #[arg(long)]
-        model: Option<std::path::PathBuf>,
-        #[arg(long, default_value_t = 2_000)]
-        frames: usize,
-    },
+    Estimator(bench_inference::BenchEstimatorArgs),
 }
 
 /// Subcommand names that may have a table in the config file.
@@ -182,10 +176,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Bench(BenchCommand::Pipeline(a)) => bench_pipeline::run(&a),
         Command::Bench(BenchCommand::TrainStep(a)) => bench_train::run(&a),
         Command::Bench(BenchCommand::Codec(a)) => bench_codec::run(&a),
-        Command::Bench(BenchCommand::Estimator { model, frames }) => bench_inference::run(
-            &crate::model_io::resolve(model.as_deref(), crate::model_io::Shipped::Estimator),
-            frames,
-        ),
+        Command::Bench(BenchCommand::Estimator(args)) => bench_inference::run(&args),
     }
 }
 
