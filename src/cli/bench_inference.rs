@@ -89,52 +89,56 @@ pub fn run(args: &BenchEstimatorArgs) -> Result<()> {
             filter_times.push(df);
         }
     }
-    times.sort_by(f64::total_cmp);
-    policy_times.sort_by(f64::total_cmp);
-    filter_times.sort_by(f64::total_cmp);
+    let push = Figures::of(times);
+    let policy = Figures::of(policy_times);
+    let filter = Figures::of(filter_times);
     println!(
         "{:<44} {:>10} {:>10} {:>10}",
         "per frame, one at a time", "median", "p99", "max"
     );
     println!(
         "{:<44} {:>7.3} ms {:>7.3} ms {:>7.3} ms",
-        "estimator push (host path, calling thread)",
-        percentile(&times, 0.5),
-        percentile(&times, 0.99),
-        times[times.len() - 1]
+        "estimator push (host path, calling thread)", push.p50, push.p99, push.max
     );
     println!(
         "{:<44} {:>7.2} us {:>7.2} us {:>7.2} us",
-        "greedy policy (host MLP)",
-        percentile(&policy_times, 0.5),
-        percentile(&policy_times, 0.99),
-        policy_times[policy_times.len() - 1]
+        "greedy policy (host MLP)", policy.p50, policy.p99, policy.max
     );
     println!(
         "{:<44} {:>7.2} us {:>7.2} us {:>7.2} us",
-        "EKF step (predict + update)",
-        percentile(&filter_times, 0.5),
-        percentile(&filter_times, 0.99),
-        filter_times[filter_times.len() - 1]
+        "EKF step (predict + update)", filter.p50, filter.p99, filter.max
     );
     if let Some(path) = &args.json {
-        let figures = |v: &[f64]| {
-            serde_json::json!({
-                "p50": percentile(v, 0.5),
-                "p99": percentile(v, 0.99),
-                "max": v[v.len() - 1],
-            })
-        };
         let json = serde_json::json!({
             "frames": frames,
             "cold_caches": args.cold_caches,
-            "estimator_push_ms": figures(&times),
-            "greedy_policy_us": figures(&policy_times),
-            "ekf_step_us": figures(&filter_times),
+            "estimator_push_ms": push,
+            "greedy_policy_us": policy,
+            "ekf_step_us": filter,
         });
         crate::atomic_file::write(path, serde_json::to_string_pretty(&json)? + "\n")?;
     }
     Ok(())
+}
+
+/// One series' median, p99 and maximum, as printed and as written.
+#[derive(serde::Serialize)]
+struct Figures {
+    p50: f64,
+    p99: f64,
+    max: f64,
+}
+
+impl Figures {
+    /// Of at least one sample.
+    fn of(mut samples: Vec<f64>) -> Self {
+        samples.sort_by(f64::total_cmp);
+        Self {
+            p50: percentile(&samples, 0.5),
+            p99: percentile(&samples, 0.99),
+            max: samples[samples.len() - 1],
+        }
+    }
 }
 
 /// Writes every cache line of `buffer` (nothing when it is empty), a new value each frame so

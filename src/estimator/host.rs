@@ -263,13 +263,10 @@ impl Dense {
         Self {
             k: self.k,
             n: cols.len(),
-            w: self
-                .w
-                .chunks_exact(self.n)
-                .flat_map(|row| &row[cols.clone()])
-                .copied()
-                .collect::<Vec<_>>()
-                .into(),
+            w: HugePageBuf::from_rows(
+                self.k * cols.len(),
+                self.w.chunks_exact(self.n).map(|row| &row[cols.clone()]),
+            ),
             b: self.b[cols].to_vec(),
         }
     }
@@ -379,15 +376,12 @@ impl HostGru {
         let join = |part: fn(&burn::nn::GateController) -> &Linear| {
             let layers: Vec<Dense> = gates.iter().map(|g| Dense::new(part(g))).collect();
             let (k, n) = (layers[0].k, layers.iter().map(|l| l.n).sum());
-            let mut w = Vec::with_capacity(k * n);
-            for r in 0..k {
-                layers.iter().for_each(|l| w.extend_from_slice(l.row(r)));
-            }
+            let rows = (0..k).flat_map(|r| layers.iter().map(move |l| l.row(r)));
             let b = layers.iter().flat_map(|l| l.b.clone()).collect();
             Dense {
                 k,
                 n,
-                w: w.into(),
+                w: HugePageBuf::from_rows(k * n, rows),
                 b,
             }
         };

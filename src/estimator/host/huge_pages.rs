@@ -9,8 +9,8 @@
 //! blocks (a 4 MB layer takes exactly two), and advised before its first write. Elsewhere, or
 //! when the kernel has no huge page at hand, the same buffer stays on ordinary pages.
 //!
-//! It comes from the heap: an idle estimator node was 1.4 MB larger with it than with the plain
-//! `Vec`, and 6 MB larger when it was a mapping of its own (`mmap`) instead.
+//! It comes from the heap: an idle estimator node was 1.4-4.4 MB larger with it than with the
+//! plain `Vec`, and 6 MB larger when it was a mapping of its own (`mmap`) instead.
 
 use std::alloc::Layout;
 use std::ops::{Deref, DerefMut};
@@ -160,12 +160,6 @@ impl Clone for HugePageBuf {
     }
 }
 
-impl From<Vec<f32>> for HugePageBuf {
-    fn from(values: Vec<f32>) -> Self {
-        Self::copy_of(&values)
-    }
-}
-
 impl std::fmt::Debug for HugePageBuf {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         write!(f, "HugePageBuf({} values)", self.len)
@@ -190,7 +184,7 @@ mod tests {
             (1 << 20) + 3,
         ] {
             let values: Vec<f32> = (0..len).map(|i| i as f32 * 0.5).collect();
-            let mut buf = HugePageBuf::from(values.clone());
+            let mut buf = HugePageBuf::copy_of(&values);
             assert_eq!(&buf[..], &values[..], "len {len}");
             if len * 4 >= HUGE_FROM {
                 assert_eq!(buf.as_ptr() as usize % HUGE_PAGE, 0, "len {len}");
@@ -224,7 +218,7 @@ mod tests {
             eprintln!("transparent huge pages are off here ({mode:?}): nothing to check");
             return;
         }
-        let buf = HugePageBuf::from(vec![1.0f32; 1 << 20]);
+        let buf = HugePageBuf::copy_of(&vec![1.0f32; 1 << 20]);
         let start = buf.as_ptr() as usize;
         let smaps = std::fs::read_to_string("/proc/self/smaps").expect("smaps");
         let huge_kb = huge_kb_of_mapping_at(&smaps, start).expect("the buffer's mapping");
